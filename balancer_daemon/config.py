@@ -1,0 +1,432 @@
+"""YAML configuration -> frozen, validated dataclasses.
+
+Every key of every section is declared once, here, with its type, its default (or
+``REQUIRED``), its bounds and its unit.  Loading rejects what a user most often gets
+wrong, each with one line that names the file and the key path:
+
+* unknown keys (a typo such as ``m_bal``),
+* missing required keys,
+* wrong types (``"0.1"`` where a number belongs, ``true`` for a mass),
+* impossible values (non-positive masses and lengths, ``OS >= L``, limits <= 0),
+* malformed YAML.
+
+Units are SI throughout (metres, kilograms, radians, seconds).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+__all__ = [
+    "ConfigError",
+    "Config",
+    "RigConfig",
+    "FrictionConfig",
+    "LimitsConfig",
+    "ServoConfig",
+    "SensorConfig",
+    "EstimatorConfig",
+    "ControllerConfig",
+    "SerialConfig",
+    "SimConfig",
+    "DaemonConfig",
+    "load_config",
+    "parse_config",
+    "default_config_path",
+    "DEFAULT_CONFIG_SEARCH",
+]
+
+
+class ConfigError(Exception):
+    """A configuration problem, reported as one line: ``FILE: key.path: what is wrong``."""
+
+    def __init__(self, source: str, key_path: str, problem: str):
+        self.source = source
+        self.key_path = key_path
+        self.problem = problem
+        where = f"{source}: {key_path}: " if key_path else f"{source}: "
+        super().__init__(where + problem)
+
+
+def _key(unit: str, doc: str = "", *, default: Any = dataclasses.MISSING, above: float | None = None,
+         min: float | None = None, max: float | None = None, below: float | None = None,
+         choices: tuple | None = None, nullable: bool = False):
+    """Declare a config key: unit, bounds and doc travel with the field (Klipper-style getters)."""
+    meta = {"unit": unit, "doc": doc, "above": above, "min": min, "max": max, "below": below,
+            "choices": choices, "nullable": nullable}
+    if default is dataclasses.MISSING:
+        return field(metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------- sections
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Geometry and masses of the rig (names follow the seed's nomenclature)."""
+
+    L: float = _key("m", "plate side length", above=0)
+    OS: float = _key("m", "offset of the rack attachment from the far plate edge", min=0)
+    r_p: float = _key("m", "pinion (servo gear) pitch radius", above=0)
+    r_ball: float = _key("m", "ball radius", above=0)
+    m_ball: float = _key("kg", "ball mass", above=0)
+    m_platform: float = _key("kg", "plate mass", above=0)
+    m_rack: float = _key("kg", "rack mass (one axis)", min=0)
+    m_pinion: float = _key("kg", "pinion mass (one axis)", min=0)
+    g: float = _key("m/s^2", "gravitational acceleration", default=9.81, above=0)
+
+
+@dataclass(frozen=True)
+class FrictionConfig:
+    """Dissipative forces on the rolling ball."""
+
+    b: float = _key("N s/m", "viscous damping coefficient", min=0)
+    mu_r: float = _key("1", "rolling-resistance coefficient", min=0, max=0.1)
+    rho: float = _key("kg/m^3", "air density", min=0)
+    C_d: float = _key("1", "drag coefficient on the frontal area pi r_ball^2", min=0)
+    epsilon: float = _key("m/s", "tanh smoothing velocity of the rolling-resistance sign", above=0)
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """What the controller may ever command, and the plate's usable half-width."""
+
+    phi_max: float = _key("rad", "largest servo angle commanded", above=0, below=math.pi / 2)
+    phidot_max: float = _key("rad/s", "largest servo angle rate commanded", above=0)
+    x_max: float = _key("m", "largest ball excursion from the centre the design admits", above=0)
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Hobby position servo as the simulator models it (the real one is whatever it is)."""
+
+    time_constant_s: float = _key("s", "first-order lag of the servo position loop", default=0.02, min=0)
+    slew_max_rad_s: float = _key("rad/s", "servo slew-rate limit", default=5.0, above=0)
+    deadband_rad: float = _key("rad", "command change below which the servo does not move",
+                               default=0.002, min=0)
+    pwm_rate_hz: float = _key("Hz", "PWM update rate; the command is held between updates",
+                              default=50.0, above=0)
+    angle_max_rad: float = _key("rad", "mechanical angle limit of the servo", default=0.30, above=0,
+                                below=math.pi / 2)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """The IR beam grid under the plate."""
+
+    pitch_m: float = _key("m", "beam pitch along each axis", default=0.0025, above=0)
+    scan_rate_hz: float = _key("Hz", "full-grid scans per second (one BALL frame each)",
+                               default=200.0, above=0)
+    latency_scans: int = _key("scans", "scans between the shadow and its report", default=1, min=0)
+    noise_m: float = _key("m", "extra Gaussian noise added to the reported position (sim)",
+                          default=0.0, min=0)
+    dropout_prob: float = _key("1", "probability that a scan's frame is lost (sim)", default=0.0,
+                               min=0, max=1)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Kalman filter tuning."""
+
+    process_accel_std_m_s2: float = _key("m/s^2", "unmodelled acceleration (white, per axis)",
+                                         default=0.3, above=0)
+    measurement_std_m: float = _key("m", "sensor noise on top of quantisation (pitch^2/12)",
+                                    default=0.0, min=0)
+    gate_sigma: float = _key("1", "Mahalanobis distance beyond which a reading is an outlier",
+                             default=5.0, above=0)
+    dead_time_s: float = _key("s", "sensor latency plus servo lag to predict across", default=0.025,
+                              min=0, max=0.5)
+    lost_after_missing: int = _key("frames", "consecutive missing/absent frames that mean ball lost",
+                                   default=10, min=1)
+    lost_after_rejected: int = _key("frames", "consecutive gated-out frames that mean ball lost",
+                                    default=8, min=1)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """PID on ball acceleration plus inverse-model feedforward."""
+
+    rate_hz: float = _key("Hz", "control loop rate", default=200.0, above=0)
+    kp: float = _key("1/s^2", "proportional gain: m/s^2 of command per m of error", default=40.0, min=0)
+    ki: float = _key("1/s^3", "integral gain", default=20.0, min=0)
+    kd: float = _key("1/s", "derivative gain on estimated velocity", default=11.0, min=0)
+    setpoint_weight: float = _key("1", "share of the reference in the proportional term (b)",
+                                  default=1.0, min=0, max=1)
+    integral_limit_m_s2: float = _key("m/s^2", "clamp on the integral term's contribution",
+                                      default=0.3, min=0)
+    feedforward: bool = _key("", "use the inverse model's friction and trajectory feedforward",
+                             default=True)
+    settle_radius_m: float = _key("m", "distance to target considered 'on target' (telemetry)",
+                                  default=0.001, above=0)
+
+
+@dataclass(frozen=True)
+class SerialConfig:
+    """How the daemon reaches the rig's microcontroller."""
+
+    url: str = _key("", "pyserial URL: /dev/ttyACM0, a pty path, loop://, spy://...",
+                    default="/dev/ttyACM0")
+    baudrate: int = _key("baud", "UART rate (ignored by USB-CDC)", default=115200, above=0)
+    link_lost_after_s: float = _key("s", "silence after which the link counts as lost", default=0.2,
+                                    above=0)
+    handshake_timeout_s: float = _key("s", "wait for IDENTIFY before HELLO is resent", default=0.5,
+                                      above=0)
+    reconnect_min_s: float = _key("s", "first reconnect backoff", default=0.05, above=0)
+    reconnect_max_s: float = _key("s", "largest reconnect backoff", default=2.0, above=0)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulated rig."""
+
+    plant_rate_hz: float = _key("Hz", "fixed integration rate of the plant", default=2000.0, above=0)
+    seed: int = _key("", "seed of the simulator's random generator", default=0, min=0)
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """Service behaviour."""
+
+    log_level: str = _key("", "logging level", default="info",
+                          choices=("debug", "info", "warning", "error"))
+    telemetry_buffer_s: float = _key("s", "seconds of telemetry kept in memory", default=30.0, above=0)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration. ``source`` is where it came from (for messages)."""
+
+    rig: RigConfig
+    friction: FrictionConfig
+    limits: LimitsConfig
+    servo: ServoConfig = field(default_factory=ServoConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    serial: SerialConfig = field(default_factory=SerialConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
+    source: str = "<defaults>"
+
+    def replace(self, **sections: Any) -> "Config":
+        """Copy with whole sections or dotted overrides: ``cfg.replace(**{"controller.kp": 50})``."""
+        out = self
+        for dotted, value in sections.items():
+            if "." in dotted:
+                sec, key = dotted.split(".", 1)
+                new_sec = dataclasses.replace(getattr(out, sec), **{key: value})
+                _check_section(new_sec, sec, out.source)
+                out = dataclasses.replace(out, **{sec: new_sec})
+            else:
+                out = dataclasses.replace(out, **{dotted: value})
+        _check_cross(out, out.source)
+        return out
+
+
+SECTIONS: dict[str, type] = {
+    "rig": RigConfig, "friction": FrictionConfig, "limits": LimitsConfig, "servo": ServoConfig,
+    "sensor": SensorConfig, "estimator": EstimatorConfig, "controller": ControllerConfig,
+    "serial": SerialConfig, "sim": SimConfig, "daemon": DaemonConfig,
+}
+REQUIRED_SECTIONS = ("rig", "friction", "limits")
+
+# --------------------------------------------------------------------------- finding the file
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+DEFAULT_CONFIG_SEARCH: tuple[Path, ...] = (
+    Path("/etc/balancer/balancer.yaml"),
+    _PACKAGE_DIR.parent / "config" / "balancer.yaml",
+)
+
+
+def default_config_path() -> Path:
+    """Where a command looks when no ``--config`` is given.
+
+    ``$BALANCER_CONFIG`` if set, else the first that exists of
+    ``/etc/balancer/balancer.yaml`` (an installed rig) and ``config/balancer.yaml`` of the
+    source tree (the reference rig).
+    """
+    env = os.environ.get("BALANCER_CONFIG")
+    if env:
+        return Path(env)
+    for candidate in DEFAULT_CONFIG_SEARCH:
+        if candidate.is_file():
+            return candidate
+    return DEFAULT_CONFIG_SEARCH[-1]
+
+
+def load_config(path: str | os.PathLike | None = None) -> Config:
+    """Read and validate a YAML config file.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file, the key path and what is wrong.
+    """
+    p = Path(path) if path is not None else default_config_path()
+    source = str(p)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(source, "", "no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(source, "", "is a directory, not a config file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(source, "", f"cannot read: {exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(source, "", f"malformed YAML: {where}{problem}") from None
+    return parse_config(data, source)
+
+
+def parse_config(data: Any, source: str = "<dict>") -> Config:
+    """Validate an already-parsed mapping (what ``yaml.safe_load`` returns)."""
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(source, "", f"top level must be a mapping of sections, got {_kind(data)}")
+    for name in data:
+        if name not in SECTIONS:
+            raise ConfigError(source, str(name), _unknown("section", name, SECTIONS))
+    sections: dict[str, Any] = {}
+    for name, cls in SECTIONS.items():
+        raw = data.get(name)
+        if raw is None:
+            if name in REQUIRED_SECTIONS:
+                raise ConfigError(source, name, "missing section")
+            raw = {}
+        if not isinstance(raw, Mapping):
+            raise ConfigError(source, name, f"must be a mapping of keys, got {_kind(raw)}")
+        sections[name] = _build_section(cls, name, raw, source)
+    cfg = Config(**sections, source=source)
+    _check_cross(cfg, source)
+    return cfg
+
+
+# --------------------------------------------------------------------------- validation
+
+def _build_section(cls: type, name: str, raw: Mapping, source: str):
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in raw:
+        if key not in fields:
+            raise ConfigError(source, f"{name}.{key}", _unknown("key", key, fields))
+    values = {}
+    for key, f in fields.items():
+        path = f"{name}.{key}"
+        if key not in raw:
+            if f.default is dataclasses.MISSING:
+                raise ConfigError(source, path, f"missing required key ({_describe(f)})")
+            continue
+        values[key] = _coerce(f, raw[key], path, source)
+    obj = cls(**values)
+    _check_section(obj, name, source)
+    return obj
+
+
+def _coerce(f: dataclasses.Field, value: Any, path: str, source: str):
+    want = f.type if isinstance(f.type, type) else {"float": float, "int": int, "str": str,
+                                                     "bool": bool}[f.type]
+    if value is None and f.metadata.get("nullable"):
+        return None
+    if want is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(source, path, f"must be true or false, got {_kind(value)}")
+        return value
+    if want is str:
+        if not isinstance(value, str):
+            raise ConfigError(source, path, f"must be a string, got {_kind(value)}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(source, path, f"must be a number ({_describe(f)}), got {_kind(value)}")
+    if want is int:
+        if isinstance(value, float):
+            if not value.is_integer():
+                raise ConfigError(source, path, f"must be a whole number, got {value!r}")
+            value = int(value)
+        return value
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(source, path, f"must be finite, got {value!r}")
+    return value
+
+
+def _check_section(obj, name: str, source: str) -> None:
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        m = f.metadata
+        path = f"{name}.{f.name}"
+        if m.get("choices") and v not in m["choices"]:
+            raise ConfigError(source, path, f"must be one of {', '.join(m['choices'])}, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        unit = f" {m['unit']}" if m.get("unit") and m["unit"] != "1" else ""
+        if m.get("above") is not None and not v > m["above"]:
+            raise ConfigError(source, path, f"must be > {m['above']:g}{unit}, got {v!r}")
+        if m.get("min") is not None and not v >= m["min"]:
+            raise ConfigError(source, path, f"must be >= {m['min']:g}{unit}, got {v!r}")
+        if m.get("below") is not None and not v < m["below"]:
+            raise ConfigError(source, path, f"must be < {m['below']:g}{unit}, got {v!r}")
+        if m.get("max") is not None and not v <= m["max"]:
+            raise ConfigError(source, path, f"must be <= {m['max']:g}{unit}, got {v!r}")
+
+
+def _check_cross(cfg: Config, source: str) -> None:
+    """Relations between keys that no single bound expresses."""
+    rig, lim = cfg.rig, cfg.limits
+    if not rig.OS < rig.L:
+        raise ConfigError(source, "rig.OS", f"must be smaller than rig.L ({rig.L:g} m), got {rig.OS!r}: "
+                          "the rack would sit off the plate")
+    if not rig.r_ball < rig.L / 2:
+        raise ConfigError(source, "rig.r_ball", f"must be smaller than half the plate (rig.L/2 = "
+                          f"{rig.L / 2:g} m), got {rig.r_ball!r}")
+    if not lim.x_max <= rig.L / 2:
+        raise ConfigError(source, "limits.x_max", f"must be <= rig.L/2 = {rig.L / 2:g} m (the plate "
+                          f"edge), got {lim.x_max!r}")
+    if cfg.serial.reconnect_max_s < cfg.serial.reconnect_min_s:
+        raise ConfigError(source, "serial.reconnect_max_s", "must be >= serial.reconnect_min_s "
+                          f"({cfg.serial.reconnect_min_s:g} s), got {cfg.serial.reconnect_max_s!r}")
+    if cfg.sensor.pitch_m >= rig.L / 2:
+        raise ConfigError(source, "sensor.pitch_m", f"must be well below the plate size, got "
+                          f"{cfg.sensor.pitch_m!r}")
+    if cfg.sim.plant_rate_hz < cfg.controller.rate_hz:
+        raise ConfigError(source, "sim.plant_rate_hz", "must be at least controller.rate_hz "
+                          f"({cfg.controller.rate_hz:g} Hz), got {cfg.sim.plant_rate_hz!r}")
+
+
+def _describe(f: dataclasses.Field) -> str:
+    unit = f.metadata.get("unit")
+    doc = f.metadata.get("doc", "")
+    return f"{doc}, {unit}" if unit and unit != "1" else doc
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "nothing (null)"
+    if isinstance(value, bool):
+        return f"a boolean ({str(value).lower()})"
+    if isinstance(value, str):
+        return f"a string ({value!r})"
+    if isinstance(value, Mapping):
+        return "a mapping"
+    if isinstance(value, list):
+        return "a list"
+    return f"{type(value).__name__} ({value!r})"
+
+
+def _unknown(what: str, name: Any, known) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(str(name), [str(k) for k in known], n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else f"; known: {', '.join(map(str, known))}"
+    return f"unknown {what} (a typo?){hint}"

@@ -1,0 +1,85 @@
+# balancer configuration: the REFERENCE RIG.
+#
+# All values are SI (metres, kilograms, radians, seconds); the unit of each key is in the
+# comment beside it.  Copy this file to /etc/balancer/balancer.yaml (or pass --config) and
+# replace the rig and friction numbers with your own rig's:
+#   - lengths with calipers: L across the plate, OS from the far plate edge to the rack's
+#     attachment, r_p as the pinion's pitch radius (teeth x module / 2);
+#   - masses on a kitchen scale (ball, plate, one rack, one pinion);
+#   - friction: roll the ball down the plate at a known tilt and fit `balancer model`'s
+#     forward model to the measured acceleration.
+# A rig with a small pinion needs a WIDER phi range: the linkage, not the servo, sets the
+# tilt (theta = arctan(r_p * phi / (L - OS))).  Check `balancer model` for the maximum tilt.
+#
+# Unknown keys are rejected as typos; every key below that has no "(default ...)" is required.
+
+rig:
+  L: 0.10           # m     plate side length (plate hinged along one edge per axis)
+  OS: 0.01          # m     rack attachment offset from the far edge -> lever d = L - OS = 0.09
+  r_p: 0.08         # m     pinion pitch radius
+  r_ball: 0.01      # m     ball radius (solid steel ball, 20 mm diameter)
+  m_ball: 0.033     # kg    ball mass
+  m_platform: 0.10  # kg    plate mass
+  m_rack: 0.01      # kg    rack mass (one axis)
+  m_pinion: 0.005   # kg    pinion mass (one axis)
+  g: 9.81           # m/s^2 gravitational acceleration (default 9.81)
+
+friction:
+  b: 0.005          # N s/m viscous damping on the rolling ball
+  mu_r: 0.003       # 1     rolling-resistance coefficient
+  rho: 1.2          # kg/m^3 air density
+  C_d: 0.47         # 1     drag coefficient on the frontal area pi r_ball^2 (smooth sphere)
+  epsilon: 0.001    # m/s   tanh smoothing of the rolling-resistance sign
+
+limits:
+  phi_max: 0.25     # rad   largest servo angle the controller commands (tilt ~12.5 deg here)
+  phidot_max: 5.0   # rad/s largest servo angle rate the controller commands
+  x_max: 0.05       # m     largest ball excursion from the centre (the plate edge here)
+
+servo:              # the simulated hobby servo (sim only)
+  time_constant_s: 0.02   # s     first-order lag of the position loop (default 0.02)
+  slew_max_rad_s: 5.0     # rad/s slew-rate limit (default 5.0)
+  deadband_rad: 0.002     # rad   deadband (default 0.002)
+  pwm_rate_hz: 50.0       # Hz    PWM frame rate, command held in between (default 50)
+  angle_max_rad: 0.30     # rad   mechanical limit (default 0.30)
+
+sensor:             # the IR beam grid
+  pitch_m: 0.0025         # m     beam pitch (default 0.0025)
+  scan_rate_hz: 200.0     # Hz    scans per second = BALL frames per second (default 200)
+  latency_scans: 1        # scans report latency (default 1)
+  noise_m: 0.0            # m     extra Gaussian noise, sim only (default 0)
+  dropout_prob: 0.0       # 1     probability a frame is lost, sim only (default 0)
+
+estimator:
+  process_accel_std_m_s2: 0.3  # m/s^2 unmodelled acceleration (default 0.3)
+  measurement_std_m: 0.0       # m     noise beyond quantisation pitch^2/12 (default 0)
+  gate_sigma: 5.0              # 1     Mahalanobis outlier gate (default 5)
+  dead_time_s: 0.025           # s     sensor latency + servo lag predicted across (default 0.025)
+  lost_after_missing: 10       # frames missing/absent frames before "ball lost" (default 10)
+  lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)
+
+controller:
+  rate_hz: 200.0            # Hz     control rate (default 200)
+  kp: 40.0                  # 1/s^2  m/s^2 per m of error (default 40)
+  ki: 20.0                  # 1/s^3  integral gain (default 20)
+  kd: 11.0                  # 1/s    m/s^2 per m/s of velocity error (default 11)
+  setpoint_weight: 1.0      # 1      reference weight in the P term (default 1)
+  integral_limit_m_s2: 0.3  # m/s^2  clamp on the integral term (default 0.3)
+  feedforward: true         #        inverse-model feedforward on/off (default true)
+  settle_radius_m: 0.001    # m      "on target" radius for telemetry (default 0.001)
+
+serial:
+  url: /dev/ttyACM0         #        pyserial URL or device path (default /dev/ttyACM0)
+  baudrate: 115200          # baud   (default 115200)
+  link_lost_after_s: 0.2    # s      silence before the link counts as lost (default 0.2)
+  handshake_timeout_s: 0.5  # s      HELLO resend interval (default 0.5)
+  reconnect_min_s: 0.05     # s      first reconnect backoff (default 0.05)
+  reconnect_max_s: 2.0      # s      largest reconnect backoff (default 2.0)
+
+sim:
+  plant_rate_hz: 2000.0     # Hz     plant integration rate (default 2000)
+  seed: 0                   #        random seed of the simulated rig (default 0)
+
+daemon:
+  log_level: info           #        debug | info | warning | error (default info)
+  telemetry_buffer_s: 30.0  # s      telemetry kept in memory (default 30)
