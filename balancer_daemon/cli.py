@@ -1,0 +1,206 @@
+"""The ``balancer`` command: a composition root (the only place, with daemon.py, that
+chooses real or simulated back ends).
+
+Every subcommand loads the config the same way and turns bad input into one clear line
+on stderr and exit status 2 — never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Callable, Sequence
+
+from .config import DEFAULT_CONFIG_SEARCH, ConfigError, load_config
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_USAGE = 2
+
+SCENARIOS = ("step", "hold", "circle", "figure8", "square", "disturbance")
+
+
+class UsageError(Exception):
+    """Bad command-line input discovered after parsing (exit 2)."""
+
+
+def _config_help() -> str:
+    where = " then ".join(str(p) for p in DEFAULT_CONFIG_SEARCH)
+    return ("YAML config file (default: $BALANCER_CONFIG, else the first that exists of "
+            f"{where})")
+
+
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help=_config_help())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="balancer",
+        description="Real-time servo controller for a 2-D ball-balancer rig, and its simulated rig.",
+        epilog="Config lookup: " + _config_help() + ".",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("model", help="print the rig model report (coefficients, scale table, errors)",
+                       description="Print the physics model of the configured rig.")
+    _add_config(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object (SI floats)")
+    p.set_defaults(func=cmd_model)
+
+    p = sub.add_parser("design", help="propose PID gains from a settling time and overshoot",
+                       description="Propose PID gains (physical units) on the linearised rig with "
+                                   "servo lag and dead time, using python-control.")
+    _add_config(p)
+    p.add_argument("--settling-time", type=float, default=0.5, metavar="S",
+                   help="wanted 2%% settling time in seconds (default 0.5)")
+    p.add_argument("--overshoot", type=float, default=2.0, metavar="PCT",
+                   help="wanted overshoot in %% (default 2)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("sim", help="run the daemon loop against the simulated rig",
+                       description="Run the very same control loop against the simulated rig, "
+                                   "in lock-step virtual time or in real time over a pty.")
+    _add_config(p)
+    p.add_argument("--scenario", choices=SCENARIOS, default="step", help="what to run (default step)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated seconds (default depends on the scenario)")
+    p.add_argument("--seed", type=int, default=None, metavar="N", help="random seed (default sim.seed)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: virtual time, as fast as the CPU allows; realtime: over a pty")
+    p.add_argument("--json", metavar="FILE", help="write the metrics as JSON ('-' for stdout)")
+    p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV")
+    p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("simrig", help="start the simulated rig on a pseudo-terminal",
+                       description="Start the simulated rig on a pty and print its path; "
+                                   "`balancer run --port PATH` then drives it as real hardware.")
+    _add_config(p)
+    p.add_argument("--link", metavar="PATH", help="also make PATH a symlink to the pty")
+    p.add_argument("--seed", type=int, default=None, metavar="N")
+    p.add_argument("--scenario", choices=SCENARIOS, default="hold",
+                   help="initial ball state and disturbances (default hold)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: run until stopped)")
+    p.add_argument("--truth", metavar="FILE", help="write the true ball trajectory as CSV on exit")
+    p.set_defaults(func=cmd_simrig)
+
+    p = sub.add_parser("run", help="run the controller against a rig (real or simulated)",
+                       description="Run the control loop from the real clock and a serial link.")
+    _add_config(p)
+    p.add_argument("--port", metavar="URL", help="pyserial URL or device path (default serial.url)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: run until stopped)")
+    p.add_argument("--scenario", choices=SCENARIOS, default="hold",
+                   help="reference trajectory to follow (default hold = centre)")
+    p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV on exit")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("demo", help="the `make demo` job: step and circle over a pty, with plots",
+                       description="Run the daemon against the simulated rig over a pty in real "
+                                   "time (step, then circle), print the metrics, write plots.")
+    _add_config(p)
+    p.add_argument("--out", default="out", metavar="DIR", help="where plots go (default ./out)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds per scenario (default: 4 for step, 5 for circle)")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+# --------------------------------------------------------------------------- commands
+
+def _load(args) -> "object":
+    return load_config(args.config)
+
+
+def cmd_model(args) -> int:
+    cfg = _load(args)
+    from .report import format_model_report, model_report
+
+    report = model_report(cfg)
+    if args.json:
+        print(json.dumps(report, indent=2, sort_keys=True))
+    else:
+        print(format_model_report(report))
+    return EXIT_OK
+
+
+def cmd_design(args) -> int:
+    cfg = _load(args)
+    from .design import format_design, propose_gains
+
+    if not args.settling_time > 0:
+        raise UsageError(f"--settling-time must be > 0 s, got {args.settling_time}")
+    if not 0 <= args.overshoot < 100:
+        raise UsageError(f"--overshoot must be in [0, 100) %, got {args.overshoot}")
+    design = propose_gains(cfg, args.settling_time, args.overshoot)
+    if args.json:
+        print(json.dumps(design.to_dict() if hasattr(design, "to_dict") else vars(design),
+                         default=_jsonable, indent=2))
+    else:
+        print(format_design(design))
+    return EXIT_OK
+
+
+def _jsonable(obj):
+    try:
+        return obj.tolist()
+    except AttributeError:
+        return str(obj)
+
+
+def cmd_sim(args) -> int:
+    cfg = _load(args)
+    from .sim.scenarios import run_scenario_command
+
+    return run_scenario_command(cfg, args)
+
+
+def cmd_simrig(args) -> int:
+    cfg = _load(args)
+    from .sim.pty_rig import run_simrig_command
+
+    return run_simrig_command(cfg, args)
+
+
+def cmd_run(args) -> int:
+    cfg = _load(args)
+    from .daemon import run_daemon_command
+
+    return run_daemon_command(cfg, args)
+
+
+def cmd_demo(args) -> int:
+    cfg = _load(args)
+    from .sim.scenarios import run_demo_command
+
+    return run_demo_command(cfg, args)
+
+
+# --------------------------------------------------------------------------- entry point
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except ConfigError as exc:
+        print(f"balancer: config error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except UsageError as exc:
+        print(f"balancer: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("balancer: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
