@@ -57,9 +57,10 @@ PROTOCOL_VERSION = 1
 #: keeps a session alive with HEARTBEAT when it has nothing else to send.
 SESSION_TIMEOUT_S = 1.0
 
-#: SERVO angles beyond this magnitude (pi, rounded to the nearest micro-radian) are not valid
-#: on the wire: no servo turns further, so such a value can only be a bug.
-ANGLE_RANGE_URAD = 3_141_593
+#: SERVO angles beyond this magnitude (pi/2 rounded to the nearest micro-radian, a hobby
+#: servo's whole half-travel) are not valid on the wire: such a value can only be a bug, so
+#: it is refused rather than clamped.
+ANGLE_RANGE_URAD = 1_570_796
 
 #: Ball coordinates beyond +-1 m are not valid on the wire: no plate is that big.
 POSITION_RANGE_UM = 1_000_000

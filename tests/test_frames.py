@@ -151,7 +151,7 @@ SERVO_RAW = encode_raw(Servo(0.1, -0.05))
     (frame_of(with_crc(b"\x01\x82\x00\x00\x08" + b"\x00" * 7)), "length"),  # header says 8, 7 sent
     (frame_of(with_crc(b"\x01\x03\x00\x00\x0e" + b"\x00" * 12 + b"\x02\x00")), "malformed"),
     (frame_of(with_crc(b"\x01\x04\x00\x00\x09\x08" + b"\x00" * 8)), "malformed"),
-    (frame_of(with_crc(b"\x01\x82\x00\x00\x08" + struct.pack("<ii", 3_141_594, 0))), "malformed"),
+    (frame_of(with_crc(b"\x01\x82\x00\x00\x08" + struct.pack("<ii", 1_570_797, 0))), "malformed"),
     (frame_of(with_crc(b"\x01\x03\x00\x00\x0e" + struct.pack("<IiiBB", 0, 0, -1_000_001, 1, 1))),
      "malformed"),
     (b"\x01" * (MAX_ENCODED_FRAME_BYTES + 1) + b"\x00", "oversize"),

@@ -103,7 +103,7 @@ def test_rounding_is_to_nearest_ties_to_even():
 
 
 @QUICK
-@given(st.integers(-3_141_593, 3_141_593), st.integers(-3_141_593, 3_141_593),
+@given(st.integers(-1_570_796, 1_570_796), st.integers(-1_570_796, 1_570_796),
        st.integers(0, 0xFFFF))
 def test_servo_counts_round_trip_exactly(cx, cy, seq):
     message = Servo(cx / 1e6, cy / 1e6, seq=seq)
@@ -142,7 +142,7 @@ def test_non_finite_values_are_refused(bad):
 
 
 @pytest.mark.parametrize("message, pattern", [
-    (Servo(3.2, 0.0), r"Servo\.phi_x_rad=3\.2: outside the wire range \[-3\.141593, 3\.141593\] rad"),
+    (Servo(1.6, 0.0), r"Servo\.phi_x_rad=1\.6: outside the wire range \[-1\.570796, 1\.570796\] rad"),
     (Servo(0.0, -1e300), r"Servo\.phi_y_rad.*outside"),
     (Ball(0, 1.0000006, 0.0, True, 1), r"Ball\.x_m.*outside the wire range \[-1, 1\] m"),
     (Ball(0, 0.0, 0.0, True, 256), r"Ball\.beam_count=256: outside \[0, 255\]"),
@@ -150,7 +150,7 @@ def test_non_finite_values_are_refused(bad):
     (Boot(reset_cause=300), r"Boot\.reset_cause"),
     (Identify(1, 2**32, 0, 0.0025, 40, 40, 0.5, 5.0, 0.1, 200.0), r"Identify\.schema_hash"),
     (Identify(1, 0, 0, -0.001, 40, 40, 0.5, 5.0, 0.1, 200.0), r"Identify\.grid_pitch_m"),
-    (Identify(1, 0, 0, 0.0025, 40, 40, 3.5, 5.0, 0.1, 200.0), r"Identify\.servo_angle_max_rad"),
+    (Identify(1, 0, 0, 0.0025, 40, 40, 1.6, 5.0, 0.1, 200.0), r"Identify\.servo_angle_max_rad"),
 ])
 def test_out_of_range_values_are_refused_with_a_clear_message(message, pattern):
     with pytest.raises(ValueError, match=pattern):
