@@ -574,7 +574,7 @@ class Link:
         if self._tx_resync:
             frame = b"\x00" + frame
         try:
-            if self._can_query_out and port.out_waiting > TX_QUEUE_LIMIT_BYTES:
+            if self._can_query_out and self._queued(port) > TX_QUEUE_LIMIT_BYTES:
                 self.counters.tx_dropped += 1  # nothing written: the stream stays in sync
                 return False
             written = port.write(frame)
@@ -600,6 +600,13 @@ class Link:
         self._tx_resync = False
         self.counters.frames_tx += 1
         return True
+
+    def _queued(self, port: SerialLike) -> int:
+        try:
+            return port.out_waiting
+        except (NotImplementedError, AttributeError, TypeError):
+            self._can_query_out = False  # this kind of port can't tell; just write
+            return 0
 
     def _event(self, now: float, kind: str, detail: str) -> None:
         self._events.append(LinkEvent(now, kind, detail))
