@@ -1,7 +1,8 @@
 """Property tests: no byte sequence crashes the decoder or yields a message nobody sent.
 
 Each property runs twice: a quick, derandomized set in the default run, and a large one
-under ``@pytest.mark.slow`` (``make test-slow``) that together generate >= 100k cases.
+under ``@pytest.mark.slow`` (``make test-slow``): 6 x 17k hypothesis cases, plus 300k seeded
+corrupted frames from ``random.Random`` (cheap cases at volume).
 Hypothesis is derandomized (seeded from each test's name) and keeps no example database, so
 every run of a given version tests the same cases.
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -215,3 +217,73 @@ for _name, (_prop, _strategies) in _PROPERTIES.items():
 
 def test_slow_set_generates_at_least_100k_cases():
     assert SLOW_EXAMPLES * len(_PROPERTIES) >= 100_000
+
+
+# --- seeded bulk corruption: cheap cases at volume, no hypothesis overhead -------------------
+
+
+def random_message(rng: random.Random, seq: int):
+    kind = rng.randrange(8)
+    if kind == 0:
+        return Boot(rng.randrange(256), rng.getrandbits(32), seq=seq)
+    if kind == 1:
+        return Identify(rng.randrange(256), rng.getrandbits(32), rng.getrandbits(32),
+                        rng.getrandbits(32) / 1e6, rng.randrange(65536), rng.randrange(65536),
+                        rng.randrange(1_570_797) / 1e6, rng.getrandbits(32) / 1e6,
+                        rng.getrandbits(32) / 1e6, rng.getrandbits(32) / 1e3, seq=seq)
+    if kind == 2:
+        return Ball(rng.getrandbits(32), rng.randint(-10**6, 10**6) / 1e6,
+                    rng.randint(-10**6, 10**6) / 1e6, rng.random() < 0.5, rng.randrange(256),
+                    seq=seq)
+    if kind == 3:
+        return Status(rng.random() < 0.5, rng.random() < 0.5, rng.random() < 0.5,
+                      rng.getrandbits(32), rng.getrandbits(32), seq=seq)
+    if kind == 4:
+        return Servo(rng.randint(-1_570_796, 1_570_796) / 1e6,
+                     rng.randint(-1_570_796, 1_570_796) / 1e6, seq=seq)
+    return (Hello, Level, Heartbeat, Hello)[kind - 4](seq=seq)
+
+
+def corrupt(rng: random.Random, frame: bytes) -> bytes:
+    b = bytearray(frame)
+    for _ in range(rng.randint(1, 3)):
+        op = rng.randrange(5)
+        i = rng.randrange(len(b)) if b else 0
+        if op == 0 and b:
+            b[i] ^= 1 << rng.randrange(8)  # bit flip
+        elif op == 1 and b:
+            b[i] = rng.randrange(256)  # byte substituted
+        elif op == 2 and b:
+            del b[i]  # byte dropped
+        elif op == 3:
+            b.insert(i, rng.randrange(256))  # byte inserted
+        else:
+            del b[rng.randrange(len(b) + 1):]  # truncated
+    return bytes(b)
+
+
+def bulk_corruption(cases: int, seed: int) -> dict:
+    rng = random.Random(seed)
+    decoder = FrameDecoder()
+    survived_intact = 0
+    for k in range(cases):
+        original = random_message(rng, seq=k & 0xFFFF)
+        sentinel = Heartbeat(seq=(k + 1) & 0xFFFF)
+        wire = corrupt(rng, encode(original))
+        got = decoder.feed(wire + b"\x00" + encode(sentinel))
+        assert got[-1:] == [sentinel], (k, wire.hex(), got)  # resynchronised at once
+        for m in got[:-1]:
+            assert m == original, (k, wire.hex(), m)  # a corrupted frame never lies
+            survived_intact += 1
+    return dict(cases=cases, survived_intact=survived_intact, dropped=dict(decoder.dropped))
+
+
+def test_bulk_seeded_corruption_quick():
+    result = bulk_corruption(3_000, seed=1)
+    assert result["survived_intact"] < 3_000 * 0.05
+
+
+@pytest.mark.slow
+def test_bulk_seeded_corruption_slow():
+    result = bulk_corruption(300_000, seed=20261213)
+    assert result["survived_intact"] < 300_000 * 0.05
