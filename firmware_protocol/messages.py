@@ -124,6 +124,8 @@ class Scaled:
         (1_000_000 for micrometres per metre).
     wire_unit : str
         Name of one count (``um``, ``urad``), used in docs and error messages.
+    si_unit : str
+        The SI unit of the Python value (``m``, ``rad``), for error messages.
     lo, hi : int or None
         Valid count range if narrower than the integer type (None: the type's range).
     """
