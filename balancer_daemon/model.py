@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Sequence
 
 __all__ = [
@@ -37,6 +38,7 @@ __all__ = [
     "tilt_from_servo",
     "servo_from_tilt",
     "tilt_rate",
+    "tilt_accel",
     "inverse_model",
     "inverse_model_exact",
     "forward_model",
@@ -143,6 +145,12 @@ class RigParams:
         """Pinion as a solid cylinder, kg m^2."""
         return 0.5 * self.m_pinion * self.r_p ** 2
 
+    @cached_property
+    def _plant_constants(self) -> tuple:
+        """Constants of :func:`plant_derivatives`, computed once per (frozen) instance."""
+        return (self.d, self.r_p, self.r_ball, self.g, self.m_ball, 0.5 * self.L, self.b,
+                self.mu_r * self.m_ball * self.g, self.epsilon, self.k_drag)
+
 
 # --------------------------------------------------------------------------- linkage
 
@@ -177,8 +185,9 @@ class InverseModel:
 
         phi = alpha x'' + gamma x' + eta |x'| x' + beta tanh(x'/epsilon)
 
-    obtained from ``A x'' + B phi = -b x' - mu_r m g sgn(x') - k |x'| x'`` (small angle,
-    slow plate) with ``A = 7/5 m_ball`` (kg) and ``B = -m_ball g r_p / d`` (N/rad).
+    obtained from ``A x'' = B phi - b x' - mu_r m g sgn(x') - k |x'| x'`` (small angle,
+    slow plate) with ``A = 7/5 m_ball`` (kg) and ``B = m_ball g r_p / d`` (N/rad), so that
+    ``alpha = A / B > 0``: positive phi accelerates the ball towards +x.
 
     Attributes
     ----------
@@ -380,7 +389,7 @@ def plant_derivatives(t: float, state: Sequence[float], u: Sequence[float], p: R
         ``(x', y', P_x', P_y', s')``.
     """
     x, y, px, py, s = state
-    d, rp, r, g, m = p.d, p.r_p, p.r_ball, p.g, p.m_ball
+    d, rp, r, g, m, half_L, b, mu_mg, eps, k_drag = p._plant_constants
     # linkage: theta = atan(r_p phi / d), theta' = r_p d phi' / (d^2 + r_p^2 phi^2)
     phx, phy = u[0], u[1]
     tx = math.atan(rp * phx / d)
@@ -389,11 +398,12 @@ def plant_derivatives(t: float, state: Sequence[float], u: Sequence[float], p: R
     tyd = rp * d * u[3] / (d * d + rp * rp * phy * phy)
     ctx, stx, cty, sty = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
     ox, oy, oz = -tyd, txd * cty, txd * sty
-    uu = x - 0.5 * p.L
-    vv = y - 0.5 * p.L
+    uu = x - half_L
+    vv = y - half_L
     # velocity relative to the plate from the generalised velocities
-    xd = px - r * oy + (5.0 / 7.0) * oz * vv
-    yd = py + r * ox - (5.0 / 7.0) * oz * uu
+    k = 5.0 / 7.0
+    xd = px - r * oy + k * oz * vv
+    yd = py + r * ox - k * oz * uu
     wn = s - oz                           # spin about the normal relative to the plate
     # c = Omega x q, q = (u, v, r); centrifugal = Omega x c
     cx = oy * r - oz * vv
@@ -402,17 +412,16 @@ def plant_derivatives(t: float, state: Sequence[float], u: Sequence[float], p: R
     cenx = oy * cz - oz * cy
     ceny = oz * cx - ox * cz
     # friction: viscous + rolling resistance on the relative velocity, drag on the air velocity
+    # (rolling resistance uses the static normal force m g cos tx cos ty)
     vrel = math.hypot(xd, yd)
-    normal = m * g * ctx * cty
-    roll = p.mu_r * normal * math.tanh(vrel / p.epsilon) / vrel if vrel > 0.0 else 0.0
+    roll = mu_mg * ctx * cty * math.tanh(vrel / eps) / vrel if vrel > 0.0 else 0.0
     ax_, ay_ = xd + cx, yd + cy            # world velocity, tangential part (plate axes)
     air = math.sqrt(ax_ * ax_ + ay_ * ay_ + cz * cz)
-    fx = -p.b * xd - roll * xd - p.k_drag * air * ax_
-    fy = -p.b * yd - roll * yd - p.k_drag * air * ay_
+    fx = -b * xd - roll * xd - k_drag * air * ax_
+    fy = -b * yd - roll * yd - k_drag * air * ay_
     # tangential right-hand sides (Coriolis 2 Omega x q' = 2 Omega_z (-y', x') in-plane)
     rhs_x = g * stx + 2.0 * oz * yd - cenx + 0.4 * (r * wn * ox + oz * yd) + fx / m
     rhs_y = g * sty * ctx - 2.0 * oz * xd - ceny + 0.4 * (r * wn * oy - oz * xd) + fy / m
-    k = 5.0 / 7.0
     return (xd, yd, k * rhs_x - k * oz * yd, k * rhs_y + k * oz * xd, -(ox * xd + oy * yd) / r)
 
 
