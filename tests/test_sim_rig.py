@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import random
 
 import pytest
 
@@ -154,6 +155,23 @@ def test_slew_kinks_inside_a_step_are_integrated_exactly():
     got, _ = replay(at_rate(FRICTIONLESS, 200), cmds)
     err = max(math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(ref, got))
     assert err < 1e-7
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.02])
+def test_random_commands_at_odd_rates_keep_the_step_grid(tau):
+    """PWM edges off the step grid (300 Hz), commands between steps, a pure slew limiter."""
+    cfg = at_rate(CFG.replace(**{"servo.time_constant_s": tau}), 300)
+    rig = SimulatedRig(cfg)
+    rng = random.Random(9)
+    t = 0.0
+    for _ in range(300):
+        t += rng.uniform(0.0005, 0.006)
+        rig.advance_to(t)
+        rig.command_servos(rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01))
+        phx = rig.truth[4]
+        assert abs(phx) <= 0.01 + 1e-15
+    assert rig.servo_x.t == rig.servo_y.t == int(t * 300 + 1e-6) / 300
+    assert rig.plant.t == pytest.approx(rig.servo_x.t, abs=1e-12)
 
 
 def test_noise_follows_the_seed():

@@ -86,9 +86,10 @@ class Servo:
         self._next_edge = 1.0 / self.pwm_rate_hz
         self.next_kink = self._next_edge
         # |error| above which the lag would ask for more than the slew rate; the slew segment
-        # is taken to end within a relative 1e-9 of it, so rounding cannot leave a sliver
+        # is taken to end within a relative 1e-9 (and 1e-15 rad) of it, so rounding cannot
+        # leave a sliver of slew to integrate
         self._thr = self.slew * self.tau
-        self._thr_hi = self._thr * (1.0 + 1e-9)
+        self._thr_hi = self._thr * (1.0 + 1e-9) + 1e-15
 
     @classmethod
     def from_config(cls, servo_cfg, phi0: float = 0.0) -> "Servo":
@@ -159,8 +160,9 @@ class Servo:
             rate = self.slew if e > 0.0 else -self.slew
             mid = (phi + 0.5 * dt * rate, rate)
             self.phi = phi + dt * rate
-        elif e == 0.0:
-            mid = (phi, 0.0)
+        elif e == 0.0 or self.tau == 0.0:    # at rest (a pure slew limiter has arrived)
+            mid = (target, 0.0)
+            self.phi = target
         else:
             f = math.exp(-0.5 * dt / self.tau)
             em = e * f
@@ -233,7 +235,7 @@ class Servo:
                 return
             dt -= t_slew
             e = thr if e > 0.0 else -thr
-            if thr == 0.0:
-                self.phi = target
-                return
+        if self.tau == 0.0:                  # no lag: arrived
+            self.phi = target
+            return
         self.phi = target - e * math.exp(-dt / self.tau)
