@@ -87,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: run until stopped)")
     p.add_argument("--truth", metavar="FILE", help="write the true ball trajectory as CSV on exit")
+    p.add_argument("--epoch", type=float, default=None, help=argparse.SUPPRESS)  # CLOCK_MONOTONIC t=0
     p.set_defaults(func=cmd_simrig)
 
     p = sub.add_parser("run", help="run the controller against a rig (real or simulated)",

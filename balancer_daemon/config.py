@@ -186,7 +186,8 @@ class SerialConfig:
 class SimConfig:
     """The simulated rig."""
 
-    plant_rate_hz: float = _key("Hz", "fixed integration rate of the plant", default=2000.0, above=0)
+    plant_rate_hz: float = _key("Hz", "fixed RK4 rate of the plant (a multiple of the control and "
+                                "PWM rates)", default=400.0, above=0)
     seed: int = _key("", "seed of the simulator's random generator", default=0, min=0)
 
 
@@ -399,9 +400,14 @@ def _check_cross(cfg: Config, source: str) -> None:
     if cfg.sensor.pitch_m >= rig.L / 2:
         raise ConfigError(source, "sensor.pitch_m", f"must be well below the plate size, got "
                           f"{cfg.sensor.pitch_m!r}")
-    if cfg.sim.plant_rate_hz < cfg.controller.rate_hz:
-        raise ConfigError(source, "sim.plant_rate_hz", "must be at least controller.rate_hz "
-                          f"({cfg.controller.rate_hz:g} Hz), got {cfg.sim.plant_rate_hz!r}")
+    for other in ("controller.rate_hz", "servo.pwm_rate_hz", "sensor.scan_rate_hz"):
+        sec, key = other.split(".")
+        ratio = cfg.sim.plant_rate_hz / getattr(getattr(cfg, sec), key)
+        if not (ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
+            # otherwise scans, ticks and PWM edges fall mid-step and lag by up to a step
+            raise ConfigError(source, "sim.plant_rate_hz", f"must be a whole multiple of {other} "
+                              f"({getattr(getattr(cfg, sec), key):g} Hz), got "
+                              f"{cfg.sim.plant_rate_hz!r}")
 
 
 def _describe(f: dataclasses.Field) -> str:

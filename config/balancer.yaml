@@ -77,7 +77,7 @@ serial:
   reconnect_max_s: 2.0      # s      largest reconnect backoff (default 2.0)
 
 sim:
-  plant_rate_hz: 2000.0     # Hz     plant integration rate (default 2000)
+  plant_rate_hz: 400.0      # Hz     plant RK4 rate, a multiple of control/PWM/scan rates (default 400)
   seed: 0                   #        random seed of the simulated rig (default 0)
 
 daemon:

@@ -108,6 +108,8 @@ BAD_CASES = [
     ("daemon.log_level", "loud", "daemon.log_level", "must be one of"),
     ("serial.url", 5, "serial.url", "must be a string"),
     ("serial.reconnect_max_s", 0.01, "serial.reconnect_max_s", "reconnect_min_s"),
+    ("sim.plant_rate_hz", 500.0, "sim.plant_rate_hz", "whole multiple of controller.rate_hz"),
+    ("sim.plant_rate_hz", 100.0, "sim.plant_rate_hz", "whole multiple of controller.rate_hz"),
 ]
 
 
