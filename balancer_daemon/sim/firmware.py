@@ -1,0 +1,249 @@
+"""Firmware emulator: the executable reference of the firmware side of PROTOCOL.md.
+
+It owns a :class:`~balancer_daemon.sim.rig.SimulatedRig` (servos, plate, ball, IR grid) and
+speaks bytes: :meth:`receive` takes what the host wrote, :meth:`advance` runs the firmware
+up to a time and hands every frame it sends to ``send``.  Time is given, never read, so the
+same emulator runs in lock-step virtual time and, driven by the real clock, behind a pty.
+
+Behaviour (each rule is PROTOCOL.md's):
+
+* boot: level pose, one BOOT frame, then quiet until a HELLO;
+* HELLO: answer IDENTIFY, open a session: a BALL frame per IR scan at the scan rate and a
+  STATUS frame periodically and at once on any flag change;
+* SERVO: clamp to the servo angle limit, limit the slew, apply; feeds the watchdog;
+  a command beyond the wire's sane range is refused and counted;
+* LEVEL: go to the level pose now (slew-limited) and hold it until the next SERVO;
+* watchdog: no valid SERVO for ``watchdog_s`` while commanded -> level by itself, report;
+* session: no valid frame from the host for SESSION_TIMEOUT_S -> stop streaming;
+* bad frames: counted (``bad_frames_rx``), never acted upon.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Callable
+
+from firmware_protocol import (
+    PROTOCOL_VERSION,
+    SCHEMA_HASH,
+    SESSION_TIMEOUT_S,
+    Ball,
+    Boot,
+    FrameDecoder,
+    Heartbeat,
+    Hello,
+    Identify,
+    Level,
+    ResetCause,
+    Servo,
+    Status,
+    encode,
+)
+
+__all__ = ["FirmwareEmulator", "FIRMWARE_BUILD", "WATCHDOG_S", "STATUS_PERIOD_S"]
+
+#: Build number the emulator reports (IDENTIFY, BOOT).
+FIRMWARE_BUILD = 0x51D0_0001
+#: Watchdog: levels the plate when no SERVO arrived for this long (PROTOCOL.md default).
+WATCHDOG_S = 0.100
+#: Periodic STATUS while a session is open.
+STATUS_PERIOD_S = 0.100
+#: Commands beyond this are nonsense rather than aggressive: refused, not clamped.
+SANE_ANGLE_RAD = math.pi / 2
+
+
+class FirmwareEmulator:
+    """The rig's microcontroller, emulated.
+
+    Parameters
+    ----------
+    cfg : Config
+        ``sensor`` (scan rate, latency), ``servo`` (limits) and ``rig`` sections are used.
+    rig : SimulatedRig
+        The simulated hardware the firmware drives and reads.
+    send : callable(bytes)
+        Where frames go (a pty master, a loopback cable end).
+    """
+
+    def __init__(self, cfg, rig, send: Callable[[bytes], None]):
+        self.cfg = cfg
+        self.rig = rig
+        self.send = send
+        self.scan_period_s = 1.0 / cfg.sensor.scan_rate_hz
+        self.latency_scans = cfg.sensor.latency_scans
+        self.angle_max_rad = cfg.servo.angle_max_rad
+        self.slew_max_rad_s = cfg.servo.slew_max_rad_s
+        self.decoder = FrameDecoder(on_drop=self._on_drop)
+        self.seq = 0
+        self.commands_rejected = 0
+        self.frames_sent = 0
+        self.t = 0.0
+        self._booted = False
+        self.boot_time = 0.0
+        self._reset_state()
+
+    # ------------------------------------------------------------------ lifecycle
+    def _reset_state(self) -> None:
+        self.session_open = False
+        self.last_host_frame_t = -math.inf
+        self.last_servo_t = -math.inf
+        self.armed = False               # a SERVO has been received: the watchdog watches
+        self.watchdog_tripped = False
+        self.level_active = True         # boot pose is level
+        self.servo_fault = False
+        self.target = [0.0, 0.0]         # what the host asked for (clamped)
+        self.output = [0.0, 0.0]         # what the firmware gives the servos (slew-limited)
+        self._last_output_t = self.t
+        self._scans: deque = deque()
+        self._next_scan_t = self.t + self.scan_period_s
+        self._next_status_t = math.inf
+        self._last_flags = None
+
+    def boot(self, t: float, cause: int = ResetCause.POWER_ON) -> None:
+        """Reset: level pose, forget the session, send BOOT."""
+        self.t = max(self.t, t)
+        self.boot_time = self.t
+        self._reset_state()
+        self.rig.command_servos(0.0, 0.0)
+        self._booted = True
+        self.seq = 0
+        self.send(b"\x00")  # ends whatever partial frame the host holds (7.1)
+        self._send(Boot(reset_cause=cause, firmware_build=FIRMWARE_BUILD))
+
+    def _send(self, msg) -> None:
+        self.send(encode(msg, seq=self.seq))
+        self.seq = (self.seq + 1) & 0xFFFF
+        self.frames_sent += 1
+
+    @property
+    def bad_frames_rx(self) -> int:
+        return self.decoder.dropped_total
+
+    # ------------------------------------------------------------------ host -> firmware
+    def receive(self, data: bytes, t: float) -> None:
+        """Bytes from the host arrived at time ``t`` (call :meth:`advance` to ``t`` first)."""
+        if not data:
+            return
+        for msg in self.decoder.feed(data):
+            self._handle(msg, t)
+
+    def _handle(self, msg, t: float) -> None:
+        self.last_host_frame_t = t
+        if isinstance(msg, Hello):
+            self._send(self._identify())
+            if not self.session_open:
+                self.session_open = True
+                self._next_scan_t = self._first_scan_after(t)
+            self._next_status_t = t  # STATUS right after IDENTIFY (7.3)
+        elif isinstance(msg, Servo):
+            self._servo(msg, t)
+        elif isinstance(msg, Level):
+            self._update_output(t)
+            self.level_active = True
+            self.armed = False    # LEVEL disarms the watchdog (7.6)
+        elif isinstance(msg, Heartbeat):
+            pass  # keeps the session alive only (last_host_frame_t above), not the watchdog
+        else:
+            self.commands_rejected += 1  # a firmware->host type sent to us: refuse (7.5)
+
+    def _on_drop(self, reason: str, frame: bytes) -> None:
+        # HELLO is frozen across versions: answer one of another version with our own
+        # IDENTIFY so a mismatched host can say what it found (7.3); act on nothing else.
+        if reason == "version" and len(frame) >= 2 and frame[1] == Hello.TYPE_ID:
+            self._send(self._identify())
+
+    def _servo(self, msg: Servo, t: float) -> None:
+        phis = (msg.phi_x_rad, msg.phi_y_rad)
+        if not self.session_open or not all(math.isfinite(p) and abs(p) <= SANE_ANGLE_RAD
+                                            for p in phis):
+            self.commands_rejected += 1   # refused: nothing changes, watchdog not fed (7.4)
+            return
+        self._update_output(t)            # outputs so far moved toward the old target
+        lim = self.angle_max_rad
+        self.target = [max(-lim, min(lim, p)) for p in phis]
+        self.last_servo_t = t
+        self.armed = True
+        self.level_active = False
+        self.watchdog_tripped = False
+        self._update_output(t)
+
+    def _identify(self) -> Identify:
+        grid = self.rig.grid
+        return Identify(protocol_version=PROTOCOL_VERSION, schema_hash=SCHEMA_HASH,
+                        firmware_build=FIRMWARE_BUILD, grid_pitch_m=self.cfg.sensor.pitch_m,
+                        grid_beams_x=grid.beams_x, grid_beams_y=grid.beams_y,
+                        servo_angle_max_rad=round(self.angle_max_rad, 6),
+                        servo_slew_max_rad_s=self.slew_max_rad_s, watchdog_s=WATCHDOG_S,
+                        scan_rate_hz=self.cfg.sensor.scan_rate_hz)
+
+    # ------------------------------------------------------------------ time
+    def _first_scan_after(self, t: float) -> float:
+        k = math.floor((t - self.boot_time) / self.scan_period_s) + 1
+        return self.boot_time + k * self.scan_period_s
+
+    def _update_output(self, t: float) -> None:
+        """Move the servo outputs toward the target, at most slew_max * elapsed."""
+        dt = max(0.0, t - self._last_output_t)
+        self._last_output_t = max(self._last_output_t, t)
+        goal = (0.0, 0.0) if self.level_active else self.target
+        step = self.slew_max_rad_s * dt
+        changed = False
+        for i in (0, 1):
+            delta = max(-step, min(step, goal[i] - self.output[i]))
+            if delta:
+                self.output[i] += delta
+                changed = True
+        if changed:
+            self.rig.command_servos(self.output[0], self.output[1])
+
+    def advance(self, t: float) -> None:
+        """Run the firmware (scans, watchdog, session, STATUS) and the rig up to time ``t``."""
+        if not self._booted:
+            self.boot(self.t)
+        while True:
+            t_event = min(self._next_scan_t, self._next_status_t, t)
+            self.rig.advance_to(t_event)
+            self.t = t_event
+            self._update_output(t_event)
+            self._check_timeouts(t_event)
+            if t_event == self._next_scan_t:
+                self._scan(t_event)
+            if t_event == self._next_status_t:
+                self._status(t_event)
+            if t_event >= t:
+                break
+
+    def _check_timeouts(self, t: float) -> None:
+        if self.armed and t - self.last_servo_t > WATCHDOG_S:
+            self._update_output(t)
+            self.watchdog_tripped = True  # level by itself, report, disarm (7.6)
+            self.level_active = True
+            self.armed = False
+        if self.session_open and t - self.last_host_frame_t > SESSION_TIMEOUT_S:
+            self.session_open = False
+            self._next_status_t = math.inf
+        if self.session_open:
+            flags = (self.watchdog_tripped, self.servo_fault, self.level_active)
+            if flags != self._last_flags:
+                self._next_status_t = t  # at once on any flag change
+
+    def _scan(self, t: float) -> None:
+        self._next_scan_t = t + self.scan_period_s
+        reading = self.rig.scan()
+        self._scans.append((t, reading))
+        while len(self._scans) > self.latency_scans:
+            t_scan, r = self._scans.popleft()
+            if r is None or not self.session_open:
+                continue  # a lost scan (dropout) sends nothing
+            x, y, present, beams = r
+            us = int(round((t_scan - self.boot_time) * 1e6)) & 0xFFFF_FFFF
+            self._send(Ball(sensor_time_us=us, x_m=x, y_m=y, ball_present=present,
+                            beam_count=min(beams, 255)))
+
+    def _status(self, t: float) -> None:
+        flags = (self.watchdog_tripped, self.servo_fault, self.level_active)
+        self._last_flags = flags
+        self._next_status_t = t + STATUS_PERIOD_S
+        self._send(Status(watchdog_tripped=flags[0], servo_fault=flags[1], level_active=flags[2],
+                          bad_frames_rx=self.bad_frames_rx, commands_rejected=self.commands_rejected))
