@@ -1,0 +1,160 @@
+"""Drives a :class:`~balancer_daemon.loop.ControlLoop` from a clock and a link.
+
+The loop is pure; this is the small impure shell around it, and it is the same shell on the
+rig, against the simulated rig behind a pty, and in lock-step virtual time: only the clock
+and the link it is given differ.
+
+Per tick: poll the link (it reads what is waiting, never a fixed count), forward link state
+changes to the loop (handshake, up, lost, firmware reset), hand the newest BALL frame to
+``loop.step``, send the command it returns.  ``run`` paces ticks on deadlines and, when the
+host stalls (a stolen CPU), resynchronises instead of bursting to catch up.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable
+
+from firmware_protocol import Ball, Status
+
+__all__ = ["Runner", "RunStats", "LATE_TICK_S"]
+
+log = logging.getLogger("balancer.runner")
+
+#: A tick that starts more than this after its deadline is a deadline miss.
+LATE_TICK_S = 0.001
+
+
+@dataclass
+class RunStats:
+    """Timing of a run, for the note and the benchmark."""
+
+    ticks: int = 0
+    deadline_misses: int = 0
+    resyncs: int = 0
+    max_late_s: float = 0.0
+    late_sum_s: float = 0.0
+
+    @property
+    def mean_late_s(self) -> float:
+        return self.late_sum_s / self.ticks if self.ticks else 0.0
+
+
+class Runner:
+    """One control tick at a time, or a paced run.
+
+    Parameters
+    ----------
+    loop : ControlLoop
+    link : Link
+        Anything with ``poll(now) -> list[Message]``, ``send(msg)``, ``state`` and
+        ``drain_events()`` (the serial link, over a real port or a loopback cable).
+    clock : MonotonicClock or VirtualClock
+        ``now()`` and ``sleep_until(t)``.
+    period_s : float
+        Control period (1 / controller.rate_hz).
+    on_record : callable(record), optional
+        Receives every telemetry record (a ring buffer's ``append``).
+    """
+
+    def __init__(self, loop, link, clock, period_s: float,
+                 on_record: Callable[[object], None] | None = None):
+        self.loop = loop
+        self.link = link
+        self.clock = clock
+        self.period_s = period_s
+        self.on_record = on_record
+        self.stats = RunStats()
+        self._link_state = None
+        self.events: list[tuple[float, str]] = []
+        self.last_status: Status | None = None
+
+    # ------------------------------------------------------------------ one tick
+    def tick(self, now: float):
+        """Poll, step, send.  Returns the loop's telemetry record."""
+        messages = self.link.poll(now)
+        self._follow_link(now)
+        ball = None
+        for msg in messages:
+            if isinstance(msg, Ball):
+                ball = msg
+            elif isinstance(msg, Status):
+                self._status(now, msg)
+        command, record = self.loop.step(now, ball)
+        if command is not None and self._ready():
+            self.link.send(command)
+        if self.on_record is not None:
+            self.on_record(record)
+        return record
+
+    def _ready(self) -> bool:
+        return _state_name(self.link.state) == "ready"
+
+    def _follow_link(self, now: float) -> None:
+        for event in self.link.drain_events():
+            text = str(event)
+            self.events.append((now, text))
+            log.info("link: %s", text)
+            if _event_kind(event) == "firmware_reset":
+                self.loop.firmware_reset(now)
+        state = _state_name(self.link.state)
+        if state == self._link_state:
+            return
+        previous, self._link_state = self._link_state, state
+        if state == "ready":
+            self.loop.link_up(now)
+        elif state == "handshaking":
+            self.loop.link_handshaking(now)
+        elif previous is not None:
+            self.loop.link_down(now, f"link {state}")
+
+    def _status(self, now: float, msg: Status) -> None:
+        prev, self.last_status = self.last_status, msg
+        if msg.servo_fault and (prev is None or not prev.servo_fault):
+            self.loop.fault(now, "firmware reports a servo fault")
+        if msg.watchdog_tripped and (prev is None or not prev.watchdog_tripped):
+            self.events.append((now, "firmware watchdog tripped: plate levelled by the rig"))
+            log.warning("firmware watchdog tripped")
+
+    # ------------------------------------------------------------------ paced run
+    def run(self, duration_s: float | None = None, should_stop: Callable[[], bool] | None = None) -> RunStats:
+        """Tick at ``period_s`` on deadlines until ``duration_s`` passes or ``should_stop()``."""
+        start = self.clock.now()
+        deadline = start
+        while True:
+            if should_stop is not None and should_stop():
+                break
+            now = self.clock.now()
+            if duration_s is not None and now - start >= duration_s:
+                break
+            self.clock.sleep_until(deadline)
+            now = self.clock.now()
+            late = now - deadline
+            self._count(late)
+            self.tick(now)
+            deadline += self.period_s
+            if now - deadline > self.period_s:
+                # We fell more than a whole period behind (the host stole the CPU): start
+                # afresh from now rather than firing a burst of stale ticks.
+                self.stats.resyncs += 1
+                deadline = now + self.period_s
+        return self.stats
+
+    def _count(self, late: float) -> None:
+        s = self.stats
+        s.ticks += 1
+        late = max(0.0, late)
+        s.late_sum_s += late
+        s.max_late_s = max(s.max_late_s, late)
+        if late > LATE_TICK_S:
+            s.deadline_misses += 1
+
+
+def _state_name(state) -> str:
+    name = getattr(state, "value", state)
+    return str(getattr(state, "name", name) if not isinstance(name, str) else name).lower()
+
+
+def _event_kind(event) -> str:
+    return str(getattr(event, "kind", event)).lower()
