@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import dataclasses
 import random
 
 import pytest
@@ -19,7 +20,9 @@ TICK = 0.005
 
 
 def at_rate(cfg, hz):
-    return cfg.replace(**{"sim.plant_rate_hz": float(hz)})
+    # dataclasses.replace, not cfg.replace: the config refuses rates that are not multiples
+    # of the control/PWM rates, but the rig itself must still keep its step grid at them.
+    return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, plant_rate_hz=float(hz)))
 
 
 def test_ball_on_a_level_plate_stays_put():
