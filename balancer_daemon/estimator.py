@@ -63,7 +63,7 @@ from collections import deque
 from .model import InverseModel, RigParams
 
 __all__ = ["AxisKalman", "BallEstimator", "FrameStatus", "ACQUIRE_FRAMES", "REACQUIRE_FRAMES",
-           "MEASUREMENT_MODEL", "truncated_normal_moments",
+           "MEASUREMENT_MODEL", "truncated_normal_moments", "friction_phi_2d", "ROLLING_GEOMETRY",
            "MAX_GAP_S", "INITIAL_VELOCITY_STD_M_S", "CLOCK_DRIFT_PPM", "CLOCK_RESYNC_S",
            "measurement_variance"]
 
@@ -75,6 +75,22 @@ __all__ = ["AxisKalman", "BallEstimator", "FrameStatus", "ACQUIRE_FRAMES", "REAC
 #: variance ``R = pitch^2/12 + measurement_std^2``.  ``R`` is used for gating and start-up in
 #: both.  Candidate config key ``estimator.measurement_model``.
 MEASUREMENT_MODEL = "cell"
+#: Model the rolling geometry: tilting the plate by ``theta`` moves the ball centre by
+#: ``-r_ball theta`` relative to the plate (the ``-r theta''`` term of the full model,
+#: :func:`~balancer_daemon.model.axis_acceleration`); the filter then runs on the rolling
+#: centre ``xi = x + r theta``, whose acceleration is the still-plate forward model exactly.
+#: Without it the model misses a zero pair at ``+-sqrt(5 g / (7 r))`` (26 rad/s here).
+ROLLING_GEOMETRY = True
+#: Per-axis normalised innovation beyond which a manoeuvre (a velocity jump the model did
+#: not see) is assumed and the covariance widened, so the filter follows a kick at the first
+#: beam crossing.  OFF (inf) by default: on the simulated rig it cut the 0.1 m/s kick's
+#: excursion by ~1 mm (13.3 -> 12.3 mm), but with 5 % frame dropouts false alarms on the
+#: quantised readings cascaded into a +-6 mm limit cycle.  Candidate config key
+#: ``estimator.maneuver_sigma`` (e.g. 3.0 for a sensor with few dropouts).
+MANEUVER_SIGMA = math.inf
+#: Assumed age of a manoeuvre when it is first noticed, s: on a 2.5 mm grid a kicked ball
+#: shows up at the next beam boundary, on average about three scans after the kick.
+MANEUVER_AGE_S = 0.015
 #: Accepted frames in a row (since the filter started) before the ball counts as acquired
 #: (the supervisor then enters BALANCING).  Candidate config key ``estimator.acquire_frames``.
 ACQUIRE_FRAMES = 5
@@ -115,7 +131,7 @@ class AxisKalman:
 
     The same algebra as :class:`filterpy.kalman.KalmanFilter` with ``dim_x=2, dim_z=1``,
     ``H = [[1, 0]]``, hand-unrolled.  Attributes mirror filterpy's so a test can compare
-    them one to one.
+    them one to one (the 2x2 views are built on access; the hot path stores flat floats).
 
     Attributes
     ----------
@@ -141,8 +157,8 @@ class AxisKalman:
         predict: ``F``, ``B`` and ``Q`` follow from them.
     """
 
-    __slots__ = ("pos", "vel", "P00", "P01", "P11", "R", "x_prior", "P_prior", "x_post",
-                 "P_post", "y", "S", "K", "dt", "u", "accel_var")
+    __slots__ = ("pos", "vel", "P00", "P01", "P11", "R", "_pri", "_post", "y", "S", "K0", "K1",
+                 "dt", "u", "accel_var")
 
     def __init__(self, R: float):
         self.R = float(R)
@@ -152,11 +168,10 @@ class AxisKalman:
         """Start from a state and a covariance (m, m/s; m^2, m^2/s^2, m^2/s)."""
         self.pos, self.vel = float(pos), float(vel)
         self.P00, self.P01, self.P11 = float(P00), float(P01), float(P11)
-        self.x_prior = self.x_post = (self.pos, self.vel)
-        self.P_prior = self.P_post = self.P
+        self._pri = self._post = (self.pos, self.vel, self.P00, self.P01, self.P11)
         self.y = 0.0
         self.S = 0.0
-        self.K = (0.0, 0.0)
+        self.K0 = self.K1 = 0.0
         self.dt = 0.0
         self.u = 0.0
         self.accel_var = 0.0
@@ -171,6 +186,28 @@ class AxisKalman:
     def P(self) -> tuple[tuple[float, float], tuple[float, float]]:
         """Covariance as nested tuples."""
         return ((self.P00, self.P01), (self.P01, self.P11))
+
+    @property
+    def x_prior(self) -> tuple[float, float]:
+        return self._pri[0], self._pri[1]
+
+    @property
+    def P_prior(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        p = self._pri
+        return ((p[2], p[3]), (p[3], p[4]))
+
+    @property
+    def x_post(self) -> tuple[float, float]:
+        return self._post[0], self._post[1]
+
+    @property
+    def P_post(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        p = self._post
+        return ((p[2], p[3]), (p[3], p[4]))
+
+    @property
+    def K(self) -> tuple[float, float]:
+        return (self.K0, self.K1)
 
     @property
     def F(self) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -203,15 +240,15 @@ class AxisKalman:
         dt2 = dt * dt
         P01, P11 = self.P01, self.P11
         # x = F x + B u
-        self.pos = self.pos + dt * self.vel + 0.5 * dt2 * u
-        self.vel = self.vel + dt * u
+        pos = self.pos + dt * self.vel + 0.5 * dt2 * u
+        vel = self.vel + dt * u
         # P = F P F' + Q
         p11dt = dt * P11
-        self.P00 = self.P00 + dt * P01 + dt * (P01 + p11dt) + 0.25 * dt2 * dt2 * accel_var
-        self.P01 = P01 + p11dt + 0.5 * dt2 * dt * accel_var
-        self.P11 = P11 + dt2 * accel_var
-        self.x_prior = self.x_post = (self.pos, self.vel)
-        self.P_prior = self.P_post = ((self.P00, self.P01), (self.P01, self.P11))
+        P00 = self.P00 + dt * P01 + dt * (P01 + p11dt) + 0.25 * dt2 * dt2 * accel_var
+        P01 = P01 + p11dt + 0.5 * dt2 * dt * accel_var
+        P11 = P11 + dt2 * accel_var
+        self.pos, self.vel, self.P00, self.P01, self.P11 = pos, vel, P00, P01, P11
+        self._pri = self._post = (pos, vel, P00, P01, P11)
 
     def innovation(self, z: float) -> tuple[float, float]:
         """``(y, S)`` that an update with ``z`` would use, without updating (for gating)."""
@@ -233,16 +270,16 @@ class AxisKalman:
         K0 = P00 * SI
         K1 = P01 * SI
         # x = x + K y
-        self.pos = self.pos + K0 * y
-        self.vel = self.vel + K1 * y
+        pos = self.pos + K0 * y
+        vel = self.vel + K1 * y
         # P = (I - K H) P (I - K H)' + K R K'      (Joseph form, as filterpy)
         a = 1.0 - K0
-        self.P00 = a * a * P00 + K0 * K0 * R
-        self.P01 = a * (P01 - K1 * P00) + K0 * K1 * R
-        self.P11 = P11 - K1 * P01 - K1 * (P01 - K1 * P00) + K1 * K1 * R
-        self.y, self.S, self.K = y, S, (K0, K1)
-        self.x_post = (self.pos, self.vel)
-        self.P_post = ((self.P00, self.P01), (self.P01, self.P11))
+        n00 = a * a * P00 + K0 * K0 * R
+        n01 = a * (P01 - K1 * P00) + K0 * K1 * R
+        n11 = P11 - K1 * P01 - K1 * (P01 - K1 * P00) + K1 * K1 * R
+        self.pos, self.vel, self.P00, self.P01, self.P11 = pos, vel, n00, n01, n11
+        self.y, self.S, self.K0, self.K1 = y, S, K0, K1
+        self._post = (pos, vel, n00, n01, n11)
 
     def cell_measurement(self, z: float, half_width: float) -> tuple[float, float] | None:
         r"""The Gaussian pseudo-measurement ``(z_eff, R_eff)`` equivalent to "the ball is in
@@ -255,23 +292,36 @@ class AxisKalman:
         which is the exact conditional of the joint Gaussian prior.
         """
         P00 = self.P00
-        m, v = truncated_normal_moments(self.pos, P00, z - half_width, z + half_width)
+        mu = self.pos
+        # deep inside the cell (both edges beyond 5 sigma, 6e-7 of the mass outside): the
+        # truncation changes nothing worth the arithmetic
+        e = 5.0 * math.sqrt(P00)
+        if z - half_width < mu - e and mu + e < z + half_width:
+            return None
+        m, v = truncated_normal_moments(mu, P00, z - half_width, z + half_width)
         k0 = 1.0 - v / P00
         if not k0 > 1e-9:
             return None
-        return self.pos + (m - self.pos) / k0, P00 * v / (P00 - v)
+        return mu + (m - mu) / k0, P00 * v / (P00 - v)
+
+    def add_noise(self, q00: float, q01: float, q11: float) -> None:
+        """``P = P + Q``: a predict with ``F = I`` and this ``Q`` (no time passes).  Used for
+        manoeuvres: a velocity jump the model did not see."""
+        # P = F P F' + Q  with F = I
+        self.P00 = self.P00 + q00
+        self.P01 = self.P01 + q01
+        self.P11 = self.P11 + q11
+        self._pri = self._post = (self.pos, self.vel, self.P00, self.P01, self.P11)
 
     def skip_update(self) -> None:
         """No measurement (missing or gated out): the posterior is the prior (filterpy's
         ``update(None)``)."""
-        self.x_post = (self.pos, self.vel)
-        self.P_post = ((self.P00, self.P01), (self.P01, self.P11))
+        self._post = (self.pos, self.vel, self.P00, self.P01, self.P11)
 
     def is_finite(self) -> bool:
         """State and covariance are finite and the covariance is positive."""
-        return (math.isfinite(self.pos) and math.isfinite(self.vel) and math.isfinite(self.P01)
-                and self.P00 > 0.0 and self.P11 > 0.0 and math.isfinite(self.P00)
-                and math.isfinite(self.P11))
+        s = self.pos + self.vel + self.P00 + self.P01 + self.P11
+        return s - s == 0.0 and self.P00 > 0.0 and self.P11 > 0.0
 
 
 _SQRT2 = math.sqrt(2.0)
@@ -316,6 +366,22 @@ def truncated_normal_moments(mu: float, var: float, a: float, b: float) -> tuple
     return mu + s * r, max(v, var * 1e-12)
 
 
+def friction_phi_2d(vx: float, vy: float, m: InverseModel) -> tuple[float, float]:
+    r"""Per-axis servo angles (rad) that cancel friction on a ball moving at ``(vx, vy)``.
+
+    The 2-D form of :meth:`InverseModel.friction_phi`: rolling resistance and drag act along
+    the velocity, so each axis gets ``gamma v_i + eta |v| v_i + beta tanh(|v|/eps) v_i/|v|``.
+    Applying the 1-D ``beta tanh(v_i/eps)`` to each axis separately would put almost full
+    rolling resistance on an axis the ball barely moves along (a 2-D limit cycle, turning
+    points of a circle) and 41 % too much on a diagonal.
+    """
+    speed = math.sqrt(vx * vx + vy * vy)
+    if speed == 0.0:
+        return 0.0, 0.0
+    k = m.gamma + m.eta * speed + m.beta * math.tanh(speed / m.epsilon) / speed
+    return k * vx, k * vy
+
+
 def _snapshot(kf: AxisKalman, updated: bool):
     """What a test compares with filterpy after an update (None: the axis was skipped)."""
     if not updated:
@@ -355,9 +421,10 @@ class BallEstimator:
     scan_period_s, latency_s, dead_time_s, actuator_delay_s, servo_tau_s : float
         Timing, s: ``actuator_delay_s = max(0, dead_time_s - latency_s)`` is when a command
         takes effect after it is issued.
-    outliers, missing, late, reacquisitions, accepted : int
+    outliers, missing, late, reacquisitions, accepted, maneuvers : int
         Totals since construction (gated-out frames; frames missing from the sensor
-        timeline or unusable; out-of-order frames; restarts on consistent outliers; updates).
+        timeline or unusable; out-of-order frames; restarts on consistent outliers; updates;
+        covariance inflations on a large innovation).
     consecutive_missing, consecutive_rejected, consistent_frames : int
         Current runs (``consistent_frames``: accepted in a row since the last start, reject
         or missing frame).
@@ -373,8 +440,10 @@ class BallEstimator:
         test can replay it through filterpy: ``("predict", dt, ux, uy, accel_var, prior_x,
         prior_y)``, ``("update", (zx, Rx) | None, (zy, Ry) | None, post_x, post_y)`` (the
         measurement and variance actually used per axis, None when the cell told nothing),
-        ``("skip",)`` (gated out / missing: posterior = prior) and
-        ``("init", zx, zy, vx, vy, R, v_var)``.
+        ``("skip",)`` (gated out / missing: posterior = prior),
+        ``("noise", Qx, Qy, prior_x, prior_y)`` (a manoeuvre: predict with ``F = I`` and
+        ``Q = [[q00, q01], [q01, q11]]``) and
+        ``("init", xi_x, xi_y, xi_vx, xi_vy, R, v_var)`` (the state the filter started from).
     """
 
     def __init__(self, cfg, model: InverseModel | None = None):
@@ -390,6 +459,16 @@ class BallEstimator:
         self.dead_time_s = float(est.dead_time_s)
         self.actuator_delay_s = max(0.0, self.dead_time_s - self.latency_s)
         self.servo_tau_s = float(cfg.servo.time_constant_s)
+        # rolling geometry: the ball centre relative to the plate is x = xi - r_ball theta(phi)
+        p = self.params
+        self.rolling = bool(ROLLING_GEOMETRY)
+        self._rb = p.r_ball if self.rolling else 0.0
+        self._rp, self._d = p.r_p, p.d
+        # hot-path constants: theta' = krate (c - p) / (d^2 + r_p^2 p^2) (times r_ball)
+        self._dd, self._rp2 = p.d * p.d, p.r_p * p.r_p
+        tau = self.servo_tau_s
+        self._krate = self._rb * p.r_p * p.d / tau if tau > 0.0 else 0.0
+        self._ainv = 1.0 / self.model.alpha
         self.lost_after_missing = int(est.lost_after_missing)
         self.lost_after_rejected = int(est.lost_after_rejected)
         model = str(getattr(est, "measurement_model", MEASUREMENT_MODEL))
@@ -409,6 +488,7 @@ class BallEstimator:
         self.late = 0
         self.reacquisitions = 0
         self.accepted = 0
+        self.maneuvers = 0
         self.reset_all()
 
     # ------------------------------------------------------------------ lifecycle
@@ -425,6 +505,7 @@ class BallEstimator:
         self._cmd_x = self._cmd_y = 0.0
         self._t_act = 0.0
         self._sched: deque = deque()          # (t_effect_sensor_s, phi_x, phi_y)
+        self._roll_now()
         self.reset()
 
     def reset(self, reason: str = "") -> None:
@@ -440,18 +521,30 @@ class BallEstimator:
         self._host_valid: float | None = None
         self.status = FrameStatus.NONE
         self.z_x = self.z_y = math.nan
+        self.predicted_xi = (math.nan, math.nan, math.nan, math.nan)
 
     @property
     def acquired(self) -> bool:
         """Tracking a ball with enough consistent frames to control it."""
         return self.initialized and not self.lost and self.consistent_frames >= ACQUIRE_FRAMES
 
+    def _roll_now(self) -> None:
+        """Cache the rolling offsets of the servo-angle model's present state."""
+        px, py, cx, cy = self._act_x, self._act_y, self._cmd_x, self._cmd_y
+        rb, rp, d, dd, rp2, kr = self._rb, self._rp, self._d, self._dd, self._rp2, self._krate
+        self._ox = rb * math.atan(rp * px / d)
+        self._oy = rb * math.atan(rp * py / d)
+        self._oxd = kr * (cx - px) / (dd + rp2 * px * px)
+        self._oyd = kr * (cy - py) / (dd + rp2 * py * py)
+
     @property
     def state(self) -> tuple[float, float, float, float]:
-        """Filtered ``(x, vx, y, vy)`` at the last measurement (NaN before any)."""
+        """Filtered ``(x, vx, y, vy)`` of the ball relative to the plate at the last
+        measurement (NaN before any): ``x = xi - r theta``, ``x' = xi' - r theta'``."""
         if not self.initialized:
             return (math.nan, math.nan, math.nan, math.nan)
-        return (self.kx.pos, self.kx.vel, self.ky.pos, self.ky.vel)
+        kx, ky = self.kx, self.ky
+        return (kx.pos - self._ox, kx.vel - self._oxd, ky.pos - self._oy, ky.vel - self._oyd)
 
     @property
     def offset_s(self) -> float | None:
@@ -468,6 +561,7 @@ class BallEstimator:
             # no sensor time yet: nothing to schedule against; assume the servo got there
             self._cmd_x = self._act_x = phi_x
             self._cmd_y = self._act_y = phi_y
+            self._roll_now()
             return
         t_eff = now + self._offset + self.actuator_delay_s
         sched = self._sched
@@ -477,6 +571,7 @@ class BallEstimator:
         if t_eff <= self._t_act:
             self._cmd_x, self._cmd_y = phi_x, phi_y
             sched.clear()
+            self._roll_now()
             return
         sched.append((t_eff, phi_x, phi_y))
         if len(sched) > 64:      # frames stopped and the model is not advancing: bound it
@@ -523,6 +618,7 @@ class BallEstimator:
                 px, py = cx, cy
         self._act_x, self._act_y, self._cmd_x, self._cmd_y = px, py, cx, cy
         self._t_act = t1
+        self._roll_now()
         return ix / h_total, iy / h_total
 
     # ------------------------------------------------------------------ frames
@@ -539,10 +635,16 @@ class BallEstimator:
         if frame is None:
             return self._no_frame(now)
         try:
-            raw = int(frame.sensor_time_us) & 0xFFFF_FFFF
-            zx = float(frame.x_m)
-            zy = float(frame.y_m)
-            present = bool(frame.ball_present)
+            raw = frame.sensor_time_us
+            if raw.__class__ is not int:
+                raw = int(raw)
+            raw &= 0xFFFF_FFFF
+            zx, zy = frame.x_m, frame.y_m
+            if zx.__class__ is not float:
+                zx = float(zx)
+            if zy.__class__ is not float:
+                zy = float(zy)
+            present = frame.ball_present is True or bool(frame.ball_present)
         except (TypeError, ValueError, AttributeError, OverflowError):
             return self._explicit_missing(now, "unreadable frame")
         # ---- sensor timeline
@@ -571,7 +673,7 @@ class BallEstimator:
         if gap_frames > 0:
             self.missing += gap_frames
             self.consecutive_missing += gap_frames
-        usable = present and _is_finite(zx, zy)
+        usable = present and zx - zx == 0.0 and zy - zy == 0.0
         if self.initialized and t_new - self.t_filter > MAX_GAP_S:
             # too long without a frame to trust the prediction: start afresh (or wait)
             self.initialized = False
@@ -598,20 +700,43 @@ class BallEstimator:
         self.z_x, self.z_y = zx, zy
         self._host_valid = now
         self.consecutive_missing = 0
-        # ---- gate
+        # the filter's coordinate is the rolling centre xi = x + r theta
+        ox, oy = self._ox, self._oy
+        # ---- gate:  y = z - H x,  S = H P H' + R
         kx, ky = self.kx, self.ky
-        yx, sx = kx.innovation(zx)
-        yy, sy = ky.innovation(zy)
-        d2 = yx * yx / sx + yy * yy / sy
+        R = self.R
+        yx, sx = zx + ox - kx.pos, kx.P00 + R
+        yy, sy = zy + oy - ky.pos, ky.P00 + R
+        dx2, dy2 = yx * yx / sx, yy * yy / sy
+        d2 = dx2 + dy2
         lim = self.position_limit_m
         if (d2 > self.gate_sigma * self.gate_sigma or not (-lim <= zx <= lim and -lim <= zy <= lim)
                 or not d2 >= 0.0):
             return self._reject(now, t_new, zx, zy)
+        # manoeuvre: an innovation beyond MANEUVER_SIGMA (inside the gate) means the model
+        # missed something, typically a kick: a velocity jump dv some time T ago, seen now as
+        # y ~ dv T.  Its covariance sigma^2 [[T^2, T], [T, 1]] with sigma ~ |y| / T couples
+        # the position innovation into the velocity (dv ~ y / T) in this very update.
+        # Only the excess over the threshold is blamed on a kick: noise that barely crosses
+        # it adds almost nothing, a real kick (|y| >> threshold) nearly all of y / T.
+        k2 = MANEUVER_SIGMA * MANEUVER_SIGMA
+        if dx2 > k2 or dy2 > k2:
+            T = MANEUVER_AGE_S
+            ex = abs(yx) - MANEUVER_SIGMA * math.sqrt(sx)
+            ey = abs(yy) - MANEUVER_SIGMA * math.sqrt(sy)
+            qx = ex * ex / (T * T) if dx2 > k2 else 0.0
+            qy = ey * ey / (T * T) if dy2 > k2 else 0.0
+            kx.add_noise(qx * T * T, qx * T, qx)
+            ky.add_noise(qy * T * T, qy * T, qy)
+            self.maneuvers += 1
+            if self.trace is not None:
+                self.trace.append(("noise", (qx * T * T, qx * T, qx), (qy * T * T, qy * T, qy),
+                                   (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
         if self.cell_model:
             # the grid says "in this cell": moment-matched truncated-Gaussian update
             w = self.cell_half_width_m
-            mx = kx.cell_measurement(zx, w)
-            my = ky.cell_measurement(zy, w)
+            mx = kx.cell_measurement(zx + ox, w)
+            my = ky.cell_measurement(zy + oy, w)
             if mx is None:
                 kx.skip_update()
             else:
@@ -621,9 +746,9 @@ class BallEstimator:
             else:
                 ky.update(my[0], my[1])
         else:
-            mx, my = (zx, self.R), (zy, self.R)
-            kx.update(zx)
-            ky.update(zy)
+            mx, my = (zx + ox, self.R), (zy + oy, self.R)
+            kx.update(zx + ox)
+            ky.update(zy + oy)
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
                                _snapshot(ky, my is not None)))
@@ -663,12 +788,14 @@ class BallEstimator:
         dt = t1 - self.t_filter
         if self._t_act < self.t_filter:
             self._advance_actuator(self.t_filter)
-        mx, my = self._advance_actuator(t1)
-        m = self.model
         kx, ky = self.kx, self.ky
-        # u = forward_model(mean angle, v): the ball acceleration the model expects (m/s^2)
-        ux = (mx - m.friction_phi(kx.vel)) / m.alpha
-        uy = (my - m.friction_phi(ky.vel)) / m.alpha
+        # friction acts on the velocity relative to the plate, x' = xi' - r theta'
+        fx, fy = friction_phi_2d(kx.vel - self._oxd, ky.vel - self._oyd, self.model)
+        mx, my = self._advance_actuator(t1)
+        # u = forward_model(mean angle, x'): the acceleration of xi the model expects (m/s^2)
+        ainv = self._ainv
+        ux = (mx - fx) * ainv
+        uy = (my - fy) * ainv
         kx.predict(dt, ux, self.accel_var)
         ky.predict(dt, uy, self.accel_var)
         self.t_filter = t1
@@ -686,8 +813,8 @@ class BallEstimator:
                v_var: float) -> None:
         if self._t_act < t:
             self._advance_actuator(t)
-        self.kx.initialize(zx, vx, self.R, v_var)
-        self.ky.initialize(zy, vy, self.R, v_var)
+        self.kx.initialize(zx + self._ox, vx + self._oxd, self.R, v_var)
+        self.ky.initialize(zy + self._oy, vy + self._oyd, self.R, v_var)
         self.t_filter = t
         self.initialized = True
         self.lost = False
@@ -698,7 +825,8 @@ class BallEstimator:
         self._rejected = []
         self._host_valid = now
         if self.trace is not None:
-            self.trace.append(("init", zx, zy, vx, vy, self.R, v_var))
+            self.trace.append(("init", self.kx.pos, self.ky.pos, self.kx.vel, self.ky.vel,
+                               self.R, v_var))
 
     def _reject(self, now: float, t: float, zx: float, zy: float) -> str:
         self._skip()
@@ -766,61 +894,75 @@ class BallEstimator:
     # ------------------------------------------------------------------ prediction
     def predict_ahead(self, now: float) -> tuple[float, float, float, float]:
         """``(x, vx, y, vy)`` predicted for the moment a command issued at host time ``now``
-        takes effect (m, m/s): the last estimate run forward through the model and the
-        commands already sent.  Does not change the filter.  NaN when not tracking."""
-        if not self.initialized or self._offset is None or not _is_finite(now):
+        takes effect (m, m/s, relative to the plate): the last estimate run forward through
+        the model and the commands already sent.  Does not change the filter.  NaN when not
+        tracking.  The rolling-centre prediction is kept in :attr:`predicted_xi`.
+
+        Friction is evaluated once, at the start of the horizon (15 ms on the reference rig:
+        the velocity cannot change enough to matter)."""
+        off = self._offset
+        if not self.initialized or off is None or not now - now == 0.0:
             return (math.nan, math.nan, math.nan, math.nan)
-        t_target = now + self._offset + self.actuator_delay_s
-        kx, ky = self.kx, self.ky
-        x, vx, y, vy = kx.pos, kx.vel, ky.pos, ky.vel
         t = self.t_filter
-        if not t_target > t:
-            return (x, vx, y, vy)
+        t_target = now + off + self.actuator_delay_s
         if t_target - t > MAX_GAP_S:
             t_target = t + MAX_GAP_S
-        m = self.model
-        alpha_inv = 1.0 / m.alpha
-        tau = self.servo_tau_s
-        # the servo-angle model at t_filter (it may lag behind if no frame moved it there)
         if self._t_act < t:
             self._advance_actuator(t)
+        kx, ky = self.kx, self.ky
+        x, vx, y, vy = kx.pos, kx.vel, ky.pos, ky.vel          # xi, xi'
         px, py, cx, cy = self._act_x, self._act_y, self._cmd_x, self._cmd_y
+        ainv = self._ainv
+        tau = self.servo_tau_s
+        # friction on the velocity relative to the plate, as an acceleration (m/s^2)
+        fx, fy = friction_phi_2d(vx - self._oxd, vy - self._oyd, self.model)
+        fx *= ainv
+        fy *= ainv
         sched = self._sched
-        i, n = 0, len(sched)
-        fric = m.friction_phi
-        while True:
-            if i < n and sched[i][0] < t_target:
-                tb = sched[i][0]
-                if tb < t:
-                    tb = t
+        n = len(sched)
+        i = 0
+        while t_target > t:
+            if i < n:
+                tb, ncx, ncy = sched[i]
+                if tb >= t_target:
+                    tb = t_target
+                    i = n
             else:
                 tb = t_target
             h = tb - t
             if h > 0.0:
-                # exact lag integrals: I1 = int_0^h phi, I2 = int_0^h (h - s) phi
+                hh = 0.5 * h * h
                 if tau > 0.0:
-                    one_e = -math.expm1(-h / tau)
-                    k1 = tau * one_e
+                    # exact lag: phi(s) = c + (p - c) e^{-s/tau};
+                    # int_0^h phi = c h + (p - c) k1, int_0^h (h - s) phi = c h^2/2 + (p - c) k2
+                    e = -math.expm1(-h / tau)
+                    k1 = tau * e
                     k2 = tau * (h - k1)
                     dx, dy = px - cx, py - cy
-                    i1x, i1y = cx * h + dx * k1, cy * h + dy * k1
-                    i2x, i2y = 0.5 * cx * h * h + dx * k2, 0.5 * cy * h * h + dy * k2
-                    px, py = cx + dx * (1.0 - one_e), cy + dy * (1.0 - one_e)
+                    # xi'' = (phi - friction_phi(x')) / alpha
+                    x += vx * h + (cx * hh + dx * k2) * ainv - fx * hh
+                    y += vy * h + (cy * hh + dy * k2) * ainv - fy * hh
+                    vx += (cx * h + dx * k1) * ainv - fx * h
+                    vy += (cy * h + dy * k1) * ainv - fy * h
+                    px -= dx * e
+                    py -= dy * e
                 else:
-                    i1x, i1y = cx * h, cy * h
-                    i2x, i2y = 0.5 * cx * h * h, 0.5 * cy * h * h
+                    x += vx * h + (cx * ainv - fx) * hh
+                    y += vy * h + (cy * ainv - fy) * hh
+                    vx += (cx * ainv - fx) * h
+                    vy += (cy * ainv - fy) * h
                     px, py = cx, cy
-                # x'' = (phi - friction_phi(x')) / alpha, friction at the segment's start
-                fx, fy = fric(vx), fric(vy)
-                x += vx * h + (i2x - 0.5 * fx * h * h) * alpha_inv
-                y += vy * h + (i2y - 0.5 * fy * h * h) * alpha_inv
-                vx += (i1x - fx * h) * alpha_inv
-                vy += (i1y - fy * h) * alpha_inv
             t = tb
-            if tb >= t_target:
-                break
-            _, cx, cy = sched[i]
-            i += 1
-            if tau <= 0.0:
-                px, py = cx, cy
-        return (x, vx, y, vy)
+            if i < n:
+                cx, cy = ncx, ncy
+                if tau <= 0.0:
+                    px, py = cx, cy
+                i += 1
+        self.predicted_xi = (x, vx, y, vy)
+        rb = self._rb
+        if rb == 0.0:
+            return (x, vx, y, vy)
+        # back to the ball relative to the plate: x = xi - r theta, x' = xi' - r theta'
+        rp, d, dd, rp2, kr = self._rp, self._d, self._dd, self._rp2, self._krate
+        return (x - rb * math.atan(rp * px / d), vx - kr * (cx - px) / (dd + rp2 * px * px),
+                y - rb * math.atan(rp * py / d), vy - kr * (cy - py) / (dd + rp2 * py * py))

@@ -17,7 +17,8 @@ from balancer_daemon import estimator as E
 from balancer_daemon.config import load_config
 from balancer_daemon.estimator import (AxisKalman, BallEstimator, FrameStatus,
                                        measurement_variance, truncated_normal_moments)
-from balancer_daemon.model import InverseModel, RigParams, forward_model_exact
+from balancer_daemon.model import (InverseModel, RigParams, forward_model_exact, tilt_from_servo,
+                                   tilt_rate)
 from firmware_protocol import Ball
 
 CFG = load_config()
@@ -25,12 +26,13 @@ SCAN = 1.0 / CFG.sensor.scan_rate_hz
 PITCH = CFG.sensor.pitch_m
 
 
-def close(a, b, what=""):
-    """Agreement to 1e-12 relative (plus 1e-18 absolute for values that cancel to ~0)."""
+def close(a, b, what="", scale=0.0):
+    """Agreement to 1e-12 relative.  ``scale`` is the size of the operands a difference was
+    taken of (a residual y = z - x of centimetre positions is compared to 1e-12 of 1 cm)."""
     a = np.asarray(a, dtype=float).reshape(-1)
     b = np.asarray(b, dtype=float).reshape(-1)
     assert a.shape == b.shape, what
-    tol = 1e-12 * np.maximum(np.abs(a), np.abs(b)) + 1e-18
+    tol = 1e-12 * np.maximum(np.maximum(np.abs(a), np.abs(b)), scale) + 1e-18
     assert np.all(np.abs(a - b) <= tol), f"{what}: {a} vs {b} (diff {np.abs(a - b)})"
 
 
@@ -84,7 +86,7 @@ def test_axis_kalman_matches_filterpy_step_by_step():
         F, B, Q = _fpmats(dt, var)
         kf.predict(u=np.array([[u]]), B=B, F=F, Q=Q)
         x, P = fp_predict(x, P, F=F, Q=Q, u=np.array([[u]]), B=B)
-        close(mine.x_prior, kf.x_prior, f"x_prior {k}")
+        close(mine.x_prior, kf.x_prior, f"x_prior {k}", scale=0.05)
         close(mine.P_prior, kf.P_prior, f"P_prior {k}")
         close(mine.x, x, f"procedural x {k}")
         close(mine.P, P, f"procedural P {k}")
@@ -105,10 +107,10 @@ def test_axis_kalman_matches_filterpy_step_by_step():
                                            return_all=True)
             close(mine.K, kf.K, f"K {k}")
             close(mine.S, kf.S, f"S {k}")
-            close(mine.y, kf.y, f"y {k}")
+            close(mine.y, kf.y, f"y {k}", scale=0.05)
             close(mine.K, K, f"procedural K {k}")
             close(mine.S, S, f"procedural S {k}")
-            close(mine.y, y, f"procedural y {k}")
+            close(mine.y, y, f"procedural y {k}", scale=0.05)
             assert mine.mahalanobis == pytest.approx(kf.mahalanobis, rel=1e-12)
         close(mine.x_post, kf.x_post, f"x_post {k}")
         close(mine.P_post, kf.P_post, f"P_post {k}")
@@ -120,7 +122,10 @@ def test_axis_kalman_matches_filterpy_step_by_step():
 
 class BallSim:
     """One ball, both axes, on the exact per-axis model: servo lag on the commands, frames
-    at the scan rate with one scan of latency, quantised by the grid (optional noise)."""
+    at the scan rate with one scan of latency, quantised by the grid (optional noise).
+
+    The rolling centre ``xi`` follows the still-plate forward model; the ball relative to
+    the plate is ``x = xi - r_ball theta(phi)`` (the plate rolls under the ball)."""
 
     def __init__(self, cfg, x0=(0.0, 0.0), v0=(0.0, 0.0), noise_m=0.0, seed=0):
         self.p = RigParams.from_config(cfg)
@@ -148,13 +153,20 @@ class BallSim:
                 p0 = self.phi[a]
                 self.phi[a] = self.cmd[a] + (p0 - self.cmd[a]) * e
                 ph = 0.5 * (p0 + self.phi[a])
-                acc = forward_model_exact(ph, self.v[a], self.p)
+                acc = forward_model_exact(ph, self.rel(a)[1], self.p)
                 self.x[a] += self.v[a] * h + 0.5 * acc * h * h
                 self.v[a] += acc * h
             self.t += h
 
+    def rel(self, a):
+        """Ball position and velocity relative to the plate on axis ``a``."""
+        p, tau = self.p, self.tau
+        th = tilt_from_servo(self.phi[a], p)
+        thd = tilt_rate(self.phi[a], (self.cmd[a] - self.phi[a]) / tau, p)
+        return self.x[a] - p.r_ball * th, self.v[a] - p.r_ball * thd
+
     def reading(self):
-        zx, zy = grid_reading(self.x[0]), grid_reading(self.x[1])
+        zx, zy = grid_reading(self.rel(0)[0]), grid_reading(self.rel(1)[0])
         if self.noise:
             zx += self.rng.gauss(0.0, self.noise)
             zy += self.rng.gauss(0.0, self.noise)
@@ -173,7 +185,7 @@ def drive(cfg, n=600, commands=None, noise_m=0.0, seed=0, spikes=(), drop=(), ab
     for k in range(n):
         t_scan = k * SCAN
         sim.advance(t_scan)
-        history[k] = (sim.x[0], sim.v[0], sim.x[1], sim.v[1])
+        history[k] = (*sim.rel(0), *sim.rel(1))
         zx, zy = sim.reading()
         present = k not in absent
         if k in spikes:
@@ -194,7 +206,8 @@ def drive(cfg, n=600, commands=None, noise_m=0.0, seed=0, spikes=(), drop=(), ab
         if est.initialized and k > 100 and frame is not None and frame.ball_present:
             kk = int(round(est.t_filter / SCAN))
             tx, tvx, ty, tvy = history[kk]
-            errs.append((est.kx.pos - tx, est.kx.vel - tvx, est.ky.pos - ty, est.ky.vel - tvy))
+            ex, evx, ey, evy = est.state
+            errs.append((ex - tx, evx - tvx, ey - ty, evy - tvy))
     return est, errs
 
 
@@ -251,12 +264,12 @@ def replay_through_filterpy(trace):
                 close(P_post, kf.P_post, "P_post")
                 close(K_m, kf.K, "K")
                 close(S_m, kf.S, "S")
-                close(y_m, kf.y, "y")
+                close(y_m, kf.y, "y", scale=0.05)
                 close(x_post, ax[1], "procedural x_post")
                 close(P_post, ax[2], "procedural P_post")
                 close(K_m, K, "procedural K")
                 close(S_m, S, "procedural S")
-                close(y_m, y, "procedural y")
+                close(y_m, y, "procedural y", scale=0.05)
             n_upd += 1
     return n_pred, n_upd, n_skip
 
@@ -476,8 +489,15 @@ def test_predict_ahead_follows_the_model_through_the_command_pipeline():
     t_target = later - est.latency_s + est.latency_s + est.actuator_delay_s   # sensor time
     T = t_target - t_eff
     # phi(s) = phi (1 - exp(-s/tau)):  x = phi/alpha (T^2/2 - tau T + tau^2 (1 - e^{-T/tau}))
-    x_ref = phi / m.alpha * (T * T / 2 - tau * T + tau * tau * (1 - math.exp(-T / tau)))
-    v_ref = phi / m.alpha * (T - tau * (1 - math.exp(-T / tau)))
+    x_xi = phi / m.alpha * (T * T / 2 - tau * T + tau * tau * (1 - math.exp(-T / tau)))
+    v_xi = phi / m.alpha * (T - tau * (1 - math.exp(-T / tau)))
+    # relative to the plate: x = xi - r theta(phi(T)), x' = xi' - r theta'
+    p = est.params
+    ph_T = phi * (1 - math.exp(-T / tau))
+    phd_T = phi / tau * math.exp(-T / tau)
+    x_ref = x_xi - p.r_ball * tilt_from_servo(ph_T, p)
+    v_ref = v_xi - p.r_ball * tilt_rate(ph_T, phd_T, p)
+    assert est.predicted_xi[0] == pytest.approx(x_xi, rel=1e-9, abs=1e-15)
     assert x == pytest.approx(x_ref, rel=1e-9, abs=1e-15)
     assert vx == pytest.approx(v_ref, rel=1e-9, abs=1e-15)
     assert y == 0.0 and vy == 0.0
