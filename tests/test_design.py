@@ -1,0 +1,138 @@
+"""Gain design: pole placement algebra, the Kalman gain against filterpy, the loop model
+against its nominal closed form, stability and margins of the recommended gains, the
+proposal meeting its own specification."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+
+from balancer_daemon import design as D
+from balancer_daemon.config import load_config
+
+warnings.filterwarnings("ignore", category=UserWarning, module="control")
+
+BASE = load_config()
+#: the recommended settings (issue #4 report): estimator noise and dead time, gains
+RECOMMENDED = BASE.replace(**{"estimator.process_accel_std_m_s2": 0.1,
+                              "estimator.dead_time_s": 0.015, "controller.kp": 40.0,
+                              "controller.ki": 5.0, "controller.kd": 12.0,
+                              "controller.setpoint_weight": 1.0})
+
+
+@pytest.mark.parametrize("wn,zeta", [(5.0, 0.7), (7.0, 0.85), (8.0, 0.9)])
+def test_pole_placement_puts_the_dominant_pair_where_asked(wn, zeta):
+    tm = D.loop_timing(BASE)
+    tau, kz = tm.servo_tau_s, tm.rolling_k_s2
+    kp, ki, kd = D.pole_placement(tau, wn, zeta, kz=kz)
+    roots = np.roots([tau - kd * kz, 1.0 - kp * kz, kd, kp])
+    target = complex(-zeta * wn, wn * math.sqrt(max(0.0, 1 - zeta * zeta)))
+    assert min(abs(r - target) for r in roots) < 1e-6 * wn
+    assert all(r.real < 0 for r in roots)
+    # the derivative gain stays below the servo lag over the rolling zero
+    assert kd < tau / kz
+    assert ki == pytest.approx(kp * D.INTEGRAL_FRACTION * wn)
+
+
+def test_pole_placement_reduces_to_the_textbook_without_lag_or_rolling():
+    kp, _ki, kd = D.pole_placement(0.0, 6.0, 0.8, kz=0.0)
+    assert (kp, kd) == pytest.approx((36.0, 9.6))
+    with pytest.raises(ValueError):
+        D.pole_placement(0.02, 60.0, 0.8)
+
+
+def test_rolling_zero_constant():
+    tm = D.loop_timing(BASE)
+    r = BASE.rig
+    # 1/z^2 = r_ball (r_p/d) alpha = 7 r_ball / (5 g): the zero at sqrt(5 g / (7 r_ball))
+    assert tm.rolling_k_s2 == pytest.approx(7 * r.r_ball / (5 * r.g), rel=1e-12)
+    assert 1 / math.sqrt(tm.rolling_k_s2) == pytest.approx(26.47, abs=0.01)
+
+
+def test_steady_state_kalman_gain_matches_filterpy():
+    dt, var, R = 0.005, 0.09, 0.0025 ** 2 / 12
+    kf = KalmanFilter(dim_x=2, dim_z=1)
+    kf.F = np.array([[1.0, dt], [0.0, 1.0]])
+    kf.H = np.array([[1.0, 0.0]])
+    kf.Q = Q_discrete_white_noise(2, dt, var)
+    kf.R = np.array([[R]])
+    kf.P = np.diag([R, 1.0])
+    for _ in range(5000):
+        kf.predict()
+        kf.update(0.0)
+    K0, K1 = D.steady_state_kalman_gain(dt, var, R)
+    assert (K0, K1) == pytest.approx((kf.K[0, 0], kf.K[1, 0]), rel=1e-9)
+
+
+def test_loop_model_equals_the_nominal_smith_loop():
+    """With a perfect model the predictor removes the sensor latency and the PWM wait from
+    the loop: the reference-to-position response equals the closed form
+    G h kp / (1 + (kd s + kp) G h) e^{-s d_m},  G = lag (1/s^2 - kz),  h = e^{-s T/2}
+    (the half-period hold stays inside: the predictor starts from the held command; d_m is
+    previewed), at frequencies the Pade forms resolve."""
+    tm = D.loop_timing(RECOMMENDED)
+    kp, kd = 40.0, 12.0
+    sysd = D.build_loop(tm, kp, 0.0, kd, 1.0)
+    cl = sysd["closed"][0, 0]
+    tau, kz = tm.servo_tau_s, tm.rolling_k_s2
+    for w in (0.5, 2.0, 5.0, 10.0):
+        s = 1j * w
+        lag = 1.0 / (tau * s + 1.0)
+        g = lag * (1.0 / s ** 2 - kz) * np.exp(-s * 0.5 * tm.period_s)
+        nominal = kp * g / (1.0 + (kd * s + kp) * g) * np.exp(-s * tm.model_delay_s)
+        full = complex(np.asarray(cl(s)).reshape(-1)[0])
+        assert abs(full - nominal) < 1e-4 * abs(nominal), w
+
+
+def test_recommended_gains_are_stable_with_margins(capsys):
+    d = D.analyse_gains(RECOMMENDED, 40.0, 5.0, 12.0)
+    with capsys.disabled():
+        print(f"\n[design] recommended kp 40 ki 5 kd 12: gain margin {d.gain_margin_db:.1f} dB at "
+              f"{d.phase_crossover_rad_s:.1f} rad/s, phase margin {d.phase_margin_deg:.1f} deg at "
+              f"{d.crossover_rad_s:.1f} rad/s, delay margin {d.delay_margin_s * 1e3:.0f} ms, "
+              f"bandwidth {d.bandwidth_rad_s:.1f} rad/s; hard 30 mm step: settling "
+              f"{d.settling_time_s:.3f} s, overshoot {d.overshoot_pct:.2f} %")
+        print("[design] closed-loop poles: " + ", ".join(f"{p:.1f}" for p in d.closed_loop_poles))
+    assert d.stable
+    assert d.gain_margin_db > 4.0
+    assert d.phase_margin_deg > 30.0
+    assert d.delay_margin_s > 0.03          # > the PWM period: a mistimed frame is survivable
+    assert all(p.real < 0 for p in d.closed_loop_poles)
+
+
+def test_config_default_gains_are_stable_too(capsys):
+    d = D.analyse_gains(BASE, BASE.controller.kp, BASE.controller.ki, BASE.controller.kd)
+    with capsys.disabled():
+        print(f"\n[design] config defaults kp {BASE.controller.kp:g} ki {BASE.controller.ki:g} "
+              f"kd {BASE.controller.kd:g}: GM {d.gain_margin_db:.1f} dB, PM "
+              f"{d.phase_margin_deg:.1f} deg, crossover {d.crossover_rad_s:.1f} rad/s")
+    assert d.stable and d.gain_margin_db > 3.0 and d.phase_margin_deg > 25.0
+
+
+def test_propose_gains_meets_its_own_specification():
+    d = D.propose_gains(RECOMMENDED, 0.6, 3.0)
+    assert d.target_settling_time_s == 0.6 and d.target_overshoot_pct == 3.0
+    assert d.settling_time_s <= 0.6 * 1.02
+    assert d.overshoot_pct <= 3.05
+    assert d.stable and d.kp > 0 and d.kd > 0 and d.ki >= 0
+    assert d.setpoint_weight == 1.0
+    t, y = d.step_response
+    assert len(t) == len(y) and y[-1] == pytest.approx(1.0, abs=0.02)
+    text = D.format_design(d)
+    for needle in ("kp:", "ki:", "kd:", "gain margin", "phase margin", "closed-loop poles",
+                   "textbook PD"):
+        assert needle in text
+    json.dumps(d.to_dict())                 # the CLI's --json
+
+
+def test_bad_specifications_are_refused():
+    with pytest.raises(ValueError):
+        D.propose_gains(BASE, 0.0, 3.0)
+    with pytest.raises(ValueError):
+        D.propose_gains(BASE, 0.6, 120.0)
