@@ -1,0 +1,321 @@
+"""One control tick, as a pure function of time and the newest frame.
+
+``ControlLoop.step(now, frame) -> (command, telemetry_record)`` does no I/O and reads no
+clock: :class:`balancer_daemon.runner.Runner` calls it once per tick with the newest BALL
+frame received since the last tick (or None), and sends what it returns.  The same loop thus
+runs on the rig, against the simulator behind a pty, and in virtual time.
+
+Per tick, by supervisor state (see :mod:`.supervisor`):
+
+* DISCONNECTED, HANDSHAKE: no command (None), frames ignored.
+* LEVEL (waiting for a ball), BALL_LOST: ``Servo`` commands slewed toward level within
+  ``limits.phidot_max`` (they also feed the firmware watchdog); the estimator tracks any
+  ball it sees, and LEVEL -> BALANCING once it has :data:`~.estimator.ACQUIRE_FRAMES`
+  consistent frames; BALL_LOST -> LEVEL as soon as a ball is seen again.
+* BALANCING: estimator predicts the state for the moment this command takes effect, the
+  reference is read for that same moment (and one servo lag later for the feedforward
+  acceleration), the controller computes the angles; ball lost -> BALL_LOST.
+* FAULT: ``Level()`` (the firmware's own safe pose), latched.
+
+Bad input never raises: NaN/inf/absent frames are missing frames, a non-finite or
+non-increasing ``now`` gives a zero-length tick (the command holds), and as a last resort an
+unexpected exception latches FAULT and commands ``Level()``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from firmware_protocol import Level, Servo
+
+from .controller import Controller
+from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
+from .model import InverseModel, RigParams
+from .supervisor import State, Supervisor
+from .trajectories import Hold
+
+__all__ = ["ControlLoop", "TelemetryRecord"]
+
+_NAN = math.nan
+
+
+@dataclass(slots=True)
+class TelemetryRecord:
+    """One tick of telemetry.  SI units; NaN where a value does not apply (telemetry may
+    carry NaN, commands never do).
+
+    Attributes
+    ----------
+    t : float
+        Loop time of the tick, s.
+    state : str
+        Supervisor state name (``"BALANCING"`` ...).
+    present : bool
+        This tick's frame showed a ball.
+    x_meas, y_meas : float
+        Measured position, m (NaN without a usable frame).
+    x_est, y_est, vx_est, vy_est : float
+        Filtered state at the last measurement's scan time, m and m/s.
+    x_ref, y_ref : float
+        Reference at ``t`` (not previewed), m: comparable with the ball at ``t``.
+    phi_x, phi_y : float
+        Commanded servo angles, rad (0 for Level(), NaN when nothing is sent).
+    p_x, i_x, d_x, ff_x, p_y, i_y, d_y, ff_y : float
+        Controller terms, m/s^2 of ball acceleration (``phi = alpha * (p + i + d + ff)``
+        before the limits); NaN outside BALANCING.
+    outliers, missing : int
+        Estimator totals: gated-out frames, missing/unusable frames.
+    x_pred, y_pred : float
+        Position predicted for the moment the command takes effect (what the controller
+        acted on), m.
+    """
+
+    t: float
+    state: str
+    present: bool
+    x_meas: float
+    y_meas: float
+    x_est: float
+    y_est: float
+    vx_est: float
+    vy_est: float
+    x_ref: float
+    y_ref: float
+    phi_x: float
+    phi_y: float
+    p_x: float
+    i_x: float
+    d_x: float
+    ff_x: float
+    p_y: float
+    i_y: float
+    d_y: float
+    ff_y: float
+    outliers: int
+    missing: int
+    x_pred: float = _NAN
+    y_pred: float = _NAN
+
+
+_LEVEL_CMD = Level()
+_S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
+_S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
+
+
+class ControlLoop:
+    """The daemon's control loop: estimator + controller + supervisor, time injected.
+
+    Parameters
+    ----------
+    cfg : balancer_daemon.config.Config
+    trajectory : Trajectory, optional
+        What to follow; ``Hold(0, 0)`` by default.  The reference at loop time ``now`` is
+        ``trajectory.at(now - t0)``.
+    t0 : float
+        Loop time at which the trajectory starts, s.
+
+    Attributes
+    ----------
+    supervisor : Supervisor
+    estimator : BallEstimator
+    controller : Controller
+    trajectory : Trajectory
+    t0 : float
+    preview_s : float
+        How far ahead of ``now`` a command takes effect (the estimator's actuator delay):
+        the reference is read that far ahead.
+    ff_lead_s : float
+        Extra lead of the feedforward acceleration: the servo's lag (servo.time_constant_s).
+    ticks : int
+    last_error : str
+        The exception text if the last-resort handler ever fired, else "".
+    """
+
+    def __init__(self, cfg, trajectory=None, t0: float = 0.0):
+        self.cfg = cfg
+        self.params = RigParams.from_config(cfg)
+        self.model = InverseModel.from_params(self.params)
+        self.estimator = BallEstimator(cfg, self.model)
+        self.controller = Controller(cfg, self.model)
+        self.supervisor = Supervisor(State.DISCONNECTED)
+        self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
+        self.t0 = float(t0)
+        self.preview_s = self.estimator.actuator_delay_s
+        self.ff_lead_s = float(cfg.servo.time_constant_s)
+        self.ticks = 0
+        self.last_error = ""
+        self._last_now: float | None = None
+        self._is_hold = isinstance(self.trajectory, Hold)
+
+    # ------------------------------------------------------------------ link events
+    def link_handshaking(self, now: float) -> None:
+        """The link (re)opened and the handshake is in progress."""
+        sup = self.supervisor
+        if sup.state is _S_FAULT or sup.state is _S_HAND:
+            return
+        self._forget_rig()
+        sup.to(now, _S_HAND, "link open, handshake in progress")
+
+    def link_up(self, now: float) -> None:
+        """Handshake done (IDENTIFY matched): wait for a ball at level."""
+        sup = self.supervisor
+        if sup.state in (_S_DISC, _S_HAND):
+            self.estimator.reset("link up")
+            sup.to(now, _S_LEVEL, "handshake complete")
+
+    def link_down(self, now: float, reason: str) -> None:
+        """The link is gone: stop commanding, forget the ball and the servo model."""
+        self._forget_rig()
+        sup = self.supervisor
+        if sup.state is _S_FAULT:
+            return          # latched: a fault outlives the link
+        sup.to(now, _S_DISC, f"link down: {reason}")
+
+    def firmware_reset(self, now: float) -> None:
+        """Unexpected BOOT: the firmware restarted (level pose, new clock): handshake again."""
+        self._forget_rig()
+        sup = self.supervisor
+        if sup.state is not _S_HAND:
+            sup.to(now, _S_HAND, "firmware reset (BOOT)")
+
+    def fault(self, now: float, reason: str) -> None:
+        """Latch FAULT (commands Level()) for ``reason``."""
+        self.controller.reset(0.0, 0.0)
+        self.estimator.reset(reason)
+        self.supervisor.to(now, _S_FAULT, reason)
+
+    def clear_fault(self, now: float, reason: str = "fault cleared") -> None:
+        """Leave FAULT for LEVEL (an operator decision)."""
+        if self.supervisor.state is _S_FAULT:
+            self.controller.reset(0.0, 0.0)
+            self.estimator.reset(reason)
+            self.supervisor.to(now, _S_LEVEL, reason)
+
+    def _forget_rig(self) -> None:
+        # the firmware levels by itself (watchdog / boot): restart our slew from level
+        self.controller.reset(0.0, 0.0)
+        self.estimator.reset_all()
+
+    # ------------------------------------------------------------------ settings
+    def set_trajectory(self, trajectory, t0: float) -> None:
+        """Follow ``trajectory`` from loop time ``t0`` on (the slew limit smooths any jump)."""
+        self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
+        self.t0 = float(t0)
+        self._is_hold = isinstance(self.trajectory, Hold)
+
+    def set_gains(self, kp=None, ki=None, kd=None, setpoint_weight=None) -> None:
+        """Change PID gains (physical units), bumplessly."""
+        self.controller.set_gains(kp, ki, kd, setpoint_weight)
+
+    # ------------------------------------------------------------------ the tick
+    def step(self, now: float, frame):
+        """One tick: ``(command, TelemetryRecord)``.
+
+        Parameters
+        ----------
+        now : float
+            Loop time, s (the runner's clock).
+        frame : firmware_protocol.Ball or None
+            The newest BALL frame received since the last tick.
+
+        Returns
+        -------
+        command : Servo, Level or None
+            What to send (None: nothing, the link is not up).
+        record : TelemetryRecord
+        """
+        try:
+            return self._step(now, frame)
+        except Exception as exc:  # pragma: no cover - last resort, tests assert it never fires
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            try:
+                t = now if now - now == 0.0 else (self._last_now or 0.0)
+                self.fault(t, f"internal error: {self.last_error}")
+            except Exception:
+                sup = self.supervisor
+                sup.state, sup.state_name, sup.reason = _S_FAULT, _S_FAULT.name, "internal error"
+            n = _NAN
+            return _LEVEL_CMD, TelemetryRecord(n, self.supervisor.state_name, False, n, n, n, n,
+                                               n, n, n, n, 0.0, 0.0, n, n, n, n, n, n, n, n,
+                                               -1, -1)
+
+    def _step(self, now: float, frame):
+        self.ticks += 1
+        last = self._last_now
+        if now - now == 0.0:                       # finite
+            dt = now - last if last is not None else 0.0
+            if not dt > 0.0:
+                dt = 0.0
+            self._last_now = now
+        else:
+            dt = 0.0
+            now = last if last is not None else 0.0   # a NaN clock reading: hold still
+        sup = self.supervisor
+        state = sup.state
+        if state is _S_DISC or state is _S_HAND:
+            return None, self._record(now, False, _NAN, _NAN, None)
+        if state is _S_FAULT:
+            self.controller.reset(0.0, 0.0)
+            return _LEVEL_CMD, self._record(now, False, 0.0, 0.0, None)
+
+        est = self.estimator
+        status = est.process(now, frame)
+        present = status in (FrameStatus.ACCEPTED, FrameStatus.INITIALIZED,
+                             FrameStatus.REJECTED, FrameStatus.REACQUIRED)
+        ctl = self.controller
+        if state is _S_BAL:
+            if est.lost:
+                reason = f"ball lost: {est.lost_reason}"
+                est.reset(reason)
+                ctl.reset()
+                sup.to(now, _S_LOST, reason)
+                state = _S_LOST
+        elif state is _S_LEVEL:
+            if est.lost:
+                est.reset(est.lost_reason)
+            elif est.acquired:
+                ctl.reset()         # integral from 0; output continues from the last angle
+                sup.to(now, _S_BAL, f"ball acquired ({ACQUIRE_FRAMES} consistent frames)")
+                state = _S_BAL
+        else:  # BALL_LOST
+            if est.lost:
+                est.reset(est.lost_reason)
+            elif est.initialized:
+                sup.to(now, _S_LEVEL, "ball seen again")
+                state = _S_LEVEL
+
+        pred = None
+        if state is _S_BAL:
+            pred = est.predict_ahead(now)
+            traj = self.trajectory
+            t_traj = now - self.t0
+            ref = traj.at(t_traj + self.preview_s)
+            ref_ff = ref if self._is_hold else traj.at(t_traj + self.preview_s + self.ff_lead_s)
+            phx, phy = ctl.update(dt, ref, pred, ref_ff)
+        else:
+            phx, phy = ctl.level(dt)
+        est.command(now, phx, phy)
+        return Servo(phx, phy), self._record(now, present, phx, phy, pred)
+
+    def _record(self, now: float, present: bool, phx: float, phy: float, pred) -> TelemetryRecord:
+        est = self.estimator
+        if est.initialized:
+            xe, vxe, ye, vye = est.state
+        else:
+            xe = vxe = ye = vye = _NAN
+        try:
+            ref = self.trajectory.at(now - self.t0)
+            xr, yr = ref.x, ref.y
+        except Exception:  # pragma: no cover - a broken user trajectory must not stop telemetry
+            xr = yr = _NAN
+        if pred is not None:
+            px, py = self.controller.pid_x, self.controller.pid_y
+            terms = (px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff)
+            xp, yp = pred[0], pred[2]
+        else:
+            terms = (_NAN,) * 8
+            xp = yp = _NAN
+        return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
+                               xe, ye, vxe, vye, xr, yr, phx, phy, *terms,
+                               est.outliers, est.missing, xp, yp)

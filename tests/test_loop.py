@@ -1,0 +1,432 @@
+"""ControlLoop: closed loop on a test plant (30 mm to the centre, shaped step, kick), the
+safety property under any input, state transitions, telemetry and purity."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from balancer_daemon.config import load_config
+from balancer_daemon.loop import ControlLoop, TelemetryRecord
+from balancer_daemon.model import RigParams, forward_model_exact, tilt_from_servo, tilt_rate
+from balancer_daemon.supervisor import State
+from balancer_daemon.trajectories import Circle, Hold, Step
+from firmware_protocol import Ball, Level, Servo
+
+BASE = load_config()
+#: the settings recommended in the issue #4 report
+RECOMMENDED = BASE.replace(**{"estimator.process_accel_std_m_s2": 0.1,
+                              "estimator.dead_time_s": 0.015, "controller.kp": 40.0,
+                              "controller.ki": 5.0, "controller.kd": 12.0})
+PERIOD = 1.0 / BASE.controller.rate_hz
+SCAN = 1.0 / BASE.sensor.scan_rate_hz
+TICK_PHASE = 0.0005
+
+
+# --------------------------------------------------------------------------- test plant
+
+class AxisServo:
+    """First-order lag with a slew limit, fed through a PWM latch (edges at k / pwm_rate)."""
+
+    def __init__(self, s):
+        self.tau, self.slew, self.pwm = s.time_constant_s, s.slew_max_rad_s, s.pwm_rate_hz
+        self.phi = self.target = self.register = 0.0
+        self.edge = 1
+
+    def advance(self, t0, h):
+        if (t0 + h) * self.pwm >= self.edge - 1e-9:
+            self.target = self.register
+            self.edge += 1
+        rate = (self.target - self.phi) / self.tau
+        rate = max(-self.slew, min(self.slew, rate))
+        self.phi += rate * h
+        return rate
+
+
+class PlantRig:
+    """Per-axis plant: the exact still-plate model on the rolling centre ``xi`` and the ball
+    relative to the plate ``x = xi - r theta``, servo lag + slew + PWM hold, the IR grid's
+    centroid quantisation (2.5 mm cells), one scan of latency."""
+
+    def __init__(self, cfg, x0=(0.0, 0.0), v0=(0.0, 0.0)):
+        self.p = RigParams.from_config(cfg)
+        self.servos = [AxisServo(cfg.servo), AxisServo(cfg.servo)]
+        self.rates = [0.0, 0.0]
+        self.pitch, self.r = cfg.sensor.pitch_m, cfg.rig.r_ball
+        self.half = 0.5 * cfg.rig.L
+        self.xi = list(x0)
+        self.vxi = list(v0)
+        self.t = 0.0
+        self.h = 0.0005
+        self.frames = []          # (t_arrival, Ball)
+        self.next_scan = 0
+        self.max_abs = 0.0
+
+    def rel(self, a):
+        p, s = self.p, self.servos[a]
+        return (self.xi[a] - p.r_ball * tilt_from_servo(s.phi, p),
+                self.vxi[a] - p.r_ball * tilt_rate(s.phi, self.rates[a], p))
+
+    def kick(self, dvx, dvy):
+        self.vxi[0] += dvx
+        self.vxi[1] += dvy
+
+    def command(self, cmd):
+        if isinstance(cmd, Servo):
+            self.servos[0].register, self.servos[1].register = cmd.phi_x_rad, cmd.phi_y_rad
+        elif isinstance(cmd, Level):
+            self.servos[0].register = self.servos[1].register = 0.0
+
+    def _reading(self, c):
+        lo = math.floor((c - self.r) / self.pitch) + 1
+        hi = math.ceil((c + self.r) / self.pitch) - 1
+        return (lo + hi) * 0.5 * self.pitch
+
+    def advance(self, t1):
+        p, h = self.p, self.h
+        while self.t < t1 - 1e-12:
+            while self.next_scan * SCAN <= self.t + 1e-12:
+                x, y = self.rel(0)[0], self.rel(1)[0]
+                on = abs(x) <= self.half and abs(y) <= self.half
+                us = int(round(self.next_scan * SCAN * 1e6)) & 0xFFFF_FFFF
+                ball = (Ball(us, self._reading(x), self._reading(y), True, 16) if on
+                        else Ball(us, 0.0, 0.0, False, 0))
+                self.frames.append((self.next_scan * SCAN + SCAN, ball))
+                self.next_scan += 1
+            for a in range(2):
+                phi0 = self.servos[a].phi
+                self.rates[a] = self.servos[a].advance(self.t, h)
+                ph = 0.5 * (phi0 + self.servos[a].phi)
+                acc = forward_model_exact(ph, self.rel(a)[1], p)
+                self.xi[a] += (self.vxi[a] + 0.5 * acc * h) * h
+                self.vxi[a] += acc * h
+            self.t += h
+            self.max_abs = max(self.max_abs, abs(self.rel(0)[0]), abs(self.rel(1)[0]))
+
+    def newest_frame(self, now):
+        frame = None
+        while self.frames and self.frames[0][0] <= now + 1e-12:
+            frame = self.frames.pop(0)[1]
+        return frame
+
+
+def run_closed_loop(cfg, trajectory, seconds, x0=(0.0, 0.0), v0=(0.0, 0.0), kicks=()):
+    rig = PlantRig(cfg, x0, v0)
+    loop = ControlLoop(cfg, trajectory, t0=0.0)
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+    kicks = list(kicks)
+    out = []
+    for k in range(int(round(seconds / PERIOD))):
+        now = k * PERIOD + TICK_PHASE
+        rig.advance(now)
+        while kicks and kicks[0][0] <= now:
+            _, dvx, dvy = kicks.pop(0)
+            rig.kick(dvx, dvy)
+        cmd, rec = loop.step(now, rig.newest_frame(now))
+        rig.command(cmd)
+        out.append((now, rig.rel(0)[0], rig.rel(1)[0], rec, cmd))
+    return loop, rig, out
+
+
+def settling(out, t0, target, band):
+    last_out = None
+    for t, x, y, *_ in out:
+        if t >= t0 and math.hypot(x - target[0], y - target[1]) > band:
+            last_out = t
+    return 0.0 if last_out is None else last_out + PERIOD - t0
+
+
+def rms_mm(out, t0, target=(0.0, 0.0)):
+    sq = [(x - target[0]) ** 2 + (y - target[1]) ** 2 for t, x, y, *_ in out if t >= t0]
+    return 1e3 * math.sqrt(sum(sq) / len(sq))
+
+
+# --------------------------------------------------------------------------- closed loop
+
+def test_brings_a_ball_from_30mm_to_the_centre_and_holds_it(capsys):
+    """The ball placed 30 mm off, reference the centre: it comes in, never leaves the plate,
+    ends within 1 mm and stays."""
+    loop, rig, out = run_closed_loop(RECOMMENDED, Hold(0.0, 0.0), 4.0, x0=(0.03, 0.0))
+    assert loop.supervisor.state is State.BALANCING
+    assert loop.last_error == ""
+    assert rig.max_abs < 0.5 * RECOMMENDED.rig.L - RECOMMENDED.rig.r_ball
+    undershoot = max(0.0, -min(x for t, x, *_ in out))          # past the centre, m
+    ts = settling(out, 0.0, (0.0, 0.0), 0.001)
+    final = max(math.hypot(x, y) for t, x, y, *_ in out if t >= 3.0)
+    ss = rms_mm(out, 3.0)
+    with capsys.disabled():
+        print(f"\n[loop] 30 mm -> centre (hard): 1 mm settling {ts:.3f} s, overshoot "
+              f"{100 * undershoot / 0.03:.2f} %, steady-state RMS {ss:.3f} mm, "
+              f"worst in the last second {final * 1e3:.2f} mm")
+    assert final < 1.0e-3
+    assert ss < 0.5
+    assert ts < 1.5
+
+
+def test_shaped_step_meets_the_tuning_target(capsys):
+    """30 mm to the centre along a 0.5 s minimum-jerk step: settling (max(2 %, 1 mm) band)
+    and overshoot within the issue's targets."""
+    t_step = 0.5
+    traj = Step(t_step, 0.03, 0.0, 0.0, 0.0, shape_s=0.5)
+    loop, rig, out = run_closed_loop(RECOMMENDED, traj, 3.5, x0=(0.03, 0.0))
+    ts = settling(out, t_step, (0.0, 0.0), max(0.02 * 0.03, 0.001))
+    po = 100 * max(0.0, -min(x for t, x, *_ in out if t >= t_step)) / 0.03
+    ss = rms_mm(out, 2.5)
+    track = max(abs(x - traj.at(t).x) for t, x, *_ in out if t >= t_step) * 1e3
+    with capsys.disabled():
+        print(f"\n[loop] 30 mm shaped step (0.5 s min-jerk): settling {ts:.3f} s, overshoot "
+              f"{po:.2f} %, steady-state RMS {ss:.3f} mm, worst tracking error {track:.2f} mm")
+    assert loop.last_error == ""
+    assert ts <= 0.6
+    assert po <= 3.0
+    assert ss <= 0.4
+
+
+def test_kick_deviation_stays_within_15mm(capsys):
+    loop, rig, out = run_closed_loop(RECOMMENDED, Hold(0.0, 0.0), 3.0, kicks=((1.0, 0.1, 0.0),))
+    dev = max(math.hypot(x, y) for t, x, y, *_ in out if t >= 1.0) * 1e3
+    back = settling(out, 1.0, (0.0, 0.0), 0.002)
+    with capsys.disabled():
+        print(f"\n[loop] 0.1 m/s kick: max deviation {dev:.2f} mm, back within 2 mm after "
+              f"{back:.2f} s")
+    assert loop.supervisor.state is State.BALANCING
+    assert dev <= 15.0
+    assert back <= 1.0
+
+
+def test_config_default_gains_also_bring_the_ball_in():
+    loop, rig, out = run_closed_loop(BASE, Hold(0.0, 0.0), 4.0, x0=(0.03, 0.0))
+    assert max(math.hypot(x, y) for t, x, y, *_ in out if t >= 3.0) < 1.5e-3
+    assert rig.max_abs < 0.5 * BASE.rig.L
+
+
+def test_follows_a_circle():
+    circ = Circle(0.02, 3.0)
+    loop, rig, out = run_closed_loop(RECOMMENDED, circ, 6.0, x0=(0.02, 0.0))
+    err = [math.hypot(x - circ.at(t).x, y - circ.at(t).y) for t, x, y, *_ in out if t >= 3.0]
+    assert math.sqrt(sum(e * e for e in err) / len(err)) < 1.5e-3
+
+
+# --------------------------------------------------------------------------- safety property
+
+def _frame(us, x, y, present):
+    return Ball(us & 0xFFFF_FFFF, x, y, present, 16 if present else 0)
+
+
+wild = st.one_of(st.floats(min_value=-0.06, max_value=0.06), st.sampled_from(
+    [math.nan, math.inf, -math.inf, 1e9, -0.9, 0.0]))
+#: a plausible frame: one scan later, the ball near (10, -5) mm
+good = st.one_of(st.just((5000, 0.01, -0.005, True)),
+                 st.tuples(st.just(5000), st.floats(min_value=0.0097, max_value=0.0103),
+                           st.floats(min_value=-0.0053, max_value=-0.0047), st.just(True)))
+bad = st.tuples(st.one_of(st.just(5000), st.integers(-2**32, 2**33)), wild, wild, st.booleans())
+tick = st.tuples(st.just("tick"),
+                 st.one_of(st.just(PERIOD), st.just(PERIOD), st.floats(min_value=-0.02, max_value=0.2),
+                           st.sampled_from([0.0, math.nan, 5.0])),
+                 st.one_of(good, good, good, good, good, bad, st.none()))
+event = st.one_of(*([tick] * 20), st.sampled_from([("up",), ("down",), ("handshake",), ("reset",), ("fault",),
+                                   ("clear",)]))
+
+
+@settings(max_examples=150, derandomize=True, deadline=None)
+@given(st.lists(event, min_size=10, max_size=150), st.sampled_from([BASE, RECOMMENDED]))
+def test_every_command_is_finite_and_within_angle_and_slew_limits(events, cfg):
+    """Whatever arrives (NaN, inf, absent balls, jumps, wrapped or backward timestamps,
+    dt <= 0, link events), step() never raises and every SERVO command is finite and within
+    phi_max and phidot_max of the previous one."""
+    loop = ControlLoop(cfg, Circle(0.02, 2.0))
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+    lim = cfg.limits
+    now, us = 0.0, 0
+    last_cmd = (0.0, 0.0)          # what the servo was last told (level after events)
+    last_t = None
+    # start from a balanced ball, so the random part also hits the closed loop
+    warm_up = [("tick", PERIOD, (5000, 0.01, -0.005, True))] * 10
+    for ev in warm_up + list(events):
+        kind = ev[0]
+        if kind != "tick":
+            {"up": lambda: loop.link_up(now), "down": lambda: loop.link_down(now, "test"),
+             "handshake": lambda: loop.link_handshaking(now),
+             "reset": lambda: loop.firmware_reset(now),
+             "fault": lambda: loop.fault(now, "test fault"),
+             "clear": lambda: loop.clear_fault(now)}[kind]()
+            last_cmd, last_t = (0.0, 0.0), None
+            continue
+        _, dt, fr = ev
+        now = now + dt if dt == dt else math.nan
+        frame = None
+        if fr is not None:
+            dus, x, y, present = fr
+            us += dus
+            frame = _frame(us, x, y, present)
+        cmd, rec = loop.step(now, frame)
+        assert isinstance(rec, TelemetryRecord)
+        if cmd is None or isinstance(cmd, Level):
+            last_cmd, last_t = (0.0, 0.0), None
+            continue
+        assert isinstance(cmd, Servo)
+        for v, l in ((cmd.phi_x_rad, last_cmd[0]), (cmd.phi_y_rad, last_cmd[1])):
+            assert math.isfinite(v)
+            assert abs(v) <= lim.phi_max
+            if last_t is not None and now == now:
+                gap = max(0.0, now - last_t)
+                assert abs(v - l) <= lim.phidot_max * gap + 1e-12
+        last_cmd = (cmd.phi_x_rad, cmd.phi_y_rad)
+        if now == now:
+            last_t = now
+        if now != now:
+            now = loop._last_now or 0.0
+    assert loop.last_error == ""
+    STATES_SEEN.update(tr[2] for tr in loop.supervisor.transitions)
+
+
+STATES_SEEN: set = set()
+
+
+def test_the_property_test_reached_every_state():
+    """The generated sequences do exercise the closed loop, not just the idle states."""
+    if not STATES_SEEN:
+        pytest.skip("run together with the property test")
+    assert {State.BALANCING, State.BALL_LOST, State.FAULT, State.LEVEL} <= STATES_SEEN
+
+
+# --------------------------------------------------------------------------- states, telemetry
+
+def feed(loop, t0, n, x=0.01, y=0.0, present=True, us0=None):
+    """n ticks with a frame each (one scan apart); returns the commands and records."""
+    out = []
+    for k in range(n):
+        now = t0 + k * PERIOD
+        us = int(round((now if us0 is None else us0 + k * SCAN) * 1e6))
+        out.append(loop.step(now, Ball(us & 0xFFFF_FFFF, x, y, present, 16 if present else 0)))
+    return out
+
+
+def test_state_walk_through_the_whole_machine():
+    loop = ControlLoop(BASE)
+    sup = loop.supervisor
+    cmd, rec = loop.step(0.0, Ball(0, 0.01, 0.0, True, 16))
+    assert cmd is None and sup.state is State.DISCONNECTED and math.isnan(rec.phi_x)
+    loop.link_handshaking(0.01)
+    assert loop.step(0.02, None)[0] is None and sup.state is State.HANDSHAKE
+    loop.link_up(0.03)
+    assert sup.state is State.LEVEL
+    # a ball: acquired after a few consistent frames
+    res = feed(loop, 0.04, 8)
+    assert sup.state is State.BALANCING
+    assert "acquired" in sup.reason
+    assert all(isinstance(c, Servo) for c, _ in res)
+    # the ball disappears: BALL_LOST after lost_after_missing absent frames
+    res = feed(loop, 0.2, BASE.estimator.lost_after_missing + 2, present=False)
+    assert sup.state is State.BALL_LOST and "absent" in sup.reason
+    cmds = [c for c, _ in res]
+    assert all(isinstance(c, Servo) for c in cmds)
+    assert all(math.isnan(r.p_x) for _, r in res[-2:])            # no PID outside BALANCING
+    assert loop.controller.pid_x.i == 0.0
+    # it comes back: LEVEL, then BALANCING
+    feed(loop, 0.5, 1)
+    assert sup.state is State.LEVEL and "again" in sup.reason
+    feed(loop, 0.51, 6)
+    assert sup.state is State.BALANCING
+    # a servo fault: latched, Level() every tick, through link events
+    loop.fault(0.6, "servo fault")
+    assert loop.step(0.61, None)[0] == Level()
+    loop.link_down(0.62, "cable")
+    loop.link_handshaking(0.63)
+    loop.link_up(0.64)
+    assert sup.state is State.FAULT
+    loop.clear_fault(0.65)
+    assert sup.state is State.LEVEL
+    # an unexpected BOOT: handshake again, estimator forgets the old sensor clock
+    loop.firmware_reset(0.7)
+    assert sup.state is State.HANDSHAKE and not loop.estimator.initialized
+    assert loop.estimator.offset_s is None
+    loop.link_down(0.8, "unplugged")
+    assert sup.state is State.DISCONNECTED
+    reasons = [tr[3] for tr in sup.transitions]
+    assert reasons[0] == "link open, handshake in progress"
+    assert all(isinstance(tr[0], float) and isinstance(tr[1], State) for tr in sup.transitions)
+
+
+def test_level_ramps_within_the_slew_limit():
+    loop = ControlLoop(BASE)
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+    loop.controller.reset(phi_x=0.2, phi_y=-0.2)         # as if balancing a moment ago
+    prev = (0.2, -0.2)
+    for k in range(1, 20):
+        cmd, _ = loop.step(k * PERIOD, None)
+        assert isinstance(cmd, Servo)
+        for v, p in ((cmd.phi_x_rad, prev[0]), (cmd.phi_y_rad, prev[1])):
+            assert abs(v - p) <= BASE.limits.phidot_max * PERIOD + 1e-15
+        prev = (cmd.phi_x_rad, cmd.phi_y_rad)
+    assert prev == (0.0, 0.0)
+
+
+def test_telemetry_record_fields_and_nan_semantics():
+    names = [f.name for f in dataclasses.fields(TelemetryRecord)]
+    assert names[:23] == ["t", "state", "present", "x_meas", "y_meas", "x_est", "y_est",
+                          "vx_est", "vy_est", "x_ref", "y_ref", "phi_x", "phi_y", "p_x", "i_x",
+                          "d_x", "ff_x", "p_y", "i_y", "d_y", "ff_y", "outliers", "missing"]
+    loop = ControlLoop(BASE, Step(0.0, 0.0, 0.0, 0.01, 0.0), t0=0.0)
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+    res = feed(loop, 0.005, 10, x=0.004)
+    cmd, rec = res[-1]
+    assert rec.state == "BALANCING" and rec.present
+    assert (rec.x_meas, rec.y_meas) == (0.004, 0.0)
+    assert rec.x_ref == 0.01                           # the reference at t, not previewed
+    assert (rec.phi_x, rec.phi_y) == (cmd.phi_x_rad, cmd.phi_y_rad)
+    # the terms add up to the commanded acceleration (no limit active here)
+    alpha = loop.model.alpha
+    assert alpha * (rec.p_x + rec.i_x + rec.d_x + rec.ff_x) == pytest.approx(rec.phi_x, abs=1e-12)
+    assert math.isfinite(rec.x_pred)
+    cmd, rec = loop.step(0.06, None)
+    assert not rec.present and math.isnan(rec.x_meas)
+    assert rec.outliers == 0 and rec.missing == 0
+
+
+def test_step_is_pure(monkeypatch):
+    """No clock reads inside step (the runner owns time)."""
+    loop = ControlLoop(BASE)
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+
+    def boom(*a, **k):
+        raise AssertionError("step() read a clock")
+
+    for name in ("time", "monotonic", "perf_counter", "monotonic_ns", "perf_counter_ns",
+                 "time_ns", "sleep"):
+        monkeypatch.setattr(time, name, boom)
+    feed(loop, 0.005, 20)
+    loop.step(0.2, None)
+    assert loop.last_error == ""
+
+
+def test_bumpless_gain_change_through_the_loop():
+    loop = ControlLoop(BASE.replace(**{"controller.ki": 0.0}))
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+    feed(loop, 0.005, 30, x=0.003)
+    c_before = loop.controller.hold()
+    loop.set_gains(kp=60.0, kd=8.0)
+    cmd, _ = loop.step(30 * PERIOD + 0.005, Ball(int(round((30 * PERIOD + 0.005) * 1e6)), 0.003,
+                                                  0.0, True, 16))
+    # the output moves only by the controller's ordinary update, not by the gain change
+    assert abs(cmd.phi_x_rad - c_before[0]) < 0.01
+    assert loop.controller.gains[:3] == (60.0, 0.0, 8.0)
+
+
+def test_set_trajectory_restarts_the_reference_clock():
+    loop = ControlLoop(BASE)
+    loop.set_trajectory(Step(1.0, 0.0, 0.0, 0.02, 0.0), t0=5.0)
+    assert loop.trajectory.at(5.5 - loop.t0).x == 0.0
+    assert loop.trajectory.at(6.5 - loop.t0).x == 0.02
+    loop.set_trajectory(None, 0.0)
+    assert isinstance(loop.trajectory, Hold)
