@@ -1,0 +1,87 @@
+"""Import directions, checked on the source (AST), so a wrong dependency fails here first.
+
+* ``model`` imports numpy and the standard library only;
+* ``estimator`` and ``controller`` build on ``model`` (and nothing above them);
+* the per-tick modules import no numpy at all (plain floats on the hot path);
+* ``loop`` never imports ``serial`` or ``balancer_daemon.sim``;
+* ``firmware_protocol`` imports nothing of ``balancer_daemon``.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "balancer_daemon"
+STDLIB = set(sys.stdlib_module_names) | {"__future__"}
+
+
+def imports_of(path: Path) -> set[str]:
+    """Absolute module names imported by a file (relative imports resolved)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    pkg_parts = path.relative_to(ROOT).with_suffix("").parts[:-1]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = ".".join(pkg_parts[: len(pkg_parts) - node.level + 1])
+                mod = f"{base}.{node.module}" if node.module else base
+                out.add(mod)
+                if not node.module:
+                    out.update(f"{base}.{a.name}" for a in node.names)
+            else:
+                out.add(node.module or "")
+    return out
+
+
+def top(name: str) -> str:
+    return name.split(".")[0]
+
+
+def test_model_imports_numpy_and_stdlib_only():
+    bad = {m for m in imports_of(PKG / "model.py") if top(m) not in STDLIB | {"numpy"}}
+    assert not bad, bad
+
+
+@pytest.mark.parametrize("name", ["estimator", "controller"])
+def test_estimator_and_controller_build_on_the_model_only(name):
+    mods = imports_of(PKG / f"{name}.py")
+    assert "balancer_daemon.model" in mods
+    ours = {m for m in mods if top(m) == "balancer_daemon"}
+    allowed = {"balancer_daemon.model", "balancer_daemon.estimator"}
+    assert ours <= allowed, ours - allowed
+    third = {m for m in mods if top(m) not in STDLIB | {"balancer_daemon"}}
+    assert not third, third
+
+
+@pytest.mark.parametrize("name", ["estimator", "controller", "trajectories", "supervisor",
+                                  "loop", "clock"])
+def test_no_numpy_on_the_per_tick_path(name):
+    mods = imports_of(PKG / f"{name}.py")
+    assert not {m for m in mods if top(m) in ("numpy", "scipy", "filterpy", "control")}
+
+
+def test_loop_never_imports_serial_or_the_simulator():
+    mods = imports_of(PKG / "loop.py")
+    assert not {m for m in mods if top(m) == "serial" or m.startswith("balancer_daemon.sim")}
+    assert not {m for m in mods if m in ("balancer_daemon.design", "balancer_daemon.runner")}
+
+
+def test_firmware_protocol_imports_nothing_of_balancer_daemon():
+    files = sorted((ROOT / "firmware_protocol").rglob("*.py"))
+    if not files:
+        pytest.skip("firmware_protocol not present")
+    for f in files:
+        bad = {m for m in imports_of(f) if top(m) == "balancer_daemon"}
+        assert not bad, (f.name, bad)
+
+
+def test_the_checker_sees_relative_imports():
+    mods = imports_of(PKG / "loop.py")
+    assert {"balancer_daemon.estimator", "balancer_daemon.controller", "firmware_protocol"} <= mods
