@@ -5,9 +5,10 @@ telemetry record, command message), on a ball the loop is actually balancing.
 
 Frames come from a minimal per-axis plant driven by the loop's own commands (servo lag,
 grid quantisation, one scan of latency) so the estimator and controller run their real
-paths; the plant is stepped outside the timed region.  The budget is ~20 us per tick
-(the lock-step simulator must run the whole rig at >= 100x real time: < 50 us per tick
-for everything).
+paths; the plant is stepped outside the timed region.  Also prints where the time goes
+(the parts timed separately, at the state the run ended in).  The budget is ~20 us per
+tick: the lock-step simulator must run the whole rig at >= 100x real time (< 50 us per
+tick for everything).
 """
 
 from __future__ import annotations
@@ -30,49 +31,68 @@ from firmware_protocol import Ball, Servo  # noqa: E402
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 
 
-def frames(cfg, loop, n, traj_name):
-    """Yield (now, frame) for n ticks, closing the loop on a tiny plant (not timed)."""
-    p = RigParams.from_config(cfg)
-    period = 1.0 / cfg.controller.rate_hz
-    tau = cfg.servo.time_constant_s
-    pitch = cfg.sensor.pitch_m
-    x, v, phi, cmd = [0.01, -0.01], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
-    pending = None
-    for k in range(n):
-        now = k * period + 0.0005
-        yield now, pending
-        # the loop's command (set by the caller through `cmd`) drives the plant for a period
+class TinyPlant:
+    """Both axes: servo lag, still-plate forward model, cell-centre quantisation."""
+
+    def __init__(self, cfg):
+        self.p = RigParams.from_config(cfg)
+        self.tau = cfg.servo.time_constant_s
+        self.pitch = cfg.sensor.pitch_m
+        self.period = 1.0 / cfg.controller.rate_hz
+        self.x, self.v = [0.01, -0.01], [0.0, 0.0]
+        self.phi, self.cmd = [0.0, 0.0], [0.0, 0.0]
+
+    def step(self, k: int) -> Ball:
+        h = self.period / 5
         for a in range(2):
             for _ in range(5):
-                h = period / 5
-                phi[a] += (cmd[a] - phi[a]) * (1 - math.exp(-h / tau))
-                acc = forward_model_exact(phi[a], v[a], p)
-                x[a] += v[a] * h
-                v[a] += acc * h
-        q = [(math.floor(c / pitch) + 0.5) * pitch for c in x]
-        pending = Ball(int(round((k + 1) * period * 1e6)) & 0xFFFF_FFFF, q[0], q[1], True, 16)
-        frames.cmd = cmd
+                self.phi[a] += (self.cmd[a] - self.phi[a]) * (1 - math.exp(-h / self.tau))
+                acc = forward_model_exact(self.phi[a], self.v[a], self.p)
+                self.x[a] += self.v[a] * h
+                self.v[a] += acc * h
+        q = [(math.floor(c / self.pitch) + 0.5) * self.pitch for c in self.x]
+        return Ball(int(round((k + 1) * self.period * 1e6)) & 0xFFFF_FFFF, q[0], q[1], True, 16)
 
 
-def run(cfg, traj, n):
+def run(cfg, traj, n: int):
+    """n ticks; returns the loop and the per-step costs in ns."""
     loop = ControlLoop(cfg, traj, t0=0.0)
     loop.link_handshaking(0.0)
     loop.link_up(0.0)
-    gen = frames(cfg, loop, n, type(traj).__name__)
-    cmd_ref = None
+    plant = TinyPlant(cfg)
+    frame = None
     costs = []
     pc = time.perf_counter_ns
     step = loop.step
-    for now, fr in gen:
+    for k in range(n):
+        now = k * plant.period + 0.0005
         t0 = pc()
-        cmd, _rec = step(now, fr)
-        t1 = pc()
-        costs.append(t1 - t0)
-        if cmd_ref is None:
-            cmd_ref = getattr(frames, "cmd", None)
-        if isinstance(cmd, Servo) and cmd_ref is not None:
-            cmd_ref[0], cmd_ref[1] = cmd.phi_x_rad, cmd.phi_y_rad
+        cmd, _rec = step(now, frame)
+        costs.append(pc() - t0)
+        if isinstance(cmd, Servo):
+            plant.cmd[0], plant.cmd[1] = cmd.phi_x_rad, cmd.phi_y_rad
+        frame = plant.step(k)
     return loop, costs
+
+
+def parts(loop, n: int = 20000) -> dict[str, float]:
+    """Microseconds of the tick's parts, each repeated at the loop's present state."""
+    est, ctl = loop.estimator, loop.controller
+    now = loop._last_now
+    ref = loop.trajectory.at(now)
+    pred = est.predict_ahead(now)
+    pc = time.perf_counter_ns
+
+    def us(f) -> float:
+        t0 = pc()
+        for _ in range(n):
+            f()
+        return (pc() - t0) / n / 1e3
+
+    return {"predict_ahead": us(lambda: est.predict_ahead(now)),
+            "controller.update": us(lambda: ctl.update(0.005, ref, pred, ref)),
+            "telemetry record": us(lambda: loop._record(now, True, 0.0, 0.0, pred)),
+            "Servo message": us(lambda: Servo(0.01, -0.01))}
 
 
 def main() -> int:
@@ -86,13 +106,16 @@ def main() -> int:
             loop, costs = run(cfg, traj, args.ticks)
             steady = sorted(costs[200:])
             med = statistics.median(steady) / 1e3
-            mean = statistics.fmean(steady) / 1e3
-            p99 = steady[int(0.99 * len(steady))] / 1e3
             if best is None or med < best[0]:
-                best = (med, mean, p99, loop.supervisor.state.name)
-        med, mean, p99, state = best
-        print(f"ControlLoop.step, {type(traj).__name__:<6} ({state}): median {med:6.2f} us, "
-              f"mean {mean:6.2f} us, p99 {p99:6.2f} us per tick (best of 3 x {args.ticks})")
+                best = (med, statistics.fmean(steady) / 1e3, steady[int(0.99 * len(steady))] / 1e3,
+                        loop)
+        med, mean, p99, loop = best
+        print(f"ControlLoop.step, {type(traj).__name__:<6} ({loop.supervisor.state_name}): "
+              f"median {med:6.2f} us, mean {mean:6.2f} us, p99 {p99:6.2f} us per tick "
+              f"(best of 3 x {args.ticks})")
+    print("  of which (repeated alone): " + ", ".join(
+        f"{k} {v:.1f} us" for k, v in parts(loop).items())
+        + "; the rest is the estimator's frame update (two filters) and the loop")
     return 0
 
 
