@@ -692,13 +692,18 @@ def propose_gains(cfg, settling_time_s: float, overshoot_pct: float) -> GainDesi
     if d.settling_time_s > ts_goal * 1.02:
         d.notes.append(f"the settling time asked ({ts_goal:g} s) is not reachable with this "
                        f"servo lag and these delays; best {d.settling_time_s:.3f} s")
-    # the textbook recipe, for comparison: kp = wn^2, kd = 2 zeta wn, no delay compensation
-    naive = dataclasses.replace(timing, model_delay_s=timing.model_delay_s, horizon_s=0.0)
-    q = _evaluate(cfg, naive, wn * wn, 0.0, 2.0 * zeta * wn, 1.0)
-    d.notes.append(f"textbook PD (kp = wn^2 = {wn * wn:.1f}, kd = 2 zeta wn = {2 * zeta * wn:.1f}) "
-                   f"acting on the measured state without prediction: overshoot "
-                   f"{q.overshoot_pct:.1f} %, settling {_fmt_s(q.settling_time_s)}, GM "
-                   f"{q.gain_margin_db:.1f} dB, PM {q.phase_margin_deg:.0f} deg")
+    # the textbook recipe for the same specification (Quanser 2DBB: x'' = u, no lag, no
+    # delay, no rolling: zeta from PO, wn = 4 / (zeta ts), kp = wn^2, kd = 2 zeta wn),
+    # evaluated on this rig's loop
+    zq = zeta_of(po_goal)
+    wq = 4.0 / (zq * ts_goal)
+    q = _evaluate(cfg, timing, wq * wq, 0.0, 2.0 * zq * wq, 1.0)
+    d.notes.append(f"textbook PD for the same target (kp = wn^2 = {wq * wq:.1f}, kd = 2 zeta wn = "
+                   f"{2 * zq * wq:.1f}, wn = 4/(zeta ts)) on this rig: "
+                   + ("UNSTABLE" if not q.stable else
+                      f"overshoot {q.overshoot_pct:.1f} %, settling {_fmt_s(q.settling_time_s)}, "
+                      f"GM {q.gain_margin_db:.1f} dB, PM {q.phase_margin_deg:.0f} deg, "
+                      f"quantisation limit cycle +-{q.limit_cycle_amplitude_m * 1e3:.2f} mm"))
     return d
 
 
