@@ -1,21 +1,33 @@
 r"""Ball state estimation: one Kalman filter per axis, driven by the commanded servo angle.
 
-Model (per axis, state ``[x, x']``, measurement ``z = x`` from the IR grid)
---------------------------------------------------------------------------
-Between two instants the ball moves under the acceleration the rig model predicts for the
-servo angle *actually in effect*:
+Model (per axis, state ``[xi, xi']``, the grid measures ``x = xi - r_ball theta``)
+-------------------------------------------------------------------------------
+The filter's coordinate is the *rolling centre* ``xi = x + r_ball theta(phi)``: tilting the
+plate by ``theta`` rolls it under the ball, which moves the ball by ``-r_ball theta``
+relative to the plate (the ``-r theta''`` term of :func:`~.model.axis_acceleration`; a zero
+pair at ``+-sqrt(5 g / 7 r_ball)``, 26 rad/s on the reference rig).  ``xi`` obeys the
+still-plate forward model exactly, so between two instants
 
-    x_k+1 = F x_k + B u_k + w_k,   F = [[1, dt], [0, 1]],  B = [[dt^2/2], [dt]]
-    u_k   = forward_model(mean servo angle over the step, x'_k)            (m/s^2)
+    xi_k+1 = F xi_k + B u_k + w_k,   F = [[1, dt], [0, 1]],  B = [[dt^2/2], [dt]]
+    u_k    = forward_model(mean servo angle over the step, x'_k)            (m/s^2)
     w_k ~ N(0, Q),  Q = Q_discrete_white_noise(2, dt, process_accel_std^2)
-    z_k   = H x_k + v_k,   H = [1, 0],  R = pitch^2 / 12 + measurement_std^2
+    z_k + r_ball theta_k = H xi_k + v_k,   H = [1, 0],  R = pitch^2/12 + measurement_std^2
 
+with friction (:func:`friction_phi_2d`) acting along the 2-D velocity relative to the plate.
 The servo angle in effect is modelled from the commands this estimator was told about
 (:meth:`BallEstimator.command`): each command takes effect ``actuator_delay_s`` after it was
 issued (the PWM frame it waits for) and the servo follows it with a first-order lag of
 ``servo.time_constant_s``.  The integrals of that lag over a step are exact, so the
 estimate does not lag behind a moving plate: the filter only has to correct what the model
 gets wrong (``Q``).
+
+Measurement update: the IR grid reports which ``pitch``-wide cell the ball is in, so by
+default (:data:`MEASUREMENT_MODEL` ``"cell"``) a reading truncates the prior to that cell
+(moment-matched, expressed as an ordinary update with a pseudo-measurement): a beam
+crossing pins the position, an unchanged reading does not drag the estimate to the cell
+centre.  On the simulated rig this halves the position error (0.19 vs 0.34 mm RMS) and the
+steady-state limit cycle.  ``"gaussian"`` is the textbook update with ``R``.  ``R`` gates
+and starts the filter in both.
 
 This is the textbook linear Kalman filter of :class:`filterpy.kalman.KalmanFilter`, written
 out for the 2x2 case in plain floats: filterpy's numpy path costs ~38 us per axis per
@@ -48,7 +60,8 @@ A frame whose joint Mahalanobis distance ``sqrt(y_x^2/S_x + y_y^2/S_y)`` exceeds
 ``gate_sigma`` is rejected (both axes, counted in :attr:`BallEstimator.outliers`).  If
 ``REACQUIRE_FRAMES`` consecutive rejected frames agree with each other (a ball really moving
 there, e.g. after a kick or a hand moving it), the filter re-initialises on them instead of
-ignoring the ball.  The ball is lost when a frame says ``ball_present = False`` or carries a
+ignoring the ball.  Optional manoeuvre noise (:data:`MANEUVER_SIGMA`, off by default) widens
+the covariance as for a velocity jump when an innovation is large but inside the gate.  The ball is lost when a frame says ``ball_present = False`` or carries a
 NaN, or frames stop, for ``lost_after_missing`` frames in a row, or after
 ``lost_after_rejected`` rejected frames in a row.
 
