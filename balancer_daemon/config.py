@@ -105,7 +105,7 @@ class LimitsConfig:
 
 @dataclass(frozen=True)
 class ServoConfig:
-    """Hobby position servo as the simulator models it (the real one is whatever it is)."""
+    """Hobby position servo: the simulator's model of it, and the estimator's (its lag)."""
 
     time_constant_s: float = _key("s", "first-order lag of the servo position loop", default=0.02, min=0)
     slew_max_rad_s: float = _key("rad/s", "servo slew-rate limit", default=5.0, above=0)
@@ -136,13 +136,17 @@ class EstimatorConfig:
     """Kalman filter tuning."""
 
     process_accel_std_m_s2: float = _key("m/s^2", "unmodelled acceleration (white, per axis)",
-                                         default=0.3, above=0)
+                                         default=0.1, above=0)
     measurement_std_m: float = _key("m", "sensor noise on top of quantisation (pitch^2/12)",
                                     default=0.0, min=0)
     gate_sigma: float = _key("1", "Mahalanobis distance beyond which a reading is an outlier",
                              default=5.0, above=0)
-    dead_time_s: float = _key("s", "sensor latency plus servo lag to predict across", default=0.025,
-                              min=0, max=0.5)
+    dead_time_s: float = _key("s", "sensor latency plus average PWM wait to predict across (the "
+                              "servo lag itself is modelled from servo.time_constant_s)",
+                              default=0.015, min=0, max=0.5)
+    measurement_model: str = _key("", "'cell': a reading means 'the ball is in this grid cell' "
+                                  "(truncated Gaussian); 'gaussian': variance pitch^2/12",
+                                  default="cell", choices=("cell", "gaussian"))
     lost_after_missing: int = _key("frames", "consecutive missing/absent frames that mean ball lost",
                                    default=10, min=1)
     lost_after_rejected: int = _key("frames", "consecutive gated-out frames that mean ball lost",
@@ -155,12 +159,15 @@ class ControllerConfig:
 
     rate_hz: float = _key("Hz", "control loop rate", default=200.0, above=0)
     kp: float = _key("1/s^2", "proportional gain: m/s^2 of command per m of error", default=40.0, min=0)
-    ki: float = _key("1/s^3", "integral gain", default=20.0, min=0)
-    kd: float = _key("1/s", "derivative gain on estimated velocity", default=11.0, min=0)
+    ki: float = _key("1/s^3", "integral gain", default=5.0, min=0)
+    kd: float = _key("1/s", "derivative gain on estimated velocity (keep below "
+                     "tau_servo 5 g / (7 r_ball): the ball rolls with the plate)", default=12.0, min=0)
     setpoint_weight: float = _key("1", "share of the reference in the proportional term (b)",
                                   default=1.0, min=0, max=1)
     integral_limit_m_s2: float = _key("m/s^2", "clamp on the integral term's contribution",
                                       default=0.3, min=0)
+    integral_zone_m: float = _key("m", "the integral only integrates this close to the target",
+                                  default=0.005, above=0)
     feedforward: bool = _key("", "use the inverse model's friction and trajectory feedforward",
                              default=True)
     settle_radius_m: float = _key("m", "distance to target considered 'on target' (telemetry)",

@@ -36,7 +36,7 @@ limits:
   phidot_max: 5.0   # rad/s largest servo angle rate the controller commands
   x_max: 0.05       # m     largest ball excursion from the centre (the plate edge here)
 
-servo:              # the simulated hobby servo (sim only)
+servo:              # the hobby servo: the simulator's model, and the estimator's lag
   time_constant_s: 0.02   # s     first-order lag of the position loop (default 0.02)
   slew_max_rad_s: 5.0     # rad/s slew-rate limit (default 5.0)
   deadband_rad: 0.002     # rad   deadband (default 0.002)
@@ -51,20 +51,22 @@ sensor:             # the IR beam grid
   dropout_prob: 0.0       # 1     probability a frame is lost, sim only (default 0)
 
 estimator:
-  process_accel_std_m_s2: 0.3  # m/s^2 unmodelled acceleration (default 0.3)
+  process_accel_std_m_s2: 0.1  # m/s^2 unmodelled acceleration (default 0.1)
   measurement_std_m: 0.0       # m     noise beyond quantisation pitch^2/12 (default 0)
   gate_sigma: 5.0              # 1     Mahalanobis outlier gate (default 5)
-  dead_time_s: 0.025           # s     sensor latency + servo lag predicted across (default 0.025)
+  dead_time_s: 0.015           # s     sensor latency + mean PWM wait predicted across (default 0.015)
+  measurement_model: cell      #       cell (ball is in this grid cell) | gaussian (default cell)
   lost_after_missing: 10       # frames missing/absent frames before "ball lost" (default 10)
   lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)
 
 controller:
   rate_hz: 200.0            # Hz     control rate (default 200)
   kp: 40.0                  # 1/s^2  m/s^2 per m of error (default 40)
-  ki: 20.0                  # 1/s^3  integral gain (default 20)
-  kd: 11.0                  # 1/s    m/s^2 per m/s of velocity error (default 11)
+  ki: 5.0                   # 1/s^3  integral gain (default 5)
+  kd: 12.0                  # 1/s    m/s^2 per m/s of velocity error, < 14 here (default 12)
   setpoint_weight: 1.0      # 1      reference weight in the P term (default 1)
   integral_limit_m_s2: 0.3  # m/s^2  clamp on the integral term (default 0.3)
+  integral_zone_m: 0.005    # m      integrate only this close to the target (default 0.005)
   feedforward: true         #        inverse-model feedforward on/off (default true)
   settle_radius_m: 0.001    # m      "on target" radius for telemetry (default 0.001)
 

@@ -278,8 +278,7 @@ def replay_through_filterpy(trace):
 def test_estimator_replays_through_filterpy(monkeypatch, model):
     """The whole estimator's F, Q, B/u, H, R sequence, with missing frames (predict-only),
     absent-ball frames, gated-out spikes and a re-acquisition, equals filterpy's to 1e-12."""
-    monkeypatch.setattr(E, "MEASUREMENT_MODEL", model)
-    est = BallEstimator(CFG)
+    est = BallEstimator(CFG.replace(**{"estimator.measurement_model": model}))
     assert est.measurement_model == model
     est.trace = []
     drive(CFG, n=500, commands=wobble, est=est, spikes={150, 151, 300},
@@ -337,8 +336,8 @@ def test_truncated_normal_moments_against_quadrature(mu, var, a, b):
 def test_converges_on_seeded_trajectory(monkeypatch, capsys, model, noise):
     """A ball driven by a moving plate, quantised readings (plus seeded noise): the error
     figure after 0.5 s stays well inside a grid cell."""
-    monkeypatch.setattr(E, "MEASUREMENT_MODEL", model)
-    cfg = CFG.replace(**{"estimator.measurement_std_m": noise})
+    cfg = CFG.replace(**{"estimator.measurement_std_m": noise,
+                         "estimator.measurement_model": model})
     est, errs = drive(cfg, n=1200, commands=wobble, noise_m=noise, seed=7)
     ex = np.array(errs)
     rms_pos = float(np.sqrt(np.mean(ex[:, 0] ** 2 + ex[:, 2] ** 2) / 2))

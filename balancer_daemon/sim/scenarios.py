@@ -40,9 +40,10 @@ __all__ = ["Scenario", "SCENARIOS", "RunResult", "run_lockstep", "run_realtime",
 TICK_PHASE_S = 0.0005
 STEP_TIME_S = 1.0
 STEP_TARGET_M = (0.030, 0.0)
-#: Minimum-jerk shaping of the step reference: fast enough for the 0.6 s target, smooth
-#: enough that the plate's tilt limit is not hit (rest-to-rest minimum is ~0.31 s).
-STEP_SHAPE_S = 0.40
+#: Minimum-jerk shaping of the step reference (the rest-to-rest minimum is ~0.31 s): at
+#: 0.4 s the shaped move's initial jerk needs 4.5 of the servos' 5 rad/s and the ball lands
+#: short; 0.5 s leaves the feedforward deliverable and still settles well inside 0.6 s.
+STEP_SHAPE_S = 0.50
 
 
 @dataclass(frozen=True)
