@@ -115,7 +115,7 @@ def plot_run(path: str | Path, records: Sequence, truth: Sequence[tuple[float, f
                 label="reference")
         ax.set_ylabel(f"{axis} [mm]")
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8, ncol=4)
+    axes[0].legend(loc="best", fontsize=8, ncol=2)
     axes[2].plot(t, [r.phi_x for r in records], label="phi_x", lw=1.0)
     axes[2].plot(t, [r.phi_y for r in records], label="phi_y", lw=1.0)
     axes[2].set_ylabel("servo [rad]")
@@ -129,8 +129,11 @@ def plot_run(path: str | Path, records: Sequence, truth: Sequence[tuple[float, f
                  color="tab:red", lw=1.0, label="reference")
     if plate_half_m:
         h = plate_half_m * mm
-        path_ax.plot([-h, h, h, -h, -h], [-h, -h, h, h, -h], color="tab:gray", lw=0.8)
-    path_ax.set_aspect("equal", adjustable="datalim")
+        path_ax.plot([-h, h, h, -h, -h], [-h, -h, h, h, -h], color="tab:gray", lw=0.8,
+                     label="plate edge")
+        path_ax.set_xlim(-1.08 * h, 1.08 * h)
+        path_ax.set_ylim(-1.08 * h, 1.08 * h)
+    path_ax.set_aspect("equal", adjustable="box")
     path_ax.set_xlabel("x [mm]")
     path_ax.set_ylabel("y [mm]")
     path_ax.grid(alpha=0.3)
