@@ -51,6 +51,7 @@ WATCHDOG_S = 0.100
 STATUS_PERIOD_S = 0.100
 #: Commands beyond this are nonsense rather than aggressive: refused, not clamped.
 SANE_ANGLE_RAD = math.pi / 2
+_LEVEL_POSE = (0.0, 0.0)
 
 
 class FirmwareEmulator:
@@ -184,18 +185,18 @@ class FirmwareEmulator:
 
     def _update_output(self, t: float) -> None:
         """Move the servo outputs toward the target, at most slew_max * elapsed."""
-        dt = max(0.0, t - self._last_output_t)
-        self._last_output_t = max(self._last_output_t, t)
-        goal = (0.0, 0.0) if self.level_active else self.target
-        step = self.slew_max_rad_s * dt
-        changed = False
+        last = self._last_output_t
+        if t <= last:
+            return
+        self._last_output_t = t
+        goal = _LEVEL_POSE if self.level_active else self.target
+        out = self.output
+        if goal[0] == out[0] and goal[1] == out[1]:
+            return  # nothing to move (the common case between commands)
+        step = self.slew_max_rad_s * (t - last)
         for i in (0, 1):
-            delta = max(-step, min(step, goal[i] - self.output[i]))
-            if delta:
-                self.output[i] += delta
-                changed = True
-        if changed:
-            self.rig.command_servos(self.output[0], self.output[1])
+            out[i] += max(-step, min(step, goal[i] - out[i]))
+        self.rig.command_servos(out[0], out[1])
 
     def advance(self, t: float) -> None:
         """Run the firmware (scans, watchdog, session, STATUS) and the rig up to time ``t``."""
