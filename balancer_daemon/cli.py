@@ -156,7 +156,7 @@ def _jsonable(obj):
 
 def cmd_sim(args) -> int:
     cfg = _load(args)
-    from .sim.scenarios import run_scenario_command
+    from .simulation import run_scenario_command
 
     return run_scenario_command(cfg, args)
 
@@ -177,7 +177,7 @@ def cmd_run(args) -> int:
 
 def cmd_demo(args) -> int:
     cfg = _load(args)
-    from .sim.scenarios import run_demo_command
+    from .simulation import run_demo_command
 
     return run_demo_command(cfg, args)
 

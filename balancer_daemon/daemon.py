@@ -42,7 +42,7 @@ def build_runner(cfg, url: str, trajectory=None, clock=None):
 def run_daemon_command(cfg, args) -> int:
     """``balancer run``: control the rig at ``--port`` until stopped."""
     from .cli import UsageError
-    from .sim.scenarios import SCENARIOS
+    from .simulation import SCENARIOS
 
     logging.basicConfig(level=cfg.daemon.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")

@@ -18,7 +18,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from balancer_daemon.config import load_config  # noqa: E402
-from balancer_daemon.sim.scenarios import run_lockstep, run_realtime, score  # noqa: E402
+from balancer_daemon.simulation import run_lockstep, run_realtime, score  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 

@@ -39,7 +39,7 @@ class PtyRig:
     Parameters
     ----------
     cfg : Config
-    scenario : Scenario
+    scenario : World
         Initial ball state and kicks (times relative to ``epoch``).
     epoch : float
         CLOCK_MONOTONIC time of scenario t = 0 (the firmware boots then).
@@ -133,13 +133,13 @@ class PtyRig:
 def run_simrig_command(cfg, args) -> int:
     """``balancer simrig``: print the pty path, optionally symlink it, serve until stopped."""
     from ..cli import UsageError
-    from .scenarios import SCENARIOS
+    from .scenarios import WORLDS
 
     epoch = getattr(args, "epoch", None)
     epoch = time.monotonic() if epoch is None else float(epoch)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    rig = PtyRig(cfg, SCENARIOS[args.scenario], epoch, seed=args.seed)
+    rig = PtyRig(cfg, WORLDS[args.scenario], epoch, seed=args.seed)
     link = Path(args.link) if args.link else None
     try:
         if link is not None:

@@ -1,378 +1,50 @@
-"""Scenarios: the daemon's very loop against the simulated rig, scored on the TRUE ball.
+"""The simulated world of each scenario: where the ball starts, what kicks it, for how long.
 
-Two ways to connect, both through the link code the rig uses:
-
-* ``lockstep``: virtual clock, in-process cable (:mod:`.loopback`), deterministic, as fast
-  as the CPU allows;
-* ``realtime``: the simulated rig runs in its own process behind a pty
-  (``balancer simrig``), the daemon runs from the real clock over the pty path, exactly as
-  ``balancer run --port PATH`` does on hardware.
+What the daemon is asked to follow in that world (its trajectory) is the daemon's side, in
+:mod:`balancer_daemon.simulation`; the simulator never imports the controller side.
 """
 
 from __future__ import annotations
 
-import json
-import math
-import os
-import signal
-import subprocess
-import sys
-import tempfile
-import time
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Callable
+from dataclasses import dataclass
 
-from .. import trajectories as tr
-from ..clock import MonotonicClock, VirtualClock
-from ..link import Link
-from ..loop import ControlLoop
-from ..runner import Runner
-from . import metrics as M
-from .firmware import FirmwareEmulator
-from .loopback import loopback_pair
-from .rig import SimulatedRig
+__all__ = ["World", "WORLDS", "STEP_TIME_S", "STEP_TARGET_M"]
 
-__all__ = ["Scenario", "SCENARIOS", "RunResult", "run_lockstep", "run_realtime", "score",
-           "run_scenario_command", "run_demo_command", "format_summary"]
-
-#: Host ticks happen this long after the firmware's scan instants (transit + scheduling).
-TICK_PHASE_S = 0.0005
+#: The step scenario's target jumps at this time...
 STEP_TIME_S = 1.0
+#: ... to this point (m).
 STEP_TARGET_M = (0.030, 0.0)
-#: Minimum-jerk shaping of the step reference (the rest-to-rest minimum is ~0.31 s): at
-#: 0.4 s the shaped move's initial jerk needs 4.5 of the servos' 5 rad/s and the ball lands
-#: short; 0.5 s leaves the feedforward deliverable and still settles well inside 0.6 s.
-STEP_SHAPE_S = 0.50
 
 
 @dataclass(frozen=True)
-class Scenario:
-    """What the simulated world does, what the daemon is asked to follow, how it is scored."""
+class World:
+    """One scenario's physical set-up.
+
+    Attributes
+    ----------
+    name : str
+    duration_s : float
+        Default length of a run, s.
+    initial : tuple of 4 floats
+        Ball position (m) and velocity relative to the plate (m/s): x, y, vx, vy.
+    kicks : tuple of (t_s, dvx, dvy)
+        Instantaneous velocity changes (m/s), a finger flicking the ball.
+    period_s : float or None
+        Period of the trajectory the scenario is scored on (tracking after one period).
+    """
 
     name: str
     duration_s: float
-    trajectory: Callable[[], object]
-    initial: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)   # x, y, vx, vy
-    kicks: tuple[tuple[float, float, float], ...] = ()                  # (t, dvx, dvy)
-    period_s: float | None = None                                       # trajectory period
+    initial: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    kicks: tuple[tuple[float, float, float], ...] = ()
+    period_s: float | None = None
 
 
-SCENARIOS: dict[str, Scenario] = {
-    "step": Scenario("step", 4.0, lambda: tr.Step(STEP_TIME_S, 0.0, 0.0, *STEP_TARGET_M,
-                                                  shape_s=STEP_SHAPE_S)),
-    "hold": Scenario("hold", 4.0, lambda: tr.Hold(0.0, 0.0), initial=(0.020, -0.015, 0.02, -0.01)),
-    "circle": Scenario("circle", 7.0, lambda: tr.Circle(0.025, 3.0), period_s=3.0),
-    "figure8": Scenario("figure8", 9.0, lambda: tr.Figure8(0.025, 4.0), period_s=4.0),
-    "square": Scenario("square", 10.0, lambda: tr.Square(0.040, 4.0), period_s=4.0),
-    "disturbance": Scenario("disturbance", 6.0, lambda: tr.Hold(0.0, 0.0),
-                            kicks=((2.0, 0.1, 0.0), (4.0, 0.1, 0.0))),
+WORLDS: dict[str, World] = {
+    "step": World("step", 4.0),
+    "hold": World("hold", 4.0, initial=(0.020, -0.015, 0.02, -0.01)),
+    "circle": World("circle", 7.0, period_s=3.0),
+    "figure8": World("figure8", 9.0, period_s=4.0),
+    "square": World("square", 10.0, period_s=4.0),
+    "disturbance": World("disturbance", 6.0, kicks=((2.0, 0.1, 0.0), (4.0, 0.1, 0.0))),
 }
-
-
-@dataclass
-class RunResult:
-    scenario: str
-    records: list
-    truth: list            # (t, x, y) true ball position per tick
-    refs: list             # (x_ref, y_ref) per tick
-    ticks: int
-    deadline_misses: int
-    wall_s: float
-    sim_s: float
-    fell_off_at: float | None
-    events: list = field(default_factory=list)
-    transitions: list = field(default_factory=list)
-
-    @property
-    def realtime_factor(self) -> float:
-        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
-
-
-# --------------------------------------------------------------------------- lock-step
-
-def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
-                 seed: int | None = None, loop_factory: Callable | None = None) -> RunResult:
-    """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping."""
-    sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
-    duration = sc.duration_s if duration_s is None else duration_s
-    seed = cfg.sim.seed if seed is None else seed
-    period = 1.0 / cfg.controller.rate_hz
-    clock = VirtualClock(0.0)
-    host_end, device_end = loopback_pair()
-    rig = SimulatedRig(cfg, *sc.initial, seed=seed)
-    firmware = FirmwareEmulator(cfg, rig, send=device_end.write)
-    link = _make_link(cfg, clock, url="loop://simulated-rig", opener=lambda url, baud: host_end)
-    loop = (loop_factory or ControlLoop)(cfg, sc.trajectory(), t0=0.0)
-    runner = Runner(loop, link, clock, period)
-    firmware.boot(0.0)
-    kicks = list(sc.kicks)
-    records, truth, refs = [], [], []
-    n = int(round(duration / period))
-    wall0 = time.perf_counter()
-    for k in range(n):
-        t = k * period + TICK_PHASE_S
-        clock.sleep_until(t)
-        while kicks and kicks[0][0] <= t:
-            t_kick, dvx, dvy = kicks.pop(0)
-            firmware.advance(max(firmware.t, t_kick))
-            rig.kick(dvx, dvy)
-        firmware.advance(t)
-        rec = runner.tick(t)
-        firmware.receive(device_end.read_all(), t)
-        x, y = rig.truth[0], rig.truth[1]
-        records.append(rec)
-        truth.append((t, x, y))
-        refs.append((rec.x_ref, rec.y_ref))
-    wall = time.perf_counter() - wall0
-    return RunResult(sc.name, records, truth, refs, n, 0, wall, n * period, rig.fell_off_at,
-                     events=list(runner.events), transitions=list(loop.supervisor.transitions))
-
-
-def _make_link(cfg, clock, url: str, opener=None):
-    s = cfg.serial
-    kwargs = dict(url=url, baudrate=s.baudrate, link_lost_after_s=s.link_lost_after_s,
-                  handshake_timeout_s=s.handshake_timeout_s, reconnect_min_s=s.reconnect_min_s,
-                  reconnect_max_s=s.reconnect_max_s, clock=clock)
-    if opener is not None:
-        kwargs["opener"] = opener
-    return Link(**kwargs)
-
-
-# --------------------------------------------------------------------------- real time
-
-def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
-                 seed: int | None = None, config_path: str | None = None,
-                 lead_s: float = 1.0) -> RunResult:
-    """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
-    the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC."""
-    sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
-    duration = sc.duration_s if duration_s is None else duration_s
-    seed = cfg.sim.seed if seed is None else seed
-    with tempfile.TemporaryDirectory(prefix="balancer-sim-") as tmp:
-        link_path = Path(tmp) / "rig"
-        truth_path = Path(tmp) / "truth.csv"
-        epoch = time.monotonic() + lead_s       # scenario t = 0 for both processes
-        cmd = [sys.executable, "-m", "balancer_daemon.cli", "simrig", "--link", str(link_path),
-               "--scenario", sc.name, "--seed", str(seed), "--truth", str(truth_path),
-               "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0)]
-        if config_path:
-            cmd += ["--config", str(config_path)]
-        child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        try:
-            _wait_for(link_path, child, timeout_s=15.0)
-            clock = MonotonicClock()
-            link = _make_link(cfg, clock, url=str(link_path))
-            loop = ControlLoop(cfg, sc.trajectory(), t0=epoch)
-            records: list = []
-            runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=records.append)
-            # handshake and level before the scenario starts, then the scored part
-            runner.run(duration_s=max(0.0, epoch - clock.now()))
-            warm = len(records)
-            runner.stats = type(runner.stats)()
-            wall0 = time.perf_counter()
-            stats = runner.run(duration_s=duration)
-            wall = time.perf_counter() - wall0
-            link.close()
-        finally:
-            if child.poll() is None:
-                child.send_signal(signal.SIGTERM)
-            try:
-                _, err = child.communicate(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                child.kill()
-                _, err = child.communicate()
-        if not truth_path.exists():
-            raise RuntimeError("the simulated rig wrote no truth file: " + (err or "").strip()[-500:])
-        truth_rows = _read_truth(truth_path, epoch)
-    records = records[warm:]
-    for r in records:
-        object.__setattr__(r, "t", r.t - epoch) if _frozen(r) else setattr(r, "t", r.t - epoch)
-    truth = _resample_truth(truth_rows, [r.t for r in records])
-    refs = [(r.x_ref, r.y_ref) for r in records]
-    fell = next((float(row[3]) - epoch for row in truth_rows if row[3]), None)
-    return RunResult(sc.name, records, truth, refs, stats.ticks, stats.deadline_misses, wall,
-                     duration, fell, events=list(runner.events),
-                     transitions=list(loop.supervisor.transitions))
-
-
-def _frozen(obj) -> bool:
-    params = getattr(type(obj), "__dataclass_params__", None)
-    return bool(params and params.frozen)
-
-
-def _wait_for(path: Path, child: subprocess.Popen, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not path.exists():
-        if child.poll() is not None:
-            err = child.stderr.read() if child.stderr else ""
-            raise RuntimeError(f"balancer simrig exited early: {err.strip()[-500:]}")
-        if time.monotonic() > deadline:
-            raise RuntimeError("balancer simrig did not create its pty in time")
-        time.sleep(0.01)
-
-
-def _read_truth(path: Path, epoch: float) -> list[tuple]:
-    """Rows (t from epoch, x, y, fell_off_at tag) of the rig's truth CSV (absolute times)."""
-    rows = []
-    with path.open() as fh:
-        next(fh, None)
-        for line in fh:
-            parts = line.strip().split(",")
-            rows.append((float(parts[0]) - epoch, float(parts[1]), float(parts[2]),
-                         parts[3] if len(parts) > 3 else ""))
-    return rows
-
-
-def _resample_truth(rows: list[tuple], times: list[float]) -> list[tuple[float, float, float]]:
-    """Linear interpolation of the rig's truth log at the host's tick times."""
-    out, j = [], 0
-    for t in times:
-        while j + 1 < len(rows) and rows[j + 1][0] < t:
-            j += 1
-        if j + 1 >= len(rows):
-            _, x, y, _f = rows[-1]
-        else:
-            t0, x0, y0, _ = rows[j]
-            t1, x1, y1, _ = rows[j + 1]
-            w = 0.0 if t1 == t0 else min(1.0, max(0.0, (t - t0) / (t1 - t0)))
-            x, y = x0 + w * (x1 - x0), y0 + w * (y1 - y0)
-        out.append((t, x, y))
-    return out
-
-
-# --------------------------------------------------------------------------- scoring
-
-def score(cfg, sc: Scenario | str, result: RunResult) -> dict:
-    """The JSON metrics of a run (SI, mm where named), from the TRUE ball position."""
-    sc = SCENARIOS[sc] if isinstance(sc, str) else sc
-    t = [s[0] for s in result.truth]
-    x = [s[1] for s in result.truth]
-    y = [s[2] for s in result.truth]
-    rx = [r[0] for r in result.refs]
-    ry = [r[1] for r in result.refs]
-    end = t[-1] if t else 0.0
-    out = {
-        "scenario": sc.name,
-        "settling_time_s": None,
-        "overshoot_pct": None,
-        "steady_state_rms_mm": None,
-        "tracking_rms_mm": None,
-        "max_deviation_mm": None,
-        "max_abs_phi_rad": max((max(abs(r.phi_x), abs(r.phi_y)) for r in result.records
-                                if math.isfinite(r.phi_x) and math.isfinite(r.phi_y)), default=0.0),
-        "ball_lost": result.fell_off_at is not None or any(
-            "BALL_LOST" in str(tr_[2]) for tr_ in result.transitions),
-        "fell_off_at_s": result.fell_off_at,
-        "ticks": result.ticks,
-        "deadline_misses": result.deadline_misses,
-        "wall_s": round(result.wall_s, 4),
-        "realtime_factor": round(result.realtime_factor, 2) if math.isfinite(result.realtime_factor) else None,
-    }
-    if not t:
-        return out
-    final = (rx[-1], ry[-1])
-    if sc.name == "step":
-        band = M.step_band_m(math.hypot(STEP_TARGET_M[0], STEP_TARGET_M[1]))
-        out["settling_time_s"] = _num(M.settling_time(t, x, y, STEP_TARGET_M, STEP_TIME_S, band))
-        out["overshoot_pct"] = M.overshoot_pct(t, x, y, (0.0, 0.0), STEP_TARGET_M, STEP_TIME_S)
-        out["max_deviation_mm"] = M.max_distance_mm(t, x, y, rx, ry, STEP_TIME_S)
-    if sc.period_s:
-        out["tracking_rms_mm"] = M.rms_distance_mm(t, x, y, rx, ry, sc.period_s)
-        out["max_deviation_mm"] = M.max_distance_mm(t, x, y, rx, ry, sc.period_s)
-    if sc.name == "hold":
-        out["max_deviation_mm"] = M.max_distance_mm(t, x, y, rx, ry, 0.0)
-        out["settling_time_s"] = _num(M.settling_time(t, x, y, final, 0.0, 0.001))
-    if sc.kicks:
-        first = sc.kicks[0][0]
-        out["max_deviation_mm"] = M.max_distance_mm(t, x, y, rx, ry, first)
-        resettle = []
-        for i, (tk, _dvx, _dvy) in enumerate(sc.kicks):
-            t_end = sc.kicks[i + 1][0] if i + 1 < len(sc.kicks) else math.inf
-            window = [(ti, xi, yi) for ti, xi, yi in zip(t, x, y) if ti < t_end]
-            resettle.append(_num(M.settling_time([w[0] for w in window], [w[1] for w in window],
-                                                 [w[2] for w in window], final, tk, 0.002)))
-        out["kick_resettle_s"] = resettle
-    out["steady_state_rms_mm"] = M.rms_distance_mm(t, x, y, rx, ry, end - 1.0)
-    return out
-
-
-def _num(v: float):
-    return None if not math.isfinite(v) else v
-
-
-def format_summary(m: dict) -> str:
-    def f(key, unit="", fmt="{:.3f}"):
-        v = m.get(key)
-        return None if v is None else f"{key} {fmt.format(v)}{unit}"
-
-    parts = [f("settling_time_s", " s"), f("overshoot_pct", " %", "{:.2f}"),
-             f("steady_state_rms_mm", " mm"), f("tracking_rms_mm", " mm"),
-             f("max_deviation_mm", " mm", "{:.2f}"), f("max_abs_phi_rad", " rad")]
-    if m.get("kick_resettle_s") is not None:
-        parts.append("kick_resettle_s " + ", ".join("never" if v is None else f"{v:.3f}"
-                                                      for v in m["kick_resettle_s"]))
-    lines = [f"scenario {m['scenario']}: " + "; ".join(p for p in parts if p),
-             f"  ball_lost {str(m['ball_lost']).lower()}; ticks {m['ticks']}; deadline_misses "
-             f"{m['deadline_misses']}; wall {m['wall_s']:.2f} s; realtime_factor "
-             f"{m['realtime_factor']}"]
-    return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------- commands
-
-def _run(cfg, name: str, mode: str, duration, seed):
-    if mode == "lockstep":
-        return run_lockstep(cfg, name, duration, seed)
-    source = cfg.source if cfg.source and os.path.exists(cfg.source) else None
-    return run_realtime(cfg, name, duration, seed, config_path=source)
-
-
-def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):
-    from ..telemetry import plot_run, write_csv
-
-    if json_path == "-":
-        print(json.dumps(metrics, indent=2))
-    elif json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(metrics, indent=2) + "\n")
-    if csv_path:
-        extra = [{"x_true": s[1], "y_true": s[2]} for s in result.truth]
-        write_csv(csv_path, result.records, extra)
-    if plot_path:
-        plot_run(plot_path, result.records, result.truth,
-                 title=f"{result.scenario}: " + format_summary(metrics).splitlines()[0].split(": ", 1)[1],
-                 plate_half_m=cfg.rig.L / 2)
-
-
-def run_scenario_command(cfg, args) -> int:
-    """``balancer sim``."""
-    from ..cli import UsageError
-
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed)
-    metrics = score(cfg, args.scenario, result)
-    if args.json != "-":
-        print(format_summary(metrics))
-    _outputs(cfg, result, metrics, args.json, args.csv, args.plot)
-    for what, path in (("metrics", args.json), ("telemetry", args.csv), ("plot", args.plot)):
-        if path and path != "-":
-            print(f"  {what}: {path}")
-    return 0
-
-
-def run_demo_command(cfg, args) -> int:
-    """``balancer demo`` (``make demo``): step and circle over a pty in real time, with plots."""
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    print("balancer demo: the daemon loop against the simulated rig over a pty, in real time")
-    for name, default_s in (("step", 4.0), ("circle", 5.0)):
-        duration = args.duration or default_s
-        print(f"- {name}: {duration:.0f} s of real time ...", flush=True)
-        result = _run(cfg, name, "realtime", duration, None)
-        metrics = score(cfg, name, result)
-        _outputs(cfg, result, metrics, out / f"{name}.json", out / f"{name}.csv", out / f"{name}.png")
-        print(format_summary(metrics))
-        print(f"  plot: {out / (name + '.png')}   metrics: {out / (name + '.json')}")
-    return 0

@@ -16,7 +16,7 @@ import pytest
 
 from balancer_daemon import cli
 from balancer_daemon.config import load_config
-from balancer_daemon.sim.scenarios import SCENARIOS, run_lockstep, run_realtime, score
+from balancer_daemon.simulation import SCENARIOS, run_lockstep, run_realtime, score
 
 
 @pytest.fixture(scope="module")
