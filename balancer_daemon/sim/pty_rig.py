@@ -117,7 +117,7 @@ class PtyRig:
         with open(path, "w") as fh:
             fh.write("t_s,x_m,y_m,fell_off_at_s\n")
             for i, (t, x, y) in enumerate(self.truth):
-                tag = "" if (fell is None or i) else repr(fell)
+                tag = "" if (fell is None or i) else repr(fell + self.epoch)
                 fh.write(f"{t + self.epoch!r},{x!r},{y!r},{tag}\n")
             if fell is not None and not self.truth:
                 fh.write(f"{self.epoch!r},nan,nan,{fell + self.epoch!r}\n")
