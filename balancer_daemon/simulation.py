@@ -109,8 +109,12 @@ class RunResult:
 # --------------------------------------------------------------------------- lock-step
 
 def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
-                 seed: int | None = None, loop_factory: Callable | None = None) -> RunResult:
-    """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping."""
+                 seed: int | None = None, loop_factory: Callable | None = None,
+                 progress: Callable[[float, float], None] | None = None) -> RunResult:
+    """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
+
+    ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
+    """
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
@@ -127,8 +131,11 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     records, truth, refs = [], [], []
     n = int(round(duration / period))
     wall0 = time.perf_counter()
+    progress_every = max(1, int(round(10.0 / period)))
     for k in range(n):
         t = k * period + TICK_PHASE_S
+        if progress is not None and k and k % progress_every == 0:
+            progress(t, duration)
         clock.sleep_until(t)
         while kicks and kicks[0][0] <= t:
             t_kick, dvx, dvy = kicks.pop(0)
@@ -338,9 +345,14 @@ def format_summary(m: dict) -> str:
 
 # --------------------------------------------------------------------------- commands
 
+def _progress(sim_t: float, duration: float) -> None:
+    print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
+
+
 def _run(cfg, name: str, mode: str, duration, seed):
     if mode == "lockstep":
-        return run_lockstep(cfg, name, duration, seed)
+        long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
+        return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None)
     source = cfg.source if cfg.source and os.path.exists(cfg.source) else None
     return run_realtime(cfg, name, duration, seed, config_path=source)
 

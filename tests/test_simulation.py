@@ -131,3 +131,9 @@ def test_simrig_prints_its_pty_and_symlink(tmp_path):
     first = proc.stdout.splitlines()[0]
     assert first.startswith("simulated rig on /dev/pts/") and str(link) in first
     assert not link.exists()            # cleaned up on exit
+
+
+def test_long_lockstep_runs_report_progress(cfg):
+    seen = []
+    run_lockstep(cfg, "hold", duration_s=25.0, progress=lambda t, d: seen.append((round(t), d)))
+    assert seen == [(10, 25.0), (20, 25.0)]
