@@ -320,11 +320,15 @@ class Controller:
             (the loop passes the reference one servo lag later, so the lagged servo
             delivers it on time).
         """
-        x, vx, y, vy = state
         if ref_ff is None:
             ref_ff = ref
-        rx, ry, rvx, rvy = ref.x, ref.y, ref.vx, ref.vy
-        ax, ay = ref_ff.ax, ref_ff.ay
+        return self.update_values(dt, ref.x, ref.y, ref.vx, ref.vy, ref_ff.ax, ref_ff.ay, state)
+
+    def update_values(self, dt: float, rx: float, ry: float, rvx: float, rvy: float,
+                      ax: float, ay: float, state) -> tuple[float, float]:
+        """:meth:`update` with the reference as plain floats (position, velocity, and the
+        feedforward acceleration): the loop's per-tick path, no :class:`Reference` built."""
+        x, vx, y, vy = state
         if not (_finite(x) and _finite(vx) and _finite(y) and _finite(vy) and _finite(rx)
                 and _finite(ry) and _finite(rvx) and _finite(rvy) and _finite(ax) and _finite(ay)):
             self.nonfinite += 1

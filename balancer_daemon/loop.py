@@ -103,6 +103,18 @@ _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
 
 
+def _sampler(trajectory):
+    """``t -> (x, y, vx, vy, ax, ay)`` of ``trajectory``: its ``sample`` (every built-in
+    :class:`~.trajectories.Trajectory`), or its ``at`` unpacked for a duck-typed one."""
+    sample = getattr(trajectory, "sample", None)
+    if sample is not None:
+        return sample
+    def sample(t):
+        r = trajectory.at(t)
+        return (r.x, r.y, r.vx, r.vy, r.ax, r.ay)
+    return sample
+
+
 class ControlLoop:
     """The daemon's control loop: estimator + controller + supervisor, time injected.
 
@@ -147,6 +159,7 @@ class ControlLoop:
         self.last_error = ""
         self._last_now: float | None = None
         self._is_hold = isinstance(self.trajectory, Hold)
+        self._sample = _sampler(self.trajectory)
 
     # ------------------------------------------------------------------ link events
     def link_handshaking(self, now: float) -> None:
@@ -203,6 +216,7 @@ class ControlLoop:
         self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
         self.t0 = float(t0)
         self._is_hold = isinstance(self.trajectory, Hold)
+        self._sample = _sampler(self.trajectory)
 
     def set_gains(self, kp=None, ki=None, kd=None, setpoint_weight=None) -> None:
         """Change PID gains (physical units), bumplessly."""
@@ -288,11 +302,12 @@ class ControlLoop:
         pred = None
         if state is _S_BAL:
             pred = est.predict_ahead(now)
-            traj = self.trajectory
-            t_traj = now - self.t0
-            ref = traj.at(t_traj + self.preview_s)
-            ref_ff = ref if self._is_hold else traj.at(t_traj + self.preview_s + self.ff_lead_s)
-            phx, phy = ctl.update(dt, ref, pred, ref_ff)
+            sample = self._sample
+            t_ref = now - self.t0 + self.preview_s
+            rx, ry, rvx, rvy, ax, ay = sample(t_ref)
+            if not self._is_hold:
+                ax, ay = sample(t_ref + self.ff_lead_s)[4:]
+            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
         else:
             phx, phy = ctl.level(dt)
         est.command(now, phx, phy)
@@ -305,8 +320,7 @@ class ControlLoop:
         else:
             xe = vxe = ye = vye = _NAN
         try:
-            ref = self.trajectory.at(now - self.t0)
-            xr, yr = ref.x, ref.y
+            xr, yr = self._sample(now - self.t0)[:2]
         except Exception:  # pragma: no cover - a broken user trajectory must not stop telemetry
             xr = yr = _NAN
         if pred is not None:

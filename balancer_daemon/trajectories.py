@@ -79,6 +79,12 @@ class Trajectory:
         """Reference at ``t`` seconds from the start."""
         raise NotImplementedError
 
+    def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """``at(t)`` as a plain tuple ``(x, y, vx, vy, ax, ay)``: what the control loop reads
+        every tick (building a frozen :class:`Reference` costs more than the maths)."""
+        r = self.at(t)
+        return (r.x, r.y, r.vx, r.vy, r.ax, r.ay)
+
 
 def min_jerk(u: float) -> tuple[float, float, float]:
     """Minimum-jerk profile and its derivatives in normalised time ``u`` (clamped to [0, 1]).
@@ -122,16 +128,20 @@ def _check_finite(name: str, value: float) -> float:
 class Hold(Trajectory):
     """Stay at ``(x, y)`` (m)."""
 
-    __slots__ = ("x", "y", "_ref")
+    __slots__ = ("x", "y", "_ref", "_sample")
 
     def __init__(self, x: float = 0.0, y: float = 0.0):
         self.x = _check_finite("x", x)
         self.y = _check_finite("y", y)
         # one shared immutable instance: Hold.at is on the per-tick path
-        self._ref = Reference(self.x, self.y, 0.0, 0.0, 0.0, 0.0)
+        self._sample = (self.x, self.y, 0.0, 0.0, 0.0, 0.0)
+        self._ref = Reference(*self._sample)
 
     def at(self, t: float) -> Reference:
         return self._ref
+
+    def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
+        return self._sample
 
     def __repr__(self) -> str:
         return f"Hold({self.x!r}, {self.y!r})"
@@ -150,7 +160,8 @@ class Step(Trajectory):
         Duration of the minimum-jerk transition, s; 0 is a hard step.
     """
 
-    __slots__ = ("t_step_s", "x0", "y0", "x1", "y1", "shape_s", "_before", "_after")
+    __slots__ = ("t_step_s", "x0", "y0", "x1", "y1", "shape_s", "_before", "_after",
+                 "_before_s", "_after_s")
 
     def __init__(self, t_step_s: float, x0: float, y0: float, x1: float, y1: float,
                  shape_s: float = 0.0):
@@ -162,8 +173,10 @@ class Step(Trajectory):
         self.shape_s = _check_finite("shape_s", shape_s)
         if self.shape_s < 0.0:
             raise ValueError(f"shape_s must be >= 0, got {shape_s!r}")
-        self._before = Reference(self.x0, self.y0, 0.0, 0.0, 0.0, 0.0)
-        self._after = Reference(self.x1, self.y1, 0.0, 0.0, 0.0, 0.0)
+        self._before_s = (self.x0, self.y0, 0.0, 0.0, 0.0, 0.0)
+        self._after_s = (self.x1, self.y1, 0.0, 0.0, 0.0, 0.0)
+        self._before = Reference(*self._before_s)
+        self._after = Reference(*self._after_s)
 
     @property
     def peak_accel_m_s2(self) -> float:
@@ -179,13 +192,21 @@ class Step(Trajectory):
         tau = _clean_time(t) - self.t_step_s
         if tau < 0.0:
             return self._before
+        if self.shape_s == 0.0 or tau >= self.shape_s:
+            return self._after
+        return Reference(*self.sample(t))
+
+    def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
+        tau = _clean_time(t) - self.t_step_s
+        if tau < 0.0:
+            return self._before_s
         T = self.shape_s
         if T == 0.0 or tau >= T:
-            return self._after
+            return self._after_s
         s, ds, dds = min_jerk(tau / T)
         dx, dy = self.x1 - self.x0, self.y1 - self.y0
         k1, k2 = ds / T, dds / (T * T)
-        return Reference(self.x0 + dx * s, self.y0 + dy * s, dx * k1, dy * k1, dx * k2, dy * k2)
+        return (self.x0 + dx * s, self.y0 + dy * s, dx * k1, dy * k1, dx * k2, dy * k2)
 
     def __repr__(self) -> str:
         return (f"Step({self.t_step_s!r}, {self.x0!r}, {self.y0!r}, {self.x1!r}, {self.y1!r}, "
@@ -205,13 +226,16 @@ class Circle(Trajectory):
         self._w = _TWO_PI / self.period_s
 
     def at(self, t: float) -> Reference:
+        return Reference(*self.sample(t))
+
+    def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
         w = self._w
         th = w * _clean_time(t)
         c, s = math.cos(th), math.sin(th)
         r = self.radius_m
         rw, rw2 = r * w, r * w * w
         # r = c + R (cos wt, sin wt); r' = R w (-sin, cos); r'' = -R w^2 (cos, sin)
-        return Reference(self.cx + r * c, self.cy + r * s, -rw * s, rw * c, -rw2 * c, -rw2 * s)
+        return (self.cx + r * c, self.cy + r * s, -rw * s, rw * c, -rw2 * c, -rw2 * s)
 
     def __repr__(self) -> str:
         return f"Circle({self.radius_m!r}, {self.period_s!r}, cx={self.cx!r}, cy={self.cy!r})"
@@ -228,14 +252,17 @@ class Figure8(Trajectory):
         self._w = _TWO_PI / self.period_s
 
     def at(self, t: float) -> Reference:
+        return Reference(*self.sample(t))
+
+    def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
         w = self._w
         th = w * _clean_time(t)
         a = self.size_m
         s1, c1 = math.sin(th), math.cos(th)
         s2, c2 = math.sin(2.0 * th), math.cos(2.0 * th)
         # y = a/2 sin 2wt -> y' = a w cos 2wt, y'' = -2 a w^2 sin 2wt
-        return Reference(a * s1, 0.5 * a * s2, a * w * c1, a * w * c2,
-                         -a * w * w * s1, -2.0 * a * w * w * s2)
+        return (a * s1, 0.5 * a * s2, a * w * c1, a * w * c2,
+                -a * w * w * s1, -2.0 * a * w * w * s2)
 
     def __repr__(self) -> str:
         return f"Figure8({self.size_m!r}, {self.period_s!r})"
@@ -259,6 +286,9 @@ class Square(Trajectory):
         self._edge_s = self.period_s / 4.0
 
     def at(self, t: float) -> Reference:
+        return Reference(*self.sample(t))
+
+    def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
         t = _clean_time(t)
         T = self._edge_s
         # position within the lap; floor keeps the edge index exact at the corners
@@ -269,7 +299,7 @@ class Square(Trajectory):
         s, ds, dds = min_jerk(u)
         dx, dy = xb - xa, yb - ya
         k1, k2 = ds / T, dds / (T * T)
-        return Reference(xa + dx * s, ya + dy * s, dx * k1, dy * k1, dx * k2, dy * k2)
+        return (xa + dx * s, ya + dy * s, dx * k1, dy * k1, dx * k2, dy * k2)
 
     def __repr__(self) -> str:
         return f"Square({self.side_m!r}, {self.period_s!r})"
