@@ -329,8 +329,10 @@ class Controller:
         """:meth:`update` with the reference as plain floats (position, velocity, and the
         feedforward acceleration): the loop's per-tick path, no :class:`Reference` built."""
         x, vx, y, vy = state
-        if not (_finite(x) and _finite(vx) and _finite(y) and _finite(vy) and _finite(rx)
-                and _finite(ry) and _finite(rvx) and _finite(rvy) and _finite(ax) and _finite(ay)):
+        # v - v == 0.0: False for NaN and +-inf (_finite, inlined: 10 calls per tick)
+        if not (x - x == 0.0 and vx - vx == 0.0 and y - y == 0.0 and vy - vy == 0.0
+                and rx - rx == 0.0 and ry - ry == 0.0 and rvx - rvx == 0.0 and rvy - rvy == 0.0
+                and ax - ax == 0.0 and ay - ay == 0.0):
             self.nonfinite += 1
             return self.level(dt)
         step = self._bounds(dt)
@@ -354,7 +356,7 @@ class Controller:
         lo, hi = last - step, last + step
         phy = self.pid_y.step(dt_i, ry, rvy, ffy, y, vy, alpha,
                               lo if lo > -pm else -pm, hi if hi < pm else pm)
-        if not (_finite(phx) and _finite(phy)):
+        if not (phx - phx == 0.0 and phy - phy == 0.0):      # not finite
             # e.g. a gain set to inf through the attributes: never let it reach the wire
             self.nonfinite += 1
             return self.level(dt)

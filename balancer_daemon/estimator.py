@@ -568,7 +568,7 @@ class BallEstimator:
     def command(self, now: float, phi_x: float, phi_y: float) -> None:
         """The command sent at host time ``now`` (rad): it takes effect ``actuator_delay_s``
         later; the servo-angle model follows it from then on."""
-        if not _is_finite(now, phi_x, phi_y):
+        if not (now - now == 0.0 and phi_x - phi_x == 0.0 and phi_y - phi_y == 0.0):   # finite
             return
         if self._offset is None:
             # no sensor time yet: nothing to schedule against; assume the servo got there
@@ -779,7 +779,7 @@ class BallEstimator:
         return self.status
 
     def _sync_clock(self, now: float, t_sensor: float) -> None:
-        if not _is_finite(now):
+        if not now - now == 0.0:      # not finite
             return
         # a frame arrives no earlier than `latency` after its scan: this is a lower bound
         sample = t_sensor + self.latency_s - now

@@ -316,7 +316,10 @@ class ControlLoop:
     def _record(self, now: float, present: bool, phx: float, phy: float, pred) -> TelemetryRecord:
         est = self.estimator
         if est.initialized:
-            xe, vxe, ye, vye = est.state
+            # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
+            kx, ky = est.kx, est.ky
+            xe, vxe = kx.pos - est._ox, kx.vel - est._oxd
+            ye, vye = ky.pos - est._oy, ky.vel - est._oyd
         else:
             xe = vxe = ye = vye = _NAN
         try:
@@ -324,12 +327,13 @@ class ControlLoop:
         except Exception:  # pragma: no cover - a broken user trajectory must not stop telemetry
             xr = yr = _NAN
         if pred is not None:
-            px, py = self.controller.pid_x, self.controller.pid_y
-            terms = (px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff)
-            xp, yp = pred[0], pred[2]
-        else:
-            terms = (_NAN,) * 8
-            xp = yp = _NAN
+            ctl = self.controller
+            px, py = ctl.pid_x, ctl.pid_y
+            return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
+                                   xe, ye, vxe, vye, xr, yr, phx, phy,
+                                   px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
+                                   est.outliers, est.missing, pred[0], pred[2])
+        n = _NAN
         return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
-                               xe, ye, vxe, vye, xr, yr, phx, phy, *terms,
-                               est.outliers, est.missing, xp, yp)
+                               xe, ye, vxe, vye, xr, yr, phx, phy, n, n, n, n, n, n, n, n,
+                               est.outliers, est.missing, n, n)
