@@ -24,7 +24,7 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 
 
 def line(name: str, value, target: str, ok: bool) -> None:
-    shown = "n/a" if value is None else (f"{value:.3f}" if isinstance(value, float) else str(value))
+    shown = "n/a" if value is None else (f"{value:.4g}" if isinstance(value, float) else str(value))
     print(f"  {name:<44} {shown:>10}   target {target:<10} {'MET' if ok else 'MISSED'}")
 
 
