@@ -13,16 +13,13 @@ import sys
 from typing import Callable, Sequence
 
 from .config import DEFAULT_CONFIG_SEARCH, ConfigError, load_config
+from .errors import UsageError
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
 
 SCENARIOS = ("step", "hold", "circle", "figure8", "square", "disturbance")
-
-
-class UsageError(Exception):
-    """Bad command-line input discovered after parsing (exit 2)."""
 
 
 def _config_help() -> str:

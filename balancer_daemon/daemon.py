@@ -41,7 +41,7 @@ def build_runner(cfg, url: str, trajectory=None, clock=None):
 
 def run_daemon_command(cfg, args) -> int:
     """``balancer run``: control the rig at ``--port`` until stopped."""
-    from .cli import UsageError
+    from .errors import UsageError
     from .simulation import SCENARIOS
 
     logging.basicConfig(level=cfg.daemon.log_level.upper(), stream=sys.stderr,

@@ -102,6 +102,7 @@ class Runner:
         if state == self._link_state:
             return
         previous, self._link_state = self._link_state, state
+        self.last_status = None  # a new session's flags are news again (a fault that persists)
         if state == "ready":
             self.loop.link_up(now)
         elif state == "handshaking":

@@ -376,7 +376,7 @@ def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=Non
 
 def run_scenario_command(cfg, args) -> int:
     """``balancer sim``."""
-    from .cli import UsageError
+    from .errors import UsageError
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")

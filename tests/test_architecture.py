@@ -87,14 +87,13 @@ def test_the_checker_sees_relative_imports():
     assert {"balancer_daemon.estimator", "balancer_daemon.controller", "firmware_protocol"} <= mods
 
 
-SIM_MAY_IMPORT = {"balancer_daemon.model", "balancer_daemon.sim", "firmware_protocol"}
+SIM_MAY_IMPORT = {"balancer_daemon.model", "balancer_daemon.sim", "balancer_daemon.errors",
+                  "firmware_protocol"}
 
 
 @pytest.mark.parametrize("path", sorted((PKG / "sim").glob("*.py")), ids=lambda p: p.name)
 def test_the_simulator_depends_on_the_model_and_the_protocol_only(path):
     """The simulated rig must not know the controller side: it is the hardware."""
     ours = {m for m in imports_of(path) if top(m) in ("balancer_daemon", "firmware_protocol")}
-    # the CLI entry of simrig may reach back for its UsageError only
-    ours -= {"balancer_daemon.cli"}
     bad = {m for m in ours if not any(m == a or m.startswith(a + ".") for a in SIM_MAY_IMPORT)}
     assert not bad, bad

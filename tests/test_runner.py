@@ -126,3 +126,19 @@ def test_run_stops_when_asked():
     stops = iter([False, False, False, True])
     stats = r.run(should_stop=lambda: next(stops))
     assert stats.ticks == 3 and stats.deadline_misses == 0
+
+
+def test_a_fault_that_persists_across_a_reconnect_is_reported_again():
+    link, loop = FakeLink(), FakeLoop()
+    r = Runner(loop, link, VirtualClock(), 0.005)
+    st = Status(watchdog_tripped=False, servo_fault=True, level_active=False, bad_frames_rx=0,
+                commands_rejected=0)
+    link.state = LinkState.READY
+    link.inbox = [st]
+    r.tick(0.0)
+    link.state = LinkState.HANDSHAKING
+    r.tick(0.005)
+    link.state = LinkState.READY
+    link.inbox = [st]
+    r.tick(0.010)
+    assert [c[1] for c in loop.calls if c[0] == "fault"] == [0.0, 0.010]

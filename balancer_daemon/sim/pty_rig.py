@@ -132,7 +132,7 @@ class PtyRig:
 
 def run_simrig_command(cfg, args) -> int:
     """``balancer simrig``: print the pty path, optionally symlink it, serve until stopped."""
-    from ..cli import UsageError
+    from ..errors import UsageError
     from .scenarios import WORLDS
 
     epoch = getattr(args, "epoch", None)
