@@ -8,6 +8,7 @@ on stderr and exit status 2 — never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from typing import Callable, Sequence
@@ -151,32 +152,23 @@ def _jsonable(obj):
         return str(obj)
 
 
-def cmd_sim(args) -> int:
-    cfg = _load(args)
-    from .simulation import run_scenario_command
+def _delegate(module: str, function: str) -> Callable[[argparse.Namespace], int]:
+    """A command that loads the config, then imports its implementation (startup stays quick
+    and a bad config is reported before anything heavy is imported)."""
 
-    return run_scenario_command(cfg, args)
+    def command(args) -> int:
+        cfg = _load(args)
+        impl = getattr(importlib.import_module(module, __package__), function)
+        return impl(cfg, args)
 
-
-def cmd_simrig(args) -> int:
-    cfg = _load(args)
-    from .sim.pty_rig import run_simrig_command
-
-    return run_simrig_command(cfg, args)
-
-
-def cmd_run(args) -> int:
-    cfg = _load(args)
-    from .daemon import run_daemon_command
-
-    return run_daemon_command(cfg, args)
+    command.__name__ = f"cmd_{function}"
+    return command
 
 
-def cmd_demo(args) -> int:
-    cfg = _load(args)
-    from .simulation import run_demo_command
-
-    return run_demo_command(cfg, args)
+cmd_sim = _delegate(".simulation", "run_scenario_command")
+cmd_simrig = _delegate(".sim.pty_rig", "run_simrig_command")
+cmd_run = _delegate(".daemon", "run_daemon_command")
+cmd_demo = _delegate(".simulation", "run_demo_command")
 
 
 # --------------------------------------------------------------------------- entry point
