@@ -47,7 +47,6 @@ Plain numpy + python-control; nothing here is on the per-tick path.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import asdict, dataclass, field
 

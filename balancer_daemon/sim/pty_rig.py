@@ -8,7 +8,6 @@ event (an IR scan) is due.
 
 from __future__ import annotations
 
-import math
 import os
 import select
 import signal
