@@ -69,6 +69,12 @@ class Runner:
         self._link_state = None
         self.events: list[tuple[float, str]] = []
         self.last_status: Status | None = None
+        # the supervisor does no I/O: its transitions are logged here, with their reasons
+        loop.supervisor.on_transition = self._log_transition
+
+    @staticmethod
+    def _log_transition(t: float, frm, to, reason: str) -> None:
+        log.info("state %s -> %s at %.3f s: %s", frm.name, to.name, t, reason)
 
     # ------------------------------------------------------------------ one tick
     def tick(self, now: float):

@@ -142,3 +142,20 @@ def test_a_fault_that_persists_across_a_reconnect_is_reported_again():
     link.inbox = [st]
     r.tick(0.010)
     assert [c[1] for c in loop.calls if c[0] == "fault"] == [0.0, 0.010]
+
+
+def test_supervisor_transitions_are_logged_with_their_reason(caplog):
+    from balancer_daemon.config import load_config
+    from balancer_daemon.loop import ControlLoop
+
+    link = FakeLink()
+    loop = ControlLoop(load_config("config/balancer.yaml"))
+    r = Runner(loop, link, VirtualClock(), 0.005)
+    caplog.set_level("INFO", logger="balancer.runner")
+    link.state = LinkState.HANDSHAKING
+    r.tick(0.0)
+    link.state = LinkState.READY
+    r.tick(0.005)
+    lines = [rec.getMessage() for rec in caplog.records if rec.getMessage().startswith("state ")]
+    assert lines[0].startswith("state DISCONNECTED -> HANDSHAKE at 0.000 s: ")
+    assert lines[1].startswith("state HANDSHAKE -> LEVEL at 0.005 s: ")
