@@ -66,7 +66,7 @@ def run_daemon_command(cfg, args) -> int:
         print(f"balancer: refusing to run: {exc}", file=sys.stderr)
         return 2
     finally:
-        runner.link.level_and_close() if hasattr(runner.link, "level_and_close") else runner.link.close()
+        runner.link.level_and_close()  # LEVEL first: never leave the plate tilted
     sup = runner.loop.supervisor
     print(f"balancer: stopped after {stats.ticks} ticks, {stats.deadline_misses} deadline misses, "
           f"state {sup.state.name}", file=sys.stderr)

@@ -16,6 +16,7 @@ Two ways to connect, both through the link code the rig uses:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -209,20 +210,13 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         if not truth_path.exists():
             raise RuntimeError("the simulated rig wrote no truth file: " + (err or "").strip()[-500:])
         truth_rows = _read_truth(truth_path, epoch)
-    records = records[warm:]
-    for r in records:
-        object.__setattr__(r, "t", r.t - epoch) if _frozen(r) else setattr(r, "t", r.t - epoch)
+    records = [dataclasses.replace(r, t=r.t - epoch) for r in records[warm:]]  # scenario time
     truth = _resample_truth(truth_rows, [r.t for r in records])
     refs = [(r.x_ref, r.y_ref) for r in records]
     fell = next((float(row[3]) - epoch for row in truth_rows if row[3]), None)
     return RunResult(sc.name, records, truth, refs, stats.ticks, stats.deadline_misses, wall,
                      duration, fell, events=list(runner.events),
                      transitions=list(loop.supervisor.transitions))
-
-
-def _frozen(obj) -> bool:
-    params = getattr(type(obj), "__dataclass_params__", None)
-    return bool(params and params.frozen)
 
 
 def _wait_for(path: Path, child: subprocess.Popen, timeout_s: float) -> None:
