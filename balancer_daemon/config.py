@@ -39,6 +39,7 @@ __all__ = [
     "DaemonConfig",
     "load_config",
     "parse_config",
+    "override",
     "default_config_path",
     "DEFAULT_CONFIG_SEARCH",
 ]
@@ -205,6 +206,11 @@ class DaemonConfig:
     log_level: str = _key("", "logging level", default="info",
                           choices=("debug", "info", "warning", "error"))
     telemetry_buffer_s: float = _key("s", "seconds of telemetry kept in memory", default=30.0, above=0)
+    control_socket: str = _key("", "Unix socket of the live-tuning API (line-delimited JSON, see "
+                               "docs/CONTROL.md); empty: no socket",
+                               default="/run/balancer/control.sock")
+    control_group: str = _key("", "group given the control socket (mode 0660); empty: the "
+                              "daemon's own group", default="")
 
 
 @dataclass(frozen=True)
@@ -320,6 +326,31 @@ def parse_config(data: Any, source: str = "<dict>") -> Config:
     cfg = Config(**sections, source=source)
     _check_cross(cfg, source)
     return cfg
+
+
+def override(cfg: Config, changes: Mapping[str, Any], source: str = "<request>") -> Config:
+    """``cfg`` with dotted keys changed (``{"controller.kp": 45}``), each value type-checked
+    and bounded exactly as in a file; all or nothing.
+
+    Raises
+    ------
+    ConfigError
+        The first unknown key, wrong type or out-of-bounds value (nothing is changed).
+    """
+    coerced: dict[str, Any] = {}
+    for dotted, value in changes.items():
+        sec, _, key = str(dotted).partition(".")
+        if sec not in SECTIONS:
+            raise ConfigError(source, str(dotted), _unknown("section", sec, SECTIONS))
+        fields = {f.name: f for f in dataclasses.fields(SECTIONS[sec])}
+        if key not in fields:
+            raise ConfigError(source, str(dotted), _unknown("key", key, fields))
+        coerced[f"{sec}.{key}"] = _coerce(fields[key], value, f"{sec}.{key}", source)
+    if not coerced:
+        return cfg
+    # validated under the request's name (for the messages), returned under the file's
+    out = dataclasses.replace(cfg, source=source).replace(**coerced)
+    return dataclasses.replace(out, source=cfg.source)
 
 
 # --------------------------------------------------------------------------- validation

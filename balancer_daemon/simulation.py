@@ -363,9 +363,13 @@ def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=Non
         extra = [{"x_true": s[1], "y_true": s[2]} for s in result.truth]
         write_csv(csv_path, result.records, extra)
     if plot_path:
+        from .telemetry import describe_metrics
+
+        kicks = [(tk, f"kick {math.hypot(dvx, dvy):.2f} m/s") for tk, dvx, dvy in
+                 SCENARIOS[result.scenario].kicks] if result.scenario in SCENARIOS else []
         plot_run(plot_path, result.records, result.truth,
-                 title=f"{result.scenario}: " + format_summary(metrics).splitlines()[0].split(": ", 1)[1],
-                 plate_half_m=cfg.rig.L / 2)
+                 title=f"{result.scenario} (simulated): {describe_metrics(metrics)}",
+                 plate_half_m=cfg.rig.L / 2, phi_limit_rad=cfg.limits.phi_max, marks=kicks)
 
 
 def run_scenario_command(cfg, args) -> int:

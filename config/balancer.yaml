@@ -85,3 +85,5 @@ sim:
 daemon:
   log_level: info           #        debug | info | warning | error (default info)
   telemetry_buffer_s: 30.0  # s      telemetry kept in memory (default 30)
+  control_socket: /run/balancer/control.sock  # live-tuning socket, docs/CONTROL.md ("" = none)
+  control_group: ""         #        group of the socket, mode 0660 ("" = the daemon's own)
