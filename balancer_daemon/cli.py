@@ -107,6 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="seconds per scenario (default: 4 for step, 5 for circle)")
     p.set_defaults(func=cmd_demo)
+
+    from .tune import add_parsers  # tune, level, plot: the control socket's client side
+
+    add_parsers(sub, _add_config, _delegate)
     return parser
 
 

@@ -16,6 +16,7 @@ import signal
 import sys
 
 from .clock import MonotonicClock
+from .control import open_control_server
 from .link import Link, ProtocolMismatch
 from .loop import ControlLoop
 from .runner import Runner
@@ -51,6 +52,9 @@ def run_daemon_command(cfg, args) -> int:
     url = args.port or cfg.serial.url
     trajectory = SCENARIOS[args.scenario].trajectory()
     runner, buffer = build_runner(cfg, url, trajectory)
+    control = open_control_server(cfg, runner)    # live tuning (docs/CONTROL.md), or None
+    if control is not None:
+        runner.on_tick = control.service
     stopping = {"flag": False}
 
     def _stop(signo, _frame):
@@ -67,6 +71,8 @@ def run_daemon_command(cfg, args) -> int:
         return 2
     finally:
         runner.link.level_and_close()  # LEVEL first: never leave the plate tilted
+        if control is not None:
+            control.close()
     sup = runner.loop.supervisor
     print(f"balancer: stopped after {stats.ticks} ticks, {stats.deadline_misses} deadline misses, "
           f"state {sup.state.name}", file=sys.stderr)

@@ -56,15 +56,20 @@ class Runner:
         Control period (1 / controller.rate_hz).
     on_record : callable(record), optional
         Receives every telemetry record (a ring buffer's ``append``).
+    on_tick : callable(now, record), optional
+        Called at the end of every tick, after the command went out: the control socket's
+        ``ControlServer.service`` (what it changes applies from the next tick on).
     """
 
     def __init__(self, loop, link, clock, period_s: float,
-                 on_record: Callable[[object], None] | None = None):
+                 on_record: Callable[[object], None] | None = None,
+                 on_tick: Callable[[float, object], None] | None = None):
         self.loop = loop
         self.link = link
         self.clock = clock
         self.period_s = period_s
         self.on_record = on_record
+        self.on_tick = on_tick
         self.stats = RunStats()
         self._link_state = None
         self.events: list[tuple[float, str]] = []
@@ -92,6 +97,8 @@ class Runner:
             self.link.send(command)
         if self.on_record is not None:
             self.on_record(record)
+        if self.on_tick is not None:
+            self.on_tick(now, record)
         return record
 
     def _ready(self) -> bool:
