@@ -313,7 +313,8 @@ class YamlSaver:
                 section = doc[sec] = CommentedMap()
             default = next((f.default for f in dc_fields(SECTIONS[sec]) if f.name == key), None)
             if key in section:
-                if section[key] == value and type(section[key]) is type(value):
+                old = section[key]
+                if old == value and isinstance(old, bool) == isinstance(value, bool):
                     continue
             elif value == default:
                 continue
@@ -658,9 +659,12 @@ class ControlServer:
 
     def _publish(self, now: float, record) -> None:
         cache: dict = {}
+        # due within half a tick counts as due: the rate's grid and the ticks' need not
+        # agree to the last bit
+        soon = now + 0.5 * self.runner.period_s
         for c in self.clients:
             sub = c.sub
-            if sub is None or c.closed or now < sub.next_t:
+            if sub is None or c.closed or soon < sub.next_t:
                 continue
             # the next due time on the rate's grid; after a stall, start afresh from now
             if sub.next_t + sub.period_s <= now:
