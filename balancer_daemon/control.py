@@ -28,12 +28,12 @@ import os
 import socket
 import stat
 import threading
-import time
 from dataclasses import dataclass, field, fields as dc_fields
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from . import trajectories as tr
+from .clock import MonotonicClock
 from .config import Config, ConfigError, override
 
 __all__ = ["ControlServer", "Tuning", "YamlSaver", "RequestError", "TUNABLES", "LIVE_KEYS",
@@ -441,21 +441,22 @@ class ControlServer:
         come through :meth:`add_client` (tests use socketpairs).
     saver : YamlSaver, optional
         ``save`` is refused without one (the config did not come from a file).
-    timer : callable() -> float
-        Seconds, for the per-tick budget (injected: tests give a fake one).
+    timer : callable() -> float, optional
+        Seconds, for the per-tick budget; the monotonic clock by default (tests give a
+        fake one).
     spawn : callable(fn) -> poll
         Where slow work runs: a worker thread by default.
     """
 
     def __init__(self, runner, tuning: Tuning, listener: socket.socket | None = None,
-                 saver: YamlSaver | None = None, timer: Callable[[], float] = time.perf_counter,
+                 saver: YamlSaver | None = None, timer: Callable[[], float] | None = None,
                  spawn: Callable = _threaded, budget_s: float = SERVICE_BUDGET_S,
                  socket_path: str | None = None):
         self.runner = runner
         self.tuning = tuning
         self.listener = listener
         self.saver = saver
-        self.timer = timer
+        self.timer = timer if timer is not None else MonotonicClock().now
         self.spawn = spawn
         self.budget_s = budget_s
         self.socket_path = socket_path
@@ -759,7 +760,7 @@ class ControlServer:
         apply = self.tuning.prepare(req.get("values"), self.runner.loop, now)
         extra = apply()
         log.info("tuning changed at %.3f s: %s", now, json.dumps(req.get("values"))[:300])
-        return {"ok": True, "values": self._get(c, now, {})["values"], **extra}
+        return {"ok": True, "t": now, "values": self._get(c, now, {})["values"], **extra}
 
     def _level(self, c, now, req) -> dict:
         loop = self.runner.loop

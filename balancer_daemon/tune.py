@@ -13,12 +13,12 @@ import math
 import os
 import socket
 import sys
-import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+from .clock import MonotonicClock
 from .config import ConfigError, override
 from .errors import UsageError
 
@@ -87,11 +87,13 @@ class ControlClient:
         self.close()
 
     def _read_line(self, timeout_s: float | None = None) -> dict:
-        deadline = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
+        clock = MonotonicClock()
+        wait_s = self.timeout_s if timeout_s is None else timeout_s
+        deadline = clock.now() + wait_s
         while b"\n" not in self._buf:
-            left = deadline - time.monotonic()
+            left = deadline - clock.now()
             if left <= 0:
-                raise DaemonError(f"no answer from the daemon within {self.timeout_s:g} s")
+                raise DaemonError(f"no answer from the daemon within {wait_s:g} s")
             self._sock.settimeout(left)
             try:
                 data = self._sock.recv(65536)
@@ -405,11 +407,13 @@ def step_metrics(t, x, y, start, target, band_m: float) -> tuple[float, float, f
 
 
 def step_band_m(cfg, amplitude_m: float) -> float:
-    """Settling band of a step test: that of ``balancer sim``, but never under half a
-    beam pitch (what the estimate of a still ball wanders by)."""
+    """Settling band of a step test: that of ``balancer sim`` (2 % of the step), but never
+    under one beam pitch.  The estimate of a ball held still limit-cycles by about half a
+    pitch around its target (the quantiser acts as a relay), so a narrower band measures
+    when that wander last touched the band's edge, not how fast the loop settles."""
     from .sim import metrics as M
 
-    return max(M.step_band_m(amplitude_m), 0.5 * cfg.sensor.pitch_m)
+    return max(M.step_band_m(amplitude_m), cfg.sensor.pitch_m)
 
 
 _STEP_FIELDS = ["t", "state", "x_est", "y_est", "x_meas", "y_meas", "x_ref", "y_ref", "phi_x",
@@ -444,6 +448,7 @@ def run_step_test(cl: ControlClient, cfg, axis: str, amplitude_m: float, repeat:
                 (here[0], here[1] + sign * amplitude_m)
             spec = {"kind": "Step", "args": {"t_step_s": lead_s, "x0": here[0], "y0": here[1],
                                              "x1": target[0], "y1": target[1], "shape_s": shape_s}}
+            _wait_still(cl, here, band, progress, k, repeat)
             t0 = cl.call("set", values={"trajectory": spec})["t0"]
             t_step = t0 + lead_s
             recs, dropped = [], 0
@@ -471,6 +476,33 @@ def run_step_test(cl: ControlClient, cfg, axis: str, amplitude_m: float, repeat:
     return results
 
 
+#: Before each step the ball must have stayed within the band of its reference this long, s.
+STILL_S = 0.5
+#: ... and is given this long to get there.
+STILL_TIMEOUT_S = 10.0
+
+
+def _wait_still(cl: ControlClient, here, band: float, progress, k: int, n: int) -> None:
+    """Wait until the ball has stayed within ``band`` of ``here`` for :data:`STILL_S` (a
+    step from a moving ball measures the last disturbance, not the gains)."""
+    since = None
+    first = None
+    for ev in cl.events(timeout_s=5.0):
+        r = ev["record"]
+        first = r["t"] if first is None else first
+        if r["state"] != "BALANCING":
+            raise DaemonError(f"the daemon stopped balancing ({r['state']}) before step {k + 1}")
+        near = (r["x_est"] is not None and abs(r["x_est"] - here[0]) <= band
+                and abs(r["y_est"] - here[1]) <= band)
+        since = (since if since is not None else r["t"]) if near else None
+        if since is not None and r["t"] - since >= STILL_S:
+            return
+        if r["t"] - first > STILL_TIMEOUT_S:
+            raise DaemonError(f"the ball did not come to rest within {band * 1e3:.2f} mm of "
+                              f"({here[0] * 1e3:.1f}, {here[1] * 1e3:.1f}) mm in "
+                              f"{STILL_TIMEOUT_S:g} s: not stepping")
+
+
 def _f(v) -> float:
     return math.nan if v is None else float(v)
 
@@ -491,30 +523,25 @@ def _score_step(recs: list, t_step: float, start, target, band: float, dropped: 
     return StepResult(tuple(start), tuple(target), ts, po, sse, len(recs), dropped, t, x, y, recs)
 
 
-def simulate_step(cfg, axis: str, amplitude_m: float, window_s: float, shape_s: float,
-                  start=(0.0, 0.0)) -> StepResult:
-    """The same step in the lock-step simulator (``balancer sim``'s machinery), scored the
-    same way from the simulated daemon's estimate."""
+def simulate_step(cfg, start, target, window_s: float, shape_s: float) -> StepResult:
+    """The same step in the lock-step simulator (``balancer sim``'s machinery): the ball at
+    rest on ``start`` (m), the reference stepping to ``target`` once the simulated daemon
+    balances; scored the same way from the simulated daemon's estimate (``truth`` holds the
+    figures of the true ball)."""
     from . import trajectories as tr
     from .simulation import Scenario, run_lockstep
     from .sim.scenarios import World
 
     t_step = 1.0                     # time to handshake and acquire the ball, as `sim` does
-    target = (start[0] + amplitude_m, start[1]) if axis == "x" else (start[0], start[1] + amplitude_m)
     world = World("tune-step", t_step + window_s + 0.01, initial=(start[0], start[1], 0.0, 0.0))
     sc = Scenario(world, lambda: tr.Step(t_step, start[0], start[1], target[0], target[1],
                                          shape_s=shape_s))
     res = run_lockstep(cfg, sc)
     recs = [{"t": r.t, "state": r.state, "x_est": r.x_est, "y_est": r.y_est} for r in res.records]
-    out = _score_step(recs, t_step, start, target, step_band_m(cfg, amplitude_m), 0)
-    tt = [s[0] - t_step for s in res.truth if s[0] >= t_step]
-    xt = [s[1] for s in res.truth if s[0] >= t_step]
-    yt = [s[2] for s in res.truth if s[0] >= t_step]
-    if axis == "x":
-        yt = [target[1]] * len(tt)
-    else:
-        xt = [target[0]] * len(tt)
-    out.truth = step_metrics(tt, xt, yt, start, target, step_band_m(cfg, amplitude_m))
+    band = step_band_m(cfg, math.dist(start, target))
+    out = _score_step(recs, t_step, start, target, band, 0)
+    truth = [{"t": t, "state": "BALANCING", "x_est": x, "y_est": y} for t, x, y in res.truth]
+    out.truth = _score_step(truth, t_step, start, target, band, 0)
     return out
 
 
@@ -583,19 +610,29 @@ def _step(cfg, args) -> int:
     if tty and not args.json:
         print(file=sys.stderr)
     design = _design_prediction(live, amp, args.shape_s)
-    sim = None if args.no_sim else simulate_step(live, args.axis, amp, args.window, args.shape_s,
-                                                 start=results[0].start_m)
+    sims: list = [None] * len(results)
+    if not args.no_sim:
+        cache: dict = {}
+        for i, r in enumerate(results):   # out and back differ: each direction its own run
+            key = (round(r.start_m[0], 6), round(r.start_m[1], 6), round(r.target_m[0], 6),
+                   round(r.target_m[1], 6))
+            if key not in cache:
+                cache[key] = simulate_step(live, r.start_m, r.target_m, args.window, args.shape_s)
+            sims[i] = cache[key]
     summary = _summarise(results)
+    steps = []
+    for r, sim in zip(results, sims):
+        d = r.to_dict()
+        if sim is not None:
+            d["sim"] = {**sim.to_dict(), "truth": sim.truth.to_dict()}
+        steps.append(d)
     out = {"gains": {k: vals[k] for k in ("kp", "ki", "kd", "setpoint_weight", "feedforward")},
            "axis": args.axis, "amplitude_mm": args.amplitude_mm, "shape_s": args.shape_s,
-           "band_mm": step_band_m(live, amp) * 1e3,
-           "steps": [r.to_dict() for r in results], "mean": summary,
-           "design": {k: v for k, v in design.items() if k != "step_response"},
-           "sim": None if sim is None else {**sim.to_dict(), "truth": {
-               "settling_time_s": _num(sim.truth[0]), "overshoot_pct": _num(sim.truth[1]),
-               "steady_state_error_mm": _num(sim.truth[2])}}}
+           "band_mm": step_band_m(live, amp) * 1e3, "steps": steps, "mean": summary,
+           "sim_mean": None if args.no_sim else _summarise(sims),
+           "design": {k: v for k, v in design.items() if k != "step_response"}}
     if args.plot:
-        _plot_steps(args.plot, results, sim, design, amp, args.axis, live)
+        _plot_steps(args.plot, results, sims[0], design, amp, args.axis, live)
         out["plot"] = args.plot
     if args.json:
         _print_json(out)
@@ -604,20 +641,24 @@ def _step(cfg, args) -> int:
           f"{' (hard step)' if args.shape_s == 0 else f' (min-jerk over {args.shape_s:g} s)'}, "
           f"gains kp {vals['kp']:g} ki {vals['ki']:g} kd {vals['kd']:g}; settling band "
           f"{out['band_mm']:.2f} mm")
-    print(f"{'':14}{'settling [s]':>14}{'overshoot [%]':>15}{'steady err [mm]':>17}")
+    print(f"{'':16}{'settling [s]':>14}{'overshoot [%]':>15}{'steady err [mm]':>17}")
 
     def row(name, ts, po, sse):
         def f(v, fmt):
             return "never" if v is None or not math.isfinite(v) else fmt.format(v)
-        print(f"{name:14}{f(ts, '{:.3f}'):>14}{f(po, '{:.1f}'):>15}{f(sse, '{:.2f}'):>17}")
+        print(f"{name:16}{f(ts, '{:.3f}'):>14}{f(po, '{:.1f}'):>15}{f(sse, '{:.2f}'):>17}")
 
-    for i, r in enumerate(results):
-        row(f"step {i + 1}", r.settling_time_s, r.overshoot_pct, r.steady_state_error_mm)
+    for i, (r, sim) in enumerate(zip(results, sims)):
+        d = (r.target_m[0] - r.start_m[0]) + (r.target_m[1] - r.start_m[1])
+        row(f"step {i + 1} {d * 1e3:+.0f} mm", r.settling_time_s, r.overshoot_pct,
+            r.steady_state_error_mm)
+        if sim is not None:
+            row("  lock-step sim", sim.settling_time_s, sim.overshoot_pct, sim.steady_state_error_mm)
     if len(results) > 1:
-        row("mean", summary["settling_time_s"] or math.inf, summary["overshoot_pct"],
-            summary["steady_state_error_mm"])
-    if sim is not None:
-        row("lock-step sim", sim.settling_time_s, sim.overshoot_pct, sim.steady_state_error_mm)
+        for name, m in (("mean", summary), ("  lock-step sim", out["sim_mean"])):
+            if m is not None:
+                row(name, m["settling_time_s"] or math.inf, m["overshoot_pct"],
+                    m["steady_state_error_mm"])
     row("design", design["settling_time_s"] or math.inf, design["overshoot_pct"] or 0.0, 0.0)
     if not design["applies"]:
         print("  (design predicts the hard linear step; this one was shaped and has feedforward)")
@@ -631,6 +672,7 @@ def _step(cfg, args) -> int:
 
 
 def _summarise(results: list[StepResult]) -> dict:
+    """Means over the steps (settling None if one never settled)."""
     def mean(vals):
         vals = [v for v in vals if math.isfinite(v)]
         return sum(vals) / len(vals) if vals else None
