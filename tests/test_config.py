@@ -194,3 +194,21 @@ def test_no_traceback_from_the_installed_command(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert "rig.OS: missing required key" in proc.stderr
+
+
+def test_override_validates_like_a_file_and_keeps_the_source(reference_data):
+    from balancer_daemon.config import override
+
+    cfg = parse_config(reference_data, "rig.yaml")
+    new = override(cfg, {"controller.kp": 45, "limits.phi_max": 0.2})
+    assert new.controller.kp == 45.0 and isinstance(new.controller.kp, float)
+    assert new.limits.phi_max == 0.2 and new.source == "rig.yaml" and cfg.controller.kp == 40.0
+    for changes, words in (({"controller.kpp": 1}, "did you mean 'kp'"),
+                           ({"control.kp": 1}, "unknown section"),
+                           ({"controller.kp": True}, "must be a number"),
+                           ({"controller.feedforward": "no"}, "must be true or false"),
+                           ({"controller.kp": -1}, "must be >= 0"),
+                           ({"limits.x_max": 0.2}, "must be <= rig.L/2")):
+        with pytest.raises(ConfigError, match=words) as err:
+            override(cfg, {"controller.kd": 10, **changes}, source="request")
+        assert str(err.value).startswith("request: ")
