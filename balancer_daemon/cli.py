@@ -15,12 +15,11 @@ from typing import Callable, Sequence
 
 from .config import DEFAULT_CONFIG_SEARCH, ConfigError, load_config
 from .errors import UsageError
+from .sim.scenarios import scenario_names
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
-
-SCENARIOS = ("step", "hold", "circle", "figure8", "square", "disturbance")
 
 
 def _config_help() -> str:
@@ -63,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run the very same control loop against the simulated rig, "
                                    "in lock-step virtual time or in real time over a pty.")
     _add_config(p)
-    p.add_argument("--scenario", choices=SCENARIOS, default="step", help="what to run (default step)")
+    p.add_argument("--scenario", choices=scenario_names(), default="step", help="what to run (default step)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds (default depends on the scenario)")
     p.add_argument("--seed", type=int, default=None, metavar="N", help="random seed (default sim.seed)")
@@ -80,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.add_argument("--link", metavar="PATH", help="also make PATH a symlink to the pty")
     p.add_argument("--seed", type=int, default=None, metavar="N")
-    p.add_argument("--scenario", choices=SCENARIOS, default="hold",
+    p.add_argument("--scenario", choices=scenario_names(), default="hold",
                    help="initial ball state and disturbances (default hold)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: run until stopped)")
@@ -94,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", metavar="URL", help="pyserial URL or device path (default serial.url)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: run until stopped)")
-    p.add_argument("--scenario", choices=SCENARIOS, default="hold",
+    p.add_argument("--scenario", choices=scenario_names(), default="hold",
                    help="reference trajectory to follow (default hold = centre)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV on exit")
     p.set_defaults(func=cmd_run)

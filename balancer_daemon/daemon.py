@@ -29,10 +29,7 @@ log = logging.getLogger("balancer.daemon")
 def build_runner(cfg, url: str, trajectory=None, clock=None):
     """The production wiring: MonotonicClock + serial Link(url) + ControlLoop + Runner."""
     clock = clock or MonotonicClock()
-    s = cfg.serial
-    link = Link(url=url, baudrate=s.baudrate, link_lost_after_s=s.link_lost_after_s,
-                handshake_timeout_s=s.handshake_timeout_s, reconnect_min_s=s.reconnect_min_s,
-                reconnect_max_s=s.reconnect_max_s, clock=clock)
+    link = Link.from_config(cfg.serial, url, clock=clock)
     loop = ControlLoop(cfg, trajectory, t0=clock.now())
     buffer = TelemetryBuffer(int(cfg.daemon.telemetry_buffer_s * cfg.controller.rate_hz))
     runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=buffer.append)
@@ -42,14 +39,16 @@ def build_runner(cfg, url: str, trajectory=None, clock=None):
 def run_daemon_command(cfg, args) -> int:
     """``balancer run``: control the rig at ``--port`` until stopped."""
     from .errors import UsageError
-    from .simulation import SCENARIOS
+    from .sim.scenarios import SCENARIOS
+    from .trajectories import build
 
     logging.basicConfig(level=cfg.daemon.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     url = args.port or cfg.serial.url
-    trajectory = SCENARIOS[args.scenario].trajectory()
+    spec = SCENARIOS[args.scenario].trajectory  # the scenario's reference, without its world
+    trajectory = build(spec.kind, spec.args)
     runner, buffer = build_runner(cfg, url, trajectory)
     stopping = {"flag": False}
 

@@ -283,6 +283,24 @@ class Link:
         self._tx_seq = 0
         self._tx_resync = False  # start the next write with 0x00 (a frame was cut short)
 
+    @classmethod
+    def from_config(cls, serial_cfg, url: str, *, clock: "Clock",
+                    opener: Callable[[str, int], SerialLike] | None = None) -> "Link":
+        """The link as the config's ``serial`` section sets it up (daemon and simulator).
+
+        Parameters
+        ----------
+        serial_cfg : the ``serial`` section of a Config
+        url : str
+            What to open (the config's ``serial.url`` is only the daemon's default).
+        clock : object with ``now()``
+        opener : callable(url, baudrate) -> serial-like, optional
+        """
+        s = serial_cfg
+        return cls(url=url, baudrate=s.baudrate, link_lost_after_s=s.link_lost_after_s,
+                   handshake_timeout_s=s.handshake_timeout_s, reconnect_min_s=s.reconnect_min_s,
+                   reconnect_max_s=s.reconnect_max_s, clock=clock, opener=opener)
+
     # ------------------------------------------------------------------ public API
     @property
     def is_open(self) -> bool:

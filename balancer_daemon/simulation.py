@@ -3,7 +3,8 @@
 A composition root, like ``daemon.py``: it puts the loop, the runner and the link on one
 side of a cable and the simulated rig (``sim/``) on the other.  ``sim/`` itself never
 imports the controller side; the world of each scenario (initial ball, kicks) is
-``sim.scenarios.WORLDS``, what the daemon is asked to follow is here.
+an entry of the registry :data:`balancer_daemon.sim.scenarios.SCENARIOS`, which also names
+the trajectory the daemon follows (built here) and the scoring (:mod:`.sim.metrics`).
 
 Two ways to connect, both through the link code the rig uses:
 
@@ -38,54 +39,20 @@ from .sim import metrics as M
 from .sim.firmware import FirmwareEmulator
 from .sim.loopback import loopback_pair
 from .sim.rig import SimulatedRig
-from .sim.scenarios import STEP_TARGET_M, STEP_TIME_S, WORLDS, World
+from .sim.scenarios import SCENARIOS, Scenario, get_scenario
+from .telemetry import read_truth
 
 __all__ = ["Scenario", "SCENARIOS", "RunResult", "run_lockstep", "run_realtime", "score",
-           "run_scenario_command", "run_demo_command", "format_summary"]
+           "trajectory_of", "run_scenario_command", "run_demo_command", "format_summary"]
 
 #: Host ticks happen this long after the firmware's scan instants (transit + scheduling).
 TICK_PHASE_S = 0.0005
-#: Minimum-jerk shaping of the step reference (the rest-to-rest minimum is ~0.31 s): at
-#: 0.4 s the shaped move's initial jerk needs 4.5 of the servos' 5 rad/s and the ball lands
-#: short; 0.5 s leaves the feedforward deliverable and still settles well inside 0.6 s.
-STEP_SHAPE_S = 0.50
 
 
-@dataclass(frozen=True)
-class Scenario:
-    """A simulated world plus what the daemon is asked to follow in it."""
-
-    world: World
-    trajectory: Callable[[], object]
-
-    @property
-    def name(self) -> str:
-        return self.world.name
-
-    @property
-    def duration_s(self) -> float:
-        return self.world.duration_s
-
-    @property
-    def kicks(self):
-        return self.world.kicks
-
-    @property
-    def period_s(self):
-        return self.world.period_s
-
-
-_TRAJECTORIES: dict[str, Callable[[], object]] = {
-    "step": lambda: tr.Step(STEP_TIME_S, 0.0, 0.0, *STEP_TARGET_M, shape_s=STEP_SHAPE_S),
-    "hold": lambda: tr.Hold(0.0, 0.0),
-    "circle": lambda: tr.Circle(0.025, 3.0),
-    "figure8": lambda: tr.Figure8(0.025, 4.0),
-    "square": lambda: tr.Square(0.040, 4.0),
-    "disturbance": lambda: tr.Hold(0.0, 0.0),
-}
-
-SCENARIOS: dict[str, Scenario] = {name: Scenario(WORLDS[name], _TRAJECTORIES[name])
-                                  for name in WORLDS}
+def trajectory_of(scenario: Scenario | str) -> tr.Trajectory:
+    """A fresh trajectory object for a registry entry (what the daemon follows)."""
+    spec = get_scenario(scenario).trajectory
+    return tr.build(spec.kind, spec.args)
 
 
 @dataclass
@@ -116,7 +83,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
 
     ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
     """
-    sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
+    sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
     period = 1.0 / cfg.controller.rate_hz
@@ -124,8 +91,9 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     host_end, device_end = loopback_pair()
     rig = SimulatedRig(cfg, *sc.world.initial, seed=seed)
     firmware = FirmwareEmulator(cfg, rig, send=device_end.write)
-    link = _make_link(cfg, clock, url="loop://simulated-rig", opener=lambda url, baud: host_end)
-    loop = (loop_factory or ControlLoop)(cfg, sc.trajectory(), t0=0.0)
+    link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
+                            opener=lambda url, baud: host_end)
+    loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc), t0=0.0)
     runner = Runner(loop, link, clock, period)
     firmware.boot(0.0)
     kicks = list(sc.kicks)
@@ -154,16 +122,6 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                      events=list(runner.events), transitions=list(loop.supervisor.transitions))
 
 
-def _make_link(cfg, clock, url: str, opener=None):
-    s = cfg.serial
-    kwargs = dict(url=url, baudrate=s.baudrate, link_lost_after_s=s.link_lost_after_s,
-                  handshake_timeout_s=s.handshake_timeout_s, reconnect_min_s=s.reconnect_min_s,
-                  reconnect_max_s=s.reconnect_max_s, clock=clock)
-    if opener is not None:
-        kwargs["opener"] = opener
-    return Link(**kwargs)
-
-
 # --------------------------------------------------------------------------- real time
 
 def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
@@ -171,7 +129,7 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  lead_s: float = 1.0) -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
     the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC."""
-    sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
+    sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
     with tempfile.TemporaryDirectory(prefix="balancer-sim-") as tmp:
@@ -187,8 +145,8 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         try:
             _wait_for(link_path, child, timeout_s=15.0)
             clock = MonotonicClock()
-            link = _make_link(cfg, clock, url=str(link_path))
-            loop = ControlLoop(cfg, sc.trajectory(), t0=epoch)
+            link = Link.from_config(cfg.serial, str(link_path), clock=clock)
+            loop = ControlLoop(cfg, trajectory_of(sc), t0=epoch)
             records: list = []
             runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=records.append)
             # handshake and level before the scenario starts, then the scored part
@@ -209,7 +167,7 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                 _, err = child.communicate()
         if not truth_path.exists():
             raise RuntimeError("the simulated rig wrote no truth file: " + (err or "").strip()[-500:])
-        truth_rows = _read_truth(truth_path, epoch)
+        truth_rows = read_truth(truth_path, epoch)
     records = [dataclasses.replace(r, t=r.t - epoch) for r in records[warm:]]  # scenario time
     truth = _resample_truth(truth_rows, [r.t for r in records])
     refs = [(r.x_ref, r.y_ref) for r in records]
@@ -228,18 +186,6 @@ def _wait_for(path: Path, child: subprocess.Popen, timeout_s: float) -> None:
         if time.monotonic() > deadline:
             raise RuntimeError("balancer simrig did not create its pty in time")
         time.sleep(0.01)
-
-
-def _read_truth(path: Path, epoch: float) -> list[tuple]:
-    """Rows (t from epoch, x, y, fell_off_at tag) of the rig's truth CSV (absolute times)."""
-    rows = []
-    with path.open() as fh:
-        next(fh, None)
-        for line in fh:
-            parts = line.strip().split(",")
-            rows.append((float(parts[0]) - epoch, float(parts[1]), float(parts[2]),
-                         parts[3] if len(parts) > 3 else ""))
-    return rows
 
 
 def _resample_truth(rows: list[tuple], times: list[float]) -> list[tuple[float, float, float]]:
@@ -262,14 +208,12 @@ def _resample_truth(rows: list[tuple], times: list[float]) -> list[tuple[float, 
 # --------------------------------------------------------------------------- scoring
 
 def score(cfg, sc: Scenario | str, result: RunResult) -> dict:
-    """The JSON metrics of a run (SI, mm where named), from the TRUE ball position."""
-    sc = SCENARIOS[sc] if isinstance(sc, str) else sc
-    t = [s[0] for s in result.truth]
-    x = [s[1] for s in result.truth]
-    y = [s[2] for s in result.truth]
-    rx = [r[0] for r in result.refs]
-    ry = [r[1] for r in result.refs]
-    end = t[-1] if t else 0.0
+    """The JSON metrics of a run (SI, mm where named), from the TRUE ball position.
+
+    The scenario's own figures come from its scoring in :mod:`.sim.metrics`; the rest
+    (largest command, ball lost, timing) from the run's records.
+    """
+    sc = get_scenario(sc)
     out = {
         "scenario": sc.name,
         "settling_time_s": None,
@@ -287,36 +231,8 @@ def score(cfg, sc: Scenario | str, result: RunResult) -> dict:
         "wall_s": round(result.wall_s, 4),
         "realtime_factor": round(result.realtime_factor, 2) if math.isfinite(result.realtime_factor) else None,
     }
-    if not t:
-        return out
-    final = (rx[-1], ry[-1])
-    if sc.name == "step":
-        band = M.step_band_m(math.hypot(STEP_TARGET_M[0], STEP_TARGET_M[1]))
-        out["settling_time_s"] = _num(M.settling_time(t, x, y, STEP_TARGET_M, STEP_TIME_S, band))
-        out["overshoot_pct"] = M.overshoot_pct(t, x, y, (0.0, 0.0), STEP_TARGET_M, STEP_TIME_S)
-        out["max_deviation_mm"] = M.max_distance_mm(t, x, y, rx, ry, STEP_TIME_S)
-    if sc.period_s:
-        out["tracking_rms_mm"] = M.rms_distance_mm(t, x, y, rx, ry, sc.period_s)
-        out["max_deviation_mm"] = M.max_distance_mm(t, x, y, rx, ry, sc.period_s)
-    if sc.name == "hold":
-        out["max_deviation_mm"] = M.max_distance_mm(t, x, y, rx, ry, 0.0)
-        out["settling_time_s"] = _num(M.settling_time(t, x, y, final, 0.0, 0.001))
-    if sc.kicks:
-        first = sc.kicks[0][0]
-        out["max_deviation_mm"] = M.max_distance_mm(t, x, y, rx, ry, first)
-        resettle = []
-        for i, (tk, _dvx, _dvy) in enumerate(sc.kicks):
-            t_end = sc.kicks[i + 1][0] if i + 1 < len(sc.kicks) else math.inf
-            window = [(ti, xi, yi) for ti, xi, yi in zip(t, x, y) if ti < t_end]
-            resettle.append(_num(M.settling_time([w[0] for w in window], [w[1] for w in window],
-                                                 [w[2] for w in window], final, tk, 0.002)))
-        out["kick_resettle_s"] = resettle
-    out["steady_state_rms_mm"] = M.rms_distance_mm(t, x, y, rx, ry, end - 1.0)
+    out.update(M.score_truth(sc, result.truth, result.refs))
     return out
-
-
-def _num(v: float):
-    return None if not math.isfinite(v) else v
 
 
 def format_summary(m: dict) -> str:

@@ -1,4 +1,5 @@
-"""Telemetry: a bounded in-memory ring of per-tick records, CSV export and run plots.
+"""Telemetry: a bounded in-memory ring of per-tick records, CSV export, run plots, and the
+simulated rig's truth log read back.
 
 Records are the loop's :class:`~balancer_daemon.loop.TelemetryRecord` dataclasses (or any
 dataclass); CSV columns are their field names, in declaration order, SI units.
@@ -8,12 +9,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import math
 from collections import deque
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
-__all__ = ["TelemetryBuffer", "write_csv", "plot_run"]
+__all__ = ["TelemetryBuffer", "write_csv", "read_truth", "plot_run"]
 
 
 class TelemetryBuffer:
@@ -78,6 +78,33 @@ def write_csv(path: str | Path, records: Iterable, extra: Sequence[Mapping] | No
         writer.writeheader()
         writer.writerows(rows)
     return len(rows)
+
+
+def read_truth(path: str | Path, epoch: float = 0.0) -> list[tuple[float, float, float, str]]:
+    """Rows of the simulated rig's truth CSV (``t, x, y, fell_off_at``; a header line).
+
+    Parameters
+    ----------
+    path : path of the CSV ``balancer simrig --truth`` wrote
+    epoch : float
+        Subtracted from the time column (the file holds CLOCK_MONOTONIC seconds), s.
+
+    Returns
+    -------
+    list of (t_s, x_m, y_m, fell_off_at)
+        ``fell_off_at`` is the raw text of the fourth column, ``""`` when the ball was on
+        the plate (absolute time, like the file's).
+    """
+    rows = []
+    with Path(path).open(newline="") as fh:
+        reader = csv.reader(fh)
+        next(reader, None)  # header
+        for parts in reader:
+            if not parts:
+                continue
+            rows.append((float(parts[0]) - epoch, float(parts[1]), float(parts[2]),
+                         parts[3] if len(parts) > 3 else ""))
+    return rows
 
 
 def plot_run(path: str | Path, records: Sequence, truth: Sequence[tuple[float, float, float]] | None = None,
@@ -146,7 +173,3 @@ def plot_run(path: str | Path, records: Sequence, truth: Sequence[tuple[float, f
     plt.close(fig)
     return path
 
-
-def finite(values: Iterable[float]) -> list[float]:
-    """The finite values only (telemetry uses NaN for 'not applicable')."""
-    return [v for v in values if isinstance(v, float) and math.isfinite(v)]

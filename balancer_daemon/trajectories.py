@@ -40,7 +40,7 @@ import math
 from dataclasses import dataclass
 
 __all__ = ["Reference", "Trajectory", "Hold", "Step", "Circle", "Figure8", "Square",
-           "min_jerk", "MIN_JERK_PEAK_ACCEL"]
+           "min_jerk", "MIN_JERK_PEAK_ACCEL", "build", "kinds"]
 
 #: Peak of ``s''(u)`` of the minimum-jerk profile: ``10/sqrt(3)`` (at ``u = 1/2 -+ sqrt(3)/6``).
 MIN_JERK_PEAK_ACCEL = 10.0 / math.sqrt(3.0)
@@ -71,9 +71,18 @@ class Reference:
 
 
 class Trajectory:
-    """Base class: subclasses implement :meth:`at`."""
+    """Base class: subclasses implement :meth:`at`.
+
+    Every subclass is known by its class name to :func:`build`, which is how a scenario of
+    :mod:`balancer_daemon.sim.scenarios` names its trajectory.
+    """
 
     __slots__ = ()
+    _kinds: dict[str, type["Trajectory"]] = {}
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        Trajectory._kinds[cls.__name__] = cls
 
     def at(self, t: float) -> Reference:  # pragma: no cover - interface
         """Reference at ``t`` seconds from the start."""
@@ -303,3 +312,22 @@ class Square(Trajectory):
 
     def __repr__(self) -> str:
         return f"Square({self.side_m!r}, {self.period_s!r})"
+
+
+def kinds() -> tuple[str, ...]:
+    """Names :func:`build` knows: every :class:`Trajectory` subclass."""
+    return tuple(Trajectory._kinds)
+
+
+def build(kind: str, args=None) -> Trajectory:
+    """The trajectory class named ``kind``, built with keyword arguments ``args``.
+
+    Raises
+    ------
+    ValueError
+        No trajectory class has that name.
+    """
+    cls = Trajectory._kinds.get(kind)
+    if cls is None:
+        raise ValueError(f"unknown trajectory {kind!r}; known: {', '.join(kinds())}")
+    return cls(**dict(args or {}))

@@ -11,7 +11,7 @@ import pytest
 from balancer_daemon.config import load_config
 from balancer_daemon.sim.pty_rig import PtyRig, open_raw_pty
 from balancer_daemon.sim.scenarios import World
-from balancer_daemon.simulation import _read_truth
+from balancer_daemon.telemetry import read_truth as _read_truth
 
 
 def test_pty_is_raw_on_both_ends():

@@ -7,9 +7,17 @@ Each function takes parallel sequences: ``t`` (s), true ``x``/``y`` (m) and refe
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
-__all__ = ["settling_time", "overshoot_pct", "rms_distance_mm", "max_distance_mm", "step_band_m"]
+__all__ = ["settling_time", "overshoot_pct", "rms_distance_mm", "max_distance_mm", "step_band_m",
+           "score_truth", "SCORINGS", "HOLD_BAND_M", "KICK_BAND_M", "STEADY_WINDOW_S"]
+
+#: Settling band of the hold scenario (the ball released off-centre), m.
+HOLD_BAND_M = 0.001
+#: Band within which the ball counts as resettled after a kick, m.
+KICK_BAND_M = 0.002
+#: The steady-state RMS is taken over the last this-many seconds of a run.
+STEADY_WINDOW_S = 1.0
 
 
 def step_band_m(step_m: float) -> float:
@@ -79,3 +87,89 @@ def max_distance_mm(t: Sequence[float], x: Sequence[float], y: Sequence[float], 
             d = _dist(xi, yi, a, b)
             worst = d if math.isnan(worst) else max(worst, d)
     return 1e3 * worst
+
+
+# --------------------------------------------------------------------------- scorings
+# Each scoring fills its figures into ``out`` from the truth ``(t, x, y)`` and reference
+# ``(rx, ry)`` of a run of ``scenario`` (a :class:`~balancer_daemon.sim.scenarios.Scenario`).
+
+def _num(v: float):
+    return None if not math.isfinite(v) else v
+
+
+def _score_step(out: dict, scenario, t, x, y, rx, ry) -> None:
+    a = scenario.trajectory.args
+    t_step, start, target = a["t_step_s"], (a["x0"], a["y0"]), (a["x1"], a["y1"])
+    band = step_band_m(math.hypot(target[0] - start[0], target[1] - start[1]))
+    out["settling_time_s"] = _num(settling_time(t, x, y, target, t_step, band))
+    out["overshoot_pct"] = overshoot_pct(t, x, y, start, target, t_step)
+    out["max_deviation_mm"] = max_distance_mm(t, x, y, rx, ry, t_step)
+
+
+def _score_tracking(out: dict, scenario, t, x, y, rx, ry) -> None:
+    # scored after one period: the first lap includes catching up with the reference
+    period = scenario.period_s
+    out["tracking_rms_mm"] = rms_distance_mm(t, x, y, rx, ry, period)
+    out["max_deviation_mm"] = max_distance_mm(t, x, y, rx, ry, period)
+
+
+def _score_hold(out: dict, scenario, t, x, y, rx, ry) -> None:
+    out["max_deviation_mm"] = max_distance_mm(t, x, y, rx, ry, 0.0)
+    out["settling_time_s"] = _num(settling_time(t, x, y, (rx[-1], ry[-1]), 0.0, HOLD_BAND_M))
+
+
+def _score_kicks(out: dict, scenario, t, x, y, rx, ry) -> None:
+    kicks = scenario.kicks
+    final = (rx[-1], ry[-1])
+    out["max_deviation_mm"] = max_distance_mm(t, x, y, rx, ry, kicks[0][0])
+    resettle = []
+    for i, (tk, _dvx, _dvy) in enumerate(kicks):
+        # each kick's window ends at the next kick
+        t_end = kicks[i + 1][0] if i + 1 < len(kicks) else math.inf
+        window = [(ti, xi, yi) for ti, xi, yi in zip(t, x, y) if ti < t_end]
+        resettle.append(_num(settling_time([w[0] for w in window], [w[1] for w in window],
+                                           [w[2] for w in window], final, tk, KICK_BAND_M)))
+    out["kick_resettle_s"] = resettle
+
+
+#: ``{scoring name: function(out, scenario, t, x, y, rx, ry)}``; a scenario names one.
+SCORINGS: dict[str, Callable[..., None]] = {
+    "step": _score_step,
+    "tracking": _score_tracking,
+    "hold": _score_hold,
+    "kicks": _score_kicks,
+}
+
+
+def score_truth(scenario, truth: Sequence[tuple[float, float, float]],
+                refs: Sequence[tuple[float, float]]) -> dict:
+    """The truth-based figures of one run (s, %, mm as their names say).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The registry entry; its ``scoring`` picks the figures.
+    truth : sequence of (t_s, x_m, y_m)
+        The simulator's true ball position, one per control tick.
+    refs : sequence of (x_ref_m, y_ref_m)
+        The reference at the same ticks.
+
+    Returns
+    -------
+    dict
+        ``settling_time_s``, ``overshoot_pct``, ``steady_state_rms_mm``,
+        ``tracking_rms_mm``, ``max_deviation_mm`` (None where the scoring has no such
+        figure), and ``kick_resettle_s`` for the ``kicks`` scoring.
+    """
+    out = {"settling_time_s": None, "overshoot_pct": None, "steady_state_rms_mm": None,
+           "tracking_rms_mm": None, "max_deviation_mm": None}
+    if not truth:
+        return out
+    t = [s[0] for s in truth]
+    x = [s[1] for s in truth]
+    y = [s[2] for s in truth]
+    rx = [r[0] for r in refs]
+    ry = [r[1] for r in refs]
+    SCORINGS[scenario.scoring](out, scenario, t, x, y, rx, ry)
+    out["steady_state_rms_mm"] = rms_distance_mm(t, x, y, rx, ry, t[-1] - STEADY_WINDOW_S)
+    return out

@@ -1,19 +1,35 @@
-"""The simulated world of each scenario: where the ball starts, what kicks it, for how long.
+"""The scenario registry: one entry per scenario, naming its world, trajectory and scoring.
 
-What the daemon is asked to follow in that world (its trajectory) is the daemon's side, in
-:mod:`balancer_daemon.simulation`; the simulator never imports the controller side.
+A scenario is what the simulated rig starts from (:class:`World`: initial ball state,
+kicks, length of a run), what the daemon is asked to follow (a :class:`TrajectorySpec`:
+the name of a class in :mod:`balancer_daemon.trajectories` and its arguments) and how a
+run is scored (the name of a scoring in :mod:`balancer_daemon.sim.metrics`).
+
+The registry lives here, on the simulator's side, as plain data: the simulator never
+imports the controller side, so the trajectory is named, not built.  The composition roots
+(``cli``, ``simulation``, ``daemon``) read the registry and build the trajectory with
+:func:`balancer_daemon.trajectories.build`.
+
+Adding a scenario is one :data:`SCENARIOS` entry (plus its trajectory class if it needs a
+new shape); the CLI's ``--scenario`` choices are the registry's keys.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any, Mapping
 
-__all__ = ["World", "WORLDS", "STEP_TIME_S", "STEP_TARGET_M"]
+__all__ = ["World", "TrajectorySpec", "Scenario", "SCENARIOS", "WORLDS", "scenario_names",
+           "get_scenario", "STEP_TIME_S", "STEP_TARGET_M"]
 
 #: The step scenario's target jumps at this time...
 STEP_TIME_S = 1.0
 #: ... to this point (m).
 STEP_TARGET_M = (0.030, 0.0)
+#: Minimum-jerk shaping of the step reference: a shorter move asks for more servo slew
+#: than the rig has and the ball lands short; this one keeps the feedforward deliverable
+#: and still settles well inside the step target.
+STEP_SHAPE_S = 0.50
 
 
 @dataclass(frozen=True)
@@ -29,22 +45,88 @@ class World:
         Ball position (m) and velocity relative to the plate (m/s): x, y, vx, vy.
     kicks : tuple of (t_s, dvx, dvy)
         Instantaneous velocity changes (m/s), a finger flicking the ball.
-    period_s : float or None
-        Period of the trajectory the scenario is scored on (tracking after one period).
     """
 
     name: str
     duration_s: float
     initial: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     kicks: tuple[tuple[float, float, float], ...] = ()
-    period_s: float | None = None
 
 
-WORLDS: dict[str, World] = {
-    "step": World("step", 4.0),
-    "hold": World("hold", 4.0, initial=(0.020, -0.015, 0.02, -0.01)),
-    "circle": World("circle", 7.0, period_s=3.0),
-    "figure8": World("figure8", 9.0, period_s=4.0),
-    "square": World("square", 10.0, period_s=4.0),
-    "disturbance": World("disturbance", 6.0, kicks=((2.0, 0.1, 0.0), (4.0, 0.1, 0.0))),
-}
+@dataclass(frozen=True)
+class TrajectorySpec:
+    """A trajectory by name: ``kind`` is a class of :mod:`balancer_daemon.trajectories`,
+    ``args`` its keyword arguments (SI units, as the class documents them)."""
+
+    kind: str
+    args: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One registry entry.
+
+    Attributes
+    ----------
+    world : World
+        The simulated rig's set-up.
+    trajectory : TrajectorySpec
+        What the daemon follows.
+    scoring : str
+        The scoring of :mod:`balancer_daemon.sim.metrics` (``step``, ``hold``,
+        ``tracking``, ``kicks``) applied to the run's true ball position.
+    """
+
+    world: World
+    trajectory: TrajectorySpec
+    scoring: str
+
+    @property
+    def name(self) -> str:
+        return self.world.name
+
+    @property
+    def duration_s(self) -> float:
+        return self.world.duration_s
+
+    @property
+    def kicks(self) -> tuple[tuple[float, float, float], ...]:
+        return self.world.kicks
+
+    @property
+    def period_s(self) -> float | None:
+        """The trajectory's period, s (None for a non-periodic one)."""
+        return self.trajectory.args.get("period_s")
+
+
+def _entry(world: World, kind: str, scoring: str, **args: Any) -> tuple[str, Scenario]:
+    return world.name, Scenario(world, TrajectorySpec(kind, args), scoring)
+
+
+SCENARIOS: dict[str, Scenario] = dict([
+    _entry(World("step", 4.0), "Step", "step", t_step_s=STEP_TIME_S, x0=0.0, y0=0.0,
+           x1=STEP_TARGET_M[0], y1=STEP_TARGET_M[1], shape_s=STEP_SHAPE_S),
+    _entry(World("hold", 4.0, initial=(0.020, -0.015, 0.02, -0.01)), "Hold", "hold",
+           x=0.0, y=0.0),
+    _entry(World("circle", 7.0), "Circle", "tracking",
+           radius_m=0.025, period_s=3.0),
+    _entry(World("figure8", 9.0), "Figure8", "tracking",
+           size_m=0.025, period_s=4.0),
+    _entry(World("square", 10.0), "Square", "tracking",
+           side_m=0.040, period_s=4.0),
+    _entry(World("disturbance", 6.0, kicks=((2.0, 0.1, 0.0), (4.0, 0.1, 0.0))), "Hold", "kicks",
+           x=0.0, y=0.0),
+])
+
+#: The worlds alone, by scenario name (what ``balancer simrig`` needs).
+WORLDS: dict[str, World] = {name: sc.world for name, sc in SCENARIOS.items()}
+
+
+def scenario_names() -> tuple[str, ...]:
+    """The registered scenario names, in registry order (the CLI's choices)."""
+    return tuple(SCENARIOS)
+
+
+def get_scenario(scenario: "Scenario | str") -> Scenario:
+    """A registry entry by name (an entry is returned as it is)."""
+    return SCENARIOS[scenario] if isinstance(scenario, str) else scenario
