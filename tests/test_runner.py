@@ -144,13 +144,12 @@ def test_a_fault_that_persists_across_a_reconnect_is_reported_again():
     assert [c[1] for c in loop.calls if c[0] == "fault"] == [0.0, 0.010]
 
 
-def test_supervisor_transitions_are_logged_with_their_reason(caplog):
-    from balancer_daemon.config import load_config
+def test_supervisor_transitions_are_logged_with_their_reason(caplog, cfg, clock):
     from balancer_daemon.loop import ControlLoop
 
     link = FakeLink()
-    loop = ControlLoop(load_config("config/balancer.yaml"))
-    r = Runner(loop, link, VirtualClock(), 0.005)
+    loop = ControlLoop(cfg)
+    r = Runner(loop, link, clock, 0.005)
     caplog.set_level("INFO", logger="balancer.runner")
     link.state = LinkState.HANDSHAKING
     r.tick(0.0)

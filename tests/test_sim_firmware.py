@@ -6,7 +6,6 @@ import math
 
 import pytest
 
-from balancer_daemon.config import load_config
 from balancer_daemon.sim.firmware import WATCHDOG_S, FirmwareEmulator
 from balancer_daemon.sim.rig import SimulatedRig
 from firmware_protocol import (PROTOCOL_VERSION, SCHEMA_HASH, SESSION_TIMEOUT_S, Ball, Boot,
@@ -14,11 +13,6 @@ from firmware_protocol import (PROTOCOL_VERSION, SCHEMA_HASH, SESSION_TIMEOUT_S,
                                encode)
 from firmware_protocol.frames import encode_raw
 from cobs import cobs
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config("config/balancer.yaml")
 
 
 class Bench:

@@ -8,7 +8,6 @@ import time
 
 import pytest
 
-from balancer_daemon.config import load_config
 from balancer_daemon.sim.pty_rig import PtyRig, open_raw_pty
 from balancer_daemon.sim.scenarios import World
 from balancer_daemon.telemetry import read_truth as _read_truth
@@ -28,8 +27,7 @@ def test_pty_is_raw_on_both_ends():
         os.close(slave)
 
 
-def test_truth_log_records_the_fall_in_scenario_time(tmp_path):
-    cfg = load_config("config/balancer.yaml")
+def test_truth_log_records_the_fall_in_scenario_time(tmp_path, cfg):
     world = World("roll-off", 1.0, initial=(0.049, 0.0, 0.5, 0.0))    # 1 mm from the edge, 0.5 m/s
     epoch = time.monotonic()
     rig = PtyRig(cfg, world, epoch)

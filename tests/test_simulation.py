@@ -1,7 +1,13 @@
 """The daemon's very loop against the simulated rig: lock-step scenarios and a real-time pty run.
 
-Bounds here are loose on purpose (they guard against breakage on a noisy shared machine);
-the targets themselves are measured by ``benchmarks/bench_closed_loop.py``.
+Lock-step runs are deterministic (virtual time, seeded noise), so their figures are bounded
+close to what they measure: each bound is the measured figure plus about 15 %
+(``benchmarks/bench_closed_loop.py`` prints the figures themselves).  The margin is not for
+noise -- there is none -- but for harmless changes that move a figure by rounding or by a
+few control ticks (an estimator refactor reordering float sums, a dependency's libm); a
+regression of the loop fails it: without the dead-time prediction, step settling goes up
+threefold, circle tracking too, and hold's steady state by 17 %.  The real-time run over a
+pty shares the machine with everything else and keeps loose bounds.
 """
 
 from __future__ import annotations
@@ -15,13 +21,7 @@ import sys
 import pytest
 
 from balancer_daemon import cli
-from balancer_daemon.config import load_config
 from balancer_daemon.simulation import SCENARIOS, run_lockstep, run_realtime, score
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config("config/balancer.yaml")
 
 
 @pytest.fixture(scope="module")
@@ -51,25 +51,28 @@ def test_step_reaches_the_target(runs):
     result, m = runs["step"]
     t, x, y = result.truth[-1]
     assert math.hypot(x - 0.030, y) < 0.002
-    assert m["settling_time_s"] is not None and m["settling_time_s"] < 2.0
-    assert m["overshoot_pct"] < 15.0
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.48   # measures 0.42 s
+    assert m["overshoot_pct"] < 1.4                                           # 1.22 %
+    assert m["steady_state_rms_mm"] < 0.20                                    # 0.173 mm
 
 
 def test_hold_brings_the_released_ball_to_the_centre(runs):
     result, m = runs["hold"]
     assert m["max_deviation_mm"] >= 24.0           # it started 25 mm out
-    assert m["steady_state_rms_mm"] < 1.5
+    assert m["steady_state_rms_mm"] < 0.34                                    # 0.295 mm
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 1.06   # 0.93 s (1 mm)
 
 
 def test_circle_is_tracked(runs):
     _, m = runs["circle"]
-    assert m["tracking_rms_mm"] < 3.0
+    assert m["tracking_rms_mm"] < 0.35                                        # 0.305 mm
 
 
 def test_disturbance_kicks_are_rejected(runs):
     result, m = runs["disturbance"]
-    assert 3.0 < m["max_deviation_mm"] < 30.0      # the kicks really moved the ball
-    assert all(v is not None and v < 2.0 for v in m["kick_resettle_s"])
+    assert 3.0 < m["max_deviation_mm"]             # the kicks really moved the ball
+    assert m["max_deviation_mm"] < 15.2                                       # 13.2 mm
+    assert all(v is not None and v < 0.54 for v in m["kick_resettle_s"])     # 0.47, 0.42 s
 
 
 def test_lockstep_is_deterministic(cfg):
@@ -84,7 +87,8 @@ def test_noisy_sensor_with_dropouts_still_balances(cfg):
                            "estimator.measurement_std_m": 0.0005})
     result = run_lockstep(noisy, "hold", duration_s=5.0, seed=7)
     m = score(noisy, "hold", result)
-    assert result.fell_off_at is None and m["steady_state_rms_mm"] < 3.0
+    assert result.fell_off_at is None
+    assert m["steady_state_rms_mm"] < 0.42                                    # 0.364 mm
 
 
 def test_sim_command_writes_json_csv_and_plot(tmp_path, capsys):
@@ -137,3 +141,31 @@ def test_long_lockstep_runs_report_progress(cfg):
     seen = []
     run_lockstep(cfg, "hold", duration_s=25.0, progress=lambda t, d: seen.append((round(t), d)))
     assert seen == [(10, 25.0), (20, 25.0)]
+
+
+# --------------------------------------------------------------------------- the registry
+
+def _choices(parser, command):
+    sub = next(a for a in parser._actions if a.dest == "command").choices[command]
+    return tuple(next(a for a in sub._actions if a.dest == "scenario").choices)
+
+
+def test_the_cli_offers_exactly_the_registered_scenarios():
+    parser = cli.build_parser()
+    for command in ("sim", "simrig", "run"):
+        assert _choices(parser, command) == tuple(SCENARIOS)
+
+
+def test_one_registry_entry_is_a_whole_new_scenario(cfg, monkeypatch, capsys):
+    """A scenario added to the registry alone is offered by the CLI, runs and is scored."""
+    from balancer_daemon.sim import scenarios as reg
+
+    name, entry = reg._entry(reg.World("test-orbit", 1.0, initial=(0.01, 0.0, 0.0, 0.0)),
+                             "Circle", "tracking", radius_m=0.01, period_s=0.5)
+    monkeypatch.setitem(reg.SCENARIOS, name, entry)
+    for command in ("sim", "simrig", "run"):
+        assert name in _choices(cli.build_parser(), command)
+    assert cli.main(["sim", "--scenario", name, "--json", "-"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["scenario"] == name and m["ticks"] == int(cfg.controller.rate_hz)
+    assert m["tracking_rms_mm"] is not None and m["settling_time_s"] is None

@@ -132,13 +132,13 @@ class PtyRig:
 def run_simrig_command(cfg, args) -> int:
     """``balancer simrig``: print the pty path, optionally symlink it, serve until stopped."""
     from ..errors import UsageError
-    from .scenarios import WORLDS
+    from .scenarios import get_scenario
 
     epoch = getattr(args, "epoch", None)
     epoch = time.monotonic() if epoch is None else float(epoch)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    rig = PtyRig(cfg, WORLDS[args.scenario], epoch, seed=args.seed)
+    rig = PtyRig(cfg, get_scenario(args.scenario).world, epoch, seed=args.seed)
     link = Path(args.link) if args.link else None
     try:
         if link is not None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-__all__ = ["World", "TrajectorySpec", "Scenario", "SCENARIOS", "WORLDS", "scenario_names",
+__all__ = ["World", "TrajectorySpec", "Scenario", "SCENARIOS", "scenario_names",
            "get_scenario", "STEP_TIME_S", "STEP_TARGET_M"]
 
 #: The step scenario's target jumps at this time...
@@ -117,9 +117,6 @@ SCENARIOS: dict[str, Scenario] = dict([
     _entry(World("disturbance", 6.0, kicks=((2.0, 0.1, 0.0), (4.0, 0.1, 0.0))), "Hold", "kicks",
            x=0.0, y=0.0),
 ])
-
-#: The worlds alone, by scenario name (what ``balancer simrig`` needs).
-WORLDS: dict[str, World] = {name: sc.world for name, sc in SCENARIOS.items()}
 
 
 def scenario_names() -> tuple[str, ...]:
