@@ -23,12 +23,11 @@ turn its bytes into wrong servo commands.
 from __future__ import annotations
 
 import math
-import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from enum import Enum
-from typing import Any, Protocol
+from typing import Protocol
 
 import serial
 
@@ -48,11 +47,24 @@ from firmware_protocol import (
     encode,
 )
 
+from .clock import MonotonicClock
+from .link_counters import LinkCounters, SeqTracker
+from .link_port import (
+    IO_ERRORS,
+    TX_QUEUE_LIMIT_BYTES,
+    LinkPort,
+    SerialLike,
+    open_serial,
+)
+from .reconnect import ReconnectPolicy
+
 __all__ = [
     "Link",
     "LinkState",
     "LinkEvent",
+    "LinkEventKind",
     "LinkCounters",
+    "ReconnectPolicy",
     "ProtocolMismatch",
     "open_serial",
     "KEEPALIVE_S",
@@ -62,11 +74,6 @@ __all__ = [
 #: Send a HEARTBEAT when nothing was sent for this long while ready, so that the firmware's
 #: session (SESSION_TIMEOUT_S = 1 s) survives a host that is holding level, not commanding.
 KEEPALIVE_S = 0.25
-#: Don't write while more than this is still queued in the OS for the device: at 115200 baud
-#: that is ~22 ms of backlog, and stale servo commands only add latency.
-TX_QUEUE_LIMIT_BYTES = 256
-#: Largest read per poll: bounds one tick's work if a backlog built up.
-MAX_READ_BYTES = 65536
 #: Events kept for drain_events(); older ones are discarded so an undrained link can't grow.
 MAX_EVENTS = 256
 
@@ -82,21 +89,41 @@ class LinkState(str, Enum):
         return self.value
 
 
+class LinkEventKind(str, Enum):
+    """What a :class:`LinkEvent` says.  A ``str`` enum: ``event.kind == "ready"`` works."""
+
+    OPENED = "opened"
+    OPEN_FAILED = "open_failed"
+    RECONNECT_ATTEMPT = "reconnect_attempt"
+    DEVICE_LOST = "device_lost"
+    HANDSHAKE_RETRY = "handshake_retry"
+    BOOT = "boot"
+    READY = "ready"
+    LINK_LOST = "link_lost"
+    FIRMWARE_RESET = "firmware_reset"
+    PROTOCOL_MISMATCH = "protocol_mismatch"
+    CLOSED = "closed"
+
+    def __str__(self) -> str:
+        return self.value
+
+
 @dataclass(frozen=True)
 class LinkEvent:
     """Something that happened to the link, for logs and for the runner's state machine.
 
-    ``kind`` is one of: ``opened``, ``open_failed``, ``reconnect_attempt``, ``device_lost``,
-    ``handshake_retry``, ``boot``, ``ready``, ``link_lost``, ``firmware_reset``,
-    ``protocol_mismatch``, ``closed``.
+    ``kind`` is a :class:`LinkEventKind` (a plain string naming one is converted).
     """
 
     time_s: float
-    kind: str
+    kind: LinkEventKind
     detail: str
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", LinkEventKind(self.kind))
+
     def __str__(self) -> str:
-        return f"{self.kind}: {self.detail}"
+        return f"{self.kind.value}: {self.detail}"
 
 
 class ProtocolMismatch(Exception):
@@ -120,85 +147,10 @@ class ProtocolMismatch(Exception):
             f"schema {got_schema}{build}")
 
 
-@dataclass
-class LinkCounters:
-    """Cumulative counts over the link's life (all reconnects included).
-
-    ``seq_gaps`` counts frames the firmware sent but we never decoded while ready (from the
-    header sequence numbers, u16 wrap-aware); ``dropped`` is the decoder's count by reason,
-    so ``dropped["crc"]`` (also ``crc_errors``) is line noise and ``dropped["version"]`` a
-    peer speaking another protocol.
-    """
-
-    frames_rx: int = 0
-    bytes_rx: int = 0
-    frames_tx: int = 0
-    bytes_tx: int = 0
-    tx_dropped: int = 0  # frames not written: port closed, OS queue full, write timeout
-    tx_refused: int = 0  # SERVO not sent because the link was not ready
-    seq_gaps: int = 0
-    seq_anomalies: int = 0  # a sequence number that went backwards (should never happen)
-    ignored_rx: int = 0  # valid frames not for us (echoes) or before the handshake
-    opens: int = 0
-    open_failures: int = 0
-    device_errors: int = 0
-    link_losses: int = 0
-    firmware_resets: int = 0
-    handshakes: int = 0
-    hellos_sent: int = 0
-    heartbeats_sent: int = 0
-    dropped: dict[str, int] = field(default_factory=dict)
-
-    @property
-    def crc_errors(self) -> int:
-        return self.dropped.get("crc", 0)
-
-    @property
-    def dropped_total(self) -> int:
-        return sum(self.dropped.values())
-
-    def as_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["crc_errors"] = self.crc_errors
-        return out
-
-
 class Clock(Protocol):
     def now(self) -> float: ...
 
 
-class SerialLike(Protocol):
-    """The part of ``serial.Serial`` the link uses (``out_waiting`` is optional)."""
-
-    @property
-    def in_waiting(self) -> int: ...
-
-    def read(self, size: int = 1) -> bytes: ...
-
-    def write(self, data: bytes) -> int | None: ...
-
-    def close(self) -> None: ...
-
-
-class _MonotonicClock:
-    def now(self) -> float:
-        return time.monotonic()
-
-
-def open_serial(url: str, baudrate: int) -> serial.SerialBase:
-    """Open ``url`` (device path, pty path, ``loop://``, ``spy://...``) for the link.
-
-    ``timeout=0``: reads return what is there at once.  A short write timeout bounds how long
-    a write can stall the loop if the device stops reading (it is never reached while the OS
-    queue is below ``TX_QUEUE_LIMIT_BYTES``).  ``exclusive``: two daemons on one rig would
-    fight over the servos, so the second one fails to open instead.
-    """
-    write_timeout_s = max(0.01, 2 * 10 * 64 / baudrate)  # loop:// refuses slower "writes"
-    return serial.serial_for_url(url, baudrate=baudrate, timeout=0,
-                                 write_timeout=write_timeout_s, exclusive=True)
-
-
-_IO_ERRORS = (serial.SerialException, OSError)
 
 
 class Link:
@@ -221,7 +173,7 @@ class Link:
     clock : object with ``now() -> float``, optional
         Monotonic seconds; used when ``poll()`` is given no ``now`` and by ``send`` and
         ``wait_ready``.  Injected so tests and lock-step runs control time.  Default:
-        ``time.monotonic``.
+        :class:`~balancer_daemon.clock.MonotonicClock`.
     opener : callable(url, baudrate) -> serial-like, optional
         Opens the port; default :func:`open_serial`.  Injected so tests can use fakes.
     keepalive_s : float
@@ -254,11 +206,11 @@ class Link:
         self.baudrate = int(baudrate)
         self.link_lost_after_s = float(link_lost_after_s)
         self.handshake_timeout_s = float(handshake_timeout_s)
-        self.reconnect_min_s = float(reconnect_min_s)
-        self.reconnect_max_s = float(reconnect_max_s)
         self.keepalive_s = float(keepalive_s)
-        self.clock: Clock = clock if clock is not None else _MonotonicClock()
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
         self._opener = opener if opener is not None else open_serial
+        #: When to (re)open the port after a failure.
+        self.reconnect = ReconnectPolicy(reconnect_min_s, reconnect_max_s)
 
         self.state = LinkState.CLOSED
         #: The last IDENTIFY the firmware sent (kept across resets until a new one arrives).
@@ -267,21 +219,18 @@ class Link:
         self.mismatch: ProtocolMismatch | None = None
         self.decoder = FrameDecoder(on_drop=self._on_drop)
         self.counters = LinkCounters(dropped=self.decoder.dropped)  # the decoder's live dict
+        self._seq = SeqTracker(self.counters)
         self._events: deque[LinkEvent] = deque(maxlen=MAX_EVENTS)
+        # received firmware messages by type; any other type goes to _rx_other
+        self._rx_handlers: dict[type, Callable[[float, Message], bool]] = {
+            Boot: self._rx_boot, Identify: self._rx_identify}
 
-        self._port: SerialLike | None = None
-        self._can_query_out = False
+        self._port: LinkPort | None = None
         self._closed_by_user = False
-        self._next_open_s = -math.inf  # open on the first poll
-        self._backoff_s = self.reconnect_min_s
-        self._open_attempts = 0
         self._hello_due_s = math.inf
         self._hellos_this_handshake = 0
         self._last_rx_s = -math.inf
         self._last_tx_s = -math.inf
-        self._rx_seq_next: int | None = None
-        self._tx_seq = 0
-        self._tx_resync = False  # start the next write with 0x00 (a frame was cut short)
 
     @classmethod
     def from_config(cls, serial_cfg, url: str, *, clock: "Clock",
@@ -302,6 +251,14 @@ class Link:
                    reconnect_max_s=s.reconnect_max_s, clock=clock, opener=opener)
 
     # ------------------------------------------------------------------ public API
+    @property
+    def reconnect_min_s(self) -> float:
+        return self.reconnect.min_s
+
+    @property
+    def reconnect_max_s(self) -> float:
+        return self.reconnect.max_s
+
     @property
     def is_open(self) -> bool:
         return self._port is not None
@@ -336,7 +293,7 @@ class Link:
         if self.mismatch is not None:
             raise self.mismatch
         if self._port is None:
-            if self._closed_by_user or now < self._next_open_s:
+            if self._closed_by_user or now < self.reconnect.next_attempt(now):
                 return []
             self._open(now)
             if self._port is None:
@@ -368,13 +325,13 @@ class Link:
         if isinstance(message, Servo) and self.state is not LinkState.READY:
             self.counters.tx_refused += 1
             return False
-        frame = encode(message, seq=self._tx_seq)  # before any I/O: ValueError leaves no trace
+        frame = self._encode(message)  # before any I/O: ValueError leaves no trace
         return self._write(frame, self.clock.now())
 
     def wait_ready(self, timeout_s: float) -> bool:
         """Poll until ready or ``timeout_s`` passes (CLI convenience; the loop never needs it).
 
-        Waits with the clock's ``sleep_until`` if it has one, else ``time.sleep``, in
+        Waits with the clock's ``sleep_until`` if it has one, else the monotonic clock's, in
         millisecond steps.  Returns whether the link is ready.  Raises ProtocolMismatch.
         """
         deadline = self.clock.now() + timeout_s
@@ -386,74 +343,61 @@ class Link:
             if now >= deadline or self._closed_by_user:
                 return False
             wake = min(deadline, now + 0.001)
-            sleep_until = getattr(self.clock, "sleep_until", None)
-            if sleep_until is not None:
-                sleep_until(wake)
-            else:
-                time.sleep(max(0.0, wake - now))
+            sleep_until = getattr(self.clock, "sleep_until", None) or MonotonicClock().sleep_until
+            sleep_until(wake)
 
     def close(self) -> None:
         """Close the port and stay closed (poll() no longer reopens it)."""
         self._closed_by_user = True
         if self._port is not None:
             self._close_port()
-            self._event(self.clock.now(), "closed", f"{self.url} closed by the host")
+            self._event(self.clock.now(), LinkEventKind.CLOSED, f"{self.url} closed by the host")
         self.state = LinkState.CLOSED
 
     def level_and_close(self) -> None:
         """Send LEVEL (best effort, whatever the state) and close: the orderly way out."""
         if self._port is not None:
-            self._write(encode(Level(), seq=self._tx_seq), self.clock.now())
+            self._write(self._encode(Level()), self.clock.now())
         self.close()
 
     # ------------------------------------------------------------------ opening
     def _open(self, now: float) -> None:
-        self._open_attempts += 1
-        if self._open_attempts > 1:
-            self._event(now, "reconnect_attempt",
-                        f"reopening {self.url} (attempt {self._open_attempts - 1})")
+        attempt = self.reconnect.attempt_started(now)
+        if attempt > 1:
+            self._event(now, LinkEventKind.RECONNECT_ATTEMPT,
+                        f"reopening {self.url} (attempt {attempt - 1})")
         try:
             port = self._opener(self.url, self.baudrate)
             if not getattr(port, "is_open", True):
                 raise serial.SerialException("port did not open")
-        except (*_IO_ERRORS, ValueError) as exc:  # ValueError: pyserial's "invalid URL"
+        except (*IO_ERRORS, ValueError) as exc:  # ValueError: pyserial's "invalid URL"
             self.counters.open_failures += 1
-            self._event(now, "open_failed",
-                        f"{self.url}: {exc}; next attempt in {self._backoff_s:.2f} s")
-            self._schedule_reopen(now)
+            self._event(now, LinkEventKind.OPEN_FAILED,
+                        f"{self.url}: {exc}; next attempt in {self.reconnect.delay_s:.2f} s")
+            self.reconnect.attempt_failed(now)
             return
-        self._port = port
-        self._can_query_out = hasattr(type(port), "out_waiting")
+        self._port = LinkPort(port, self.counters)  # frames from 0, a delimiter first
         self.counters.opens += 1
         self.decoder.reset()  # a partial frame from before belongs to no one
-        self._tx_seq = 0
-        self._tx_resync = True  # a leading 0x00 ends whatever the firmware half-received
-        self._event(now, "opened", f"{self.url} at {self.baudrate} baud")
+        self._event(now, LinkEventKind.OPENED, f"{self.url} at {self.baudrate} baud")
         self._start_handshake(now)
-
-    def _schedule_reopen(self, now: float) -> None:
-        self._next_open_s = now + self._backoff_s
-        self._backoff_s = min(self.reconnect_max_s, self._backoff_s * 2.0)
 
     def _device_lost(self, now: float, exc: BaseException) -> None:
         self.counters.device_errors += 1
         self._close_port()
         self.state = LinkState.CLOSED
-        self._event(now, "device_lost",
-                    f"{self.url}: {exc or type(exc).__name__}; reopening in {self._backoff_s:.2f} s")
-        self._schedule_reopen(now)
+        self._event(now, LinkEventKind.DEVICE_LOST, f"{self.url}: {exc or type(exc).__name__}; "
+                    f"reopening in {self.reconnect.delay_s:.2f} s")
+        self.reconnect.attempt_failed(now)
 
     def _close_port(self) -> None:
         port, self._port = self._port, None
-        try:
-            port.close()
-        except Exception:  # a vanished device may fail to close; it is gone either way
-            pass
+        port.close()
 
     # ------------------------------------------------------------------ handshake
     def _start_handshake(self, now: float) -> None:
         self.state = LinkState.HANDSHAKING
-        self._rx_seq_next = None
+        self._seq.restart()
         self._hellos_this_handshake = 0
         self._send_hello(now)
 
@@ -462,8 +406,9 @@ class Link:
         self._hellos_this_handshake += 1
         n = self._hellos_this_handshake
         if n > 1 and n & (n - 1) == 0:  # 2, 4, 8, ...: say so, without a line per resend
-            self._event(now, "handshake_retry", f"no IDENTIFY after {n - 1} HELLO(s); resending")
-        if self._write(encode(Hello(), seq=self._tx_seq), now):
+            self._event(now, LinkEventKind.HANDSHAKE_RETRY,
+                        f"no IDENTIFY after {n - 1} HELLO(s); resending")
+        if self._write(self._encode(Hello()), now):
             self.counters.hellos_sent += 1
 
     def _check_identify(self, now: float, msg: Identify) -> bool:
@@ -475,7 +420,7 @@ class Link:
 
     def _refuse(self, now: float, mismatch: ProtocolMismatch) -> None:
         self.mismatch = mismatch
-        self._event(now, "protocol_mismatch", str(mismatch))
+        self._event(now, LinkEventKind.PROTOCOL_MISMATCH, str(mismatch))
         if self._port is not None:
             self._close_port()
         self.state = LinkState.CLOSED
@@ -489,16 +434,13 @@ class Link:
 
     # ------------------------------------------------------------------ receiving
     def _read(self, now: float) -> list[Message]:
-        port = self._port
         try:
-            waiting = port.in_waiting
-            data = port.read(min(waiting, MAX_READ_BYTES)) if waiting else b""
-        except _IO_ERRORS as exc:
+            data = self._port.read()
+        except IO_ERRORS as exc:
             self._device_lost(now, exc)
             return []
         if not data:
             return []
-        self.counters.bytes_rx += len(data)
         out: list[Message] = []
         for msg in self.decoder.feed(data):
             if self.mismatch is not None or self._port is None:
@@ -516,31 +458,34 @@ class Link:
             return False
         self.counters.frames_rx += 1
         self._last_rx_s = now
-        if isinstance(msg, Boot):
-            return self._boot(now, msg)
-        self._track_seq(msg.seq)
-        if isinstance(msg, Identify):
-            if not self._check_identify(now, msg):
-                return False
-            was_ready = self.state is LinkState.READY
-            self.identify = msg
-            if not was_ready:
-                self._ready(now, msg)
-            return True
+        return self._rx_handlers.get(type(msg), self._rx_other)(now, msg)
+
+    def _rx_other(self, now: float, msg: Message) -> bool:
+        self._seq.track(msg.seq, self.state is LinkState.READY)
         if self.state is LinkState.READY:
             return True
         self.counters.ignored_rx += 1
         return False
 
-    def _boot(self, now: float, msg: Boot) -> bool:
-        self._rx_seq_next = (msg.seq + 1) & 0xFFFF  # the firmware's counter restarted
+    def _rx_identify(self, now: float, msg: Identify) -> bool:
+        self._seq.track(msg.seq, self.state is LinkState.READY)
+        if not self._check_identify(now, msg):
+            return False
+        was_ready = self.state is LinkState.READY
+        self.identify = msg
+        if not was_ready:
+            self._ready(now, msg)
+        return True
+
+    def _rx_boot(self, now: float, msg: Boot) -> bool:
+        self._seq.restart(msg.seq)  # the firmware's counter restarted
         detail = f"reset cause {msg.reset_cause}, firmware build 0x{msg.firmware_build:08X}"
         if self.state is LinkState.READY:
             self.counters.firmware_resets += 1
-            self._event(now, "firmware_reset", f"firmware reset while ready ({detail})")
+            self._event(now, LinkEventKind.FIRMWARE_RESET, f"firmware reset while ready ({detail})")
             self._start_handshake(now)  # it just booted and is listening: HELLO right away
             return True
-        self._event(now, "boot", f"firmware booted ({detail})")
+        self._event(now, LinkEventKind.BOOT, f"firmware booted ({detail})")
         self._hellos_this_handshake = 0  # a fresh start for the firmware, not a retry
         self._send_hello(now)
         return False
@@ -548,25 +493,12 @@ class Link:
     def _ready(self, now: float, msg: Identify) -> None:
         self.state = LinkState.READY
         self.counters.handshakes += 1
-        self._backoff_s = self.reconnect_min_s
+        self.reconnect.connected()
         self._hello_due_s = math.inf
-        self._event(now, "ready",
+        self._event(now, LinkEventKind.READY,
                     f"firmware build 0x{msg.firmware_build:08X}, protocol {msg.protocol_version}, "
                     f"schema 0x{msg.schema_hash:08X}, {msg.scan_rate_hz:g} Hz scans, "
                     f"watchdog {msg.watchdog_s * 1e3:g} ms")
-
-    def _track_seq(self, seq: int) -> None:
-        expected = self._rx_seq_next
-        self._rx_seq_next = (seq + 1) & 0xFFFF
-        if expected is None or self.state is not LinkState.READY:
-            return
-        gap = (seq - expected) & 0xFFFF
-        if gap == 0:
-            return
-        if gap < 0x8000:
-            self.counters.seq_gaps += gap
-        else:
-            self.counters.seq_anomalies += 1
 
     # ------------------------------------------------------------------ timers
     def _run_timers(self, now: float) -> None:
@@ -576,55 +508,31 @@ class Link:
         elif self.state is LinkState.READY:
             if now - self._last_rx_s > self.link_lost_after_s:
                 self.counters.link_losses += 1
-                self._event(now, "link_lost",
+                self._event(now, LinkEventKind.LINK_LOST,
                             f"no valid frame for {now - self._last_rx_s:.3f} s; re-handshaking")
                 self._start_handshake(now)
             elif now - self._last_tx_s >= self.keepalive_s:
-                if self._write(encode(Heartbeat(), seq=self._tx_seq), now):
+                if self._write(self._encode(Heartbeat()), now):
                     self.counters.heartbeats_sent += 1
 
     # ------------------------------------------------------------------ sending
+    def _encode(self, message: Message) -> bytes:
+        return encode(message, seq=self._port.tx_seq if self._port is not None else 0)
+
     def _write(self, frame: bytes, now: float) -> bool:
         port = self._port
         if port is None:
             self.counters.tx_dropped += 1
             return False
-        if self._tx_resync:
-            frame = b"\x00" + frame
         try:
-            if self._can_query_out and self._queued(port) > TX_QUEUE_LIMIT_BYTES:
-                self.counters.tx_dropped += 1  # nothing written: the stream stays in sync
-                return False
-            written = port.write(frame)
-        except serial.SerialTimeoutException:
-            # Part of the frame may be on the wire: start the next one with a delimiter.
-            self.counters.tx_dropped += 1
-            self._tx_resync = True
-            self._tx_seq = (self._tx_seq + 1) & 0xFFFF
-            return False
-        except _IO_ERRORS as exc:
+            whole = port.write(frame)
+        except IO_ERRORS as exc:
             self._device_lost(now, exc)
             self.counters.tx_dropped += 1
             return False
-        if written is None:
-            written = len(frame)  # some URL handlers don't report a count
-        self._tx_seq = (self._tx_seq + 1) & 0xFFFF
-        self.counters.bytes_tx += written
-        self._last_tx_s = now
-        if written < len(frame):
-            self.counters.tx_dropped += 1
-            self._tx_resync = True
-            return False
-        self._tx_resync = False
-        self.counters.frames_tx += 1
-        return True
+        if whole is not None:
+            self._last_tx_s = now  # bytes went out, whole or not
+        return bool(whole)
 
-    def _queued(self, port: SerialLike) -> int:
-        try:
-            return port.out_waiting
-        except (NotImplementedError, AttributeError, TypeError):
-            self._can_query_out = False  # this kind of port can't tell; just write
-            return 0
-
-    def _event(self, now: float, kind: str, detail: str) -> None:
+    def _event(self, now: float, kind: LinkEventKind, detail: str) -> None:
         self._events.append(LinkEvent(now, kind, detail))
