@@ -4,10 +4,19 @@ The loop is pure; this is the small impure shell around it, and it is the same s
 rig, against the simulated rig behind a pty, and in lock-step virtual time: only the clock
 and the link it is given differ.
 
-Per tick: poll the link (it reads what is waiting, never a fixed count), forward link state
-changes to the loop (handshake, up, lost, firmware reset), hand the newest BALL frame to
-``loop.step``, send the command it returns.  ``run`` paces ticks on deadlines and, when the
-host stalls (a stolen CPU), resynchronises instead of bursting to catch up.
+Per tick (:meth:`Runner.tick`), in this order:
+
+1. ``link.poll(now)`` reads what is waiting (never a fixed count);
+2. :meth:`Runner._follow_link`: link events and state changes go to the loop (handshake,
+   up, lost, firmware reset);
+3. :meth:`Runner._dispatch`: each received message goes to its handler by type
+   (:attr:`Runner.handlers`): the newest BALL is kept for the step, STATUS flags become
+   loop faults and log lines;
+4. ``loop.step(now, ball)``, then the command is sent if the link is ready;
+5. the telemetry record goes to ``on_record``.
+
+:meth:`Runner.run` paces ticks on deadlines and, when the host stalls (a stolen CPU),
+resynchronises instead of bursting to catch up.
 """
 
 from __future__ import annotations
@@ -16,7 +25,9 @@ import logging
 from dataclasses import dataclass
 from typing import Callable
 
-from firmware_protocol import Ball, Status
+from firmware_protocol import Ball, Message, Status
+
+from .link import LinkEventKind, LinkState
 
 __all__ = ["Runner", "RunStats", "LATE_TICK_S"]
 
@@ -69,6 +80,11 @@ class Runner:
         self._link_state = None
         self.events: list[tuple[float, str]] = []
         self.last_status: Status | None = None
+        self._ball: Ball | None = None
+        #: ``{message type: handler(now, msg)}`` for the messages a poll returns; other
+        #: types (IDENTIFY, BOOT) are the link's business and are ignored here.
+        self.handlers: dict[type, Callable[[float, Message], None]] = {
+            Ball: self._on_ball, Status: self._status}
         # the supervisor does no I/O: its transitions are logged here, with their reasons
         loop.supervisor.on_transition = self._log_transition
 
@@ -78,43 +94,48 @@ class Runner:
 
     # ------------------------------------------------------------------ one tick
     def tick(self, now: float):
-        """Poll, step, send.  Returns the loop's telemetry record."""
+        """Poll, follow the link, dispatch, step, send.  Returns the loop's telemetry record."""
         messages = self.link.poll(now)
         self._follow_link(now)
-        ball = None
-        for msg in messages:
-            if isinstance(msg, Ball):
-                ball = msg
-            elif isinstance(msg, Status):
-                self._status(now, msg)
+        ball = self._dispatch(now, messages)
         command, record = self.loop.step(now, ball)
-        if command is not None and self._ready():
+        if command is not None and self.link.state is LinkState.READY:
             self.link.send(command)
         if self.on_record is not None:
             self.on_record(record)
         return record
 
-    def _ready(self) -> bool:
-        return _state_name(self.link.state) == "ready"
+    def _dispatch(self, now: float, messages) -> Ball | None:
+        """Each message to its handler; returns the newest BALL of this poll (or None)."""
+        self._ball = None
+        handlers = self.handlers
+        for msg in messages:
+            handler = handlers.get(type(msg))
+            if handler is not None:
+                handler(now, msg)
+        return self._ball
+
+    def _on_ball(self, now: float, msg: Ball) -> None:
+        self._ball = msg  # only the newest counts: older ones are already history
 
     def _follow_link(self, now: float) -> None:
         for event in self.link.drain_events():
             text = str(event)
             self.events.append((now, text))
             log.info("link: %s", text)
-            if _event_kind(event) == "firmware_reset":
+            if event.kind == LinkEventKind.FIRMWARE_RESET:
                 self.loop.firmware_reset(now)
-        state = _state_name(self.link.state)
-        if state == self._link_state:
+        state = self.link.state
+        if state is self._link_state:
             return
         previous, self._link_state = self._link_state, state
         self.last_status = None  # a new session's flags are news again (a fault that persists)
-        if state == "ready":
+        if state is LinkState.READY:
             self.loop.link_up(now)
-        elif state == "handshaking":
+        elif state is LinkState.HANDSHAKING:
             self.loop.link_handshaking(now)
         elif previous is not None:
-            self.loop.link_down(now, f"link {state}")
+            self.loop.link_down(now, f"link {state.value}")
 
     def _status(self, now: float, msg: Status) -> None:
         prev, self.last_status = self.last_status, msg
@@ -157,11 +178,3 @@ class Runner:
         if late > LATE_TICK_S:
             s.deadline_misses += 1
 
-
-def _state_name(state) -> str:
-    name = getattr(state, "value", state)
-    return str(getattr(state, "name", name) if not isinstance(name, str) else name).lower()
-
-
-def _event_kind(event) -> str:
-    return str(getattr(event, "kind", event)).lower()

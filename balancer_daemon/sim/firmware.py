@@ -82,6 +82,10 @@ class FirmwareEmulator:
         self.t = 0.0
         self._booted = False
         self.boot_time = 0.0
+        # host messages by type; any other type (a firmware->host one) is refused
+        self._handlers: dict[type, Callable[[object, float], None]] = {
+            Hello: self._hello, Servo: self._servo, Level: self._level,
+            Heartbeat: self._heartbeat}
         self._reset_state()
 
     # ------------------------------------------------------------------ lifecycle
@@ -131,22 +135,25 @@ class FirmwareEmulator:
 
     def _handle(self, msg, t: float) -> None:
         self.last_host_frame_t = t
-        if isinstance(msg, Hello):
-            self._send(self._identify())
-            if not self.session_open:
-                self.session_open = True
-                self._next_scan_t = self._first_scan_after(t)
-            self._next_status_t = t  # STATUS right after IDENTIFY (7.3)
-        elif isinstance(msg, Servo):
-            self._servo(msg, t)
-        elif isinstance(msg, Level):
-            self._update_output(t)
-            self.level_active = True
-            self.armed = False    # LEVEL disarms the watchdog (7.6)
-        elif isinstance(msg, Heartbeat):
-            pass  # keeps the session alive only (last_host_frame_t above), not the watchdog
-        else:
-            self.commands_rejected += 1  # a firmware->host type sent to us: refuse (7.5)
+        self._handlers.get(type(msg), self._refuse)(msg, t)
+
+    def _refuse(self, msg, t: float) -> None:
+        self.commands_rejected += 1  # a firmware->host type sent to us: refuse (7.5)
+
+    def _hello(self, msg: Hello, t: float) -> None:
+        self._send(self._identify())
+        if not self.session_open:
+            self.session_open = True
+            self._next_scan_t = self._first_scan_after(t)
+        self._next_status_t = t  # STATUS right after IDENTIFY (7.3)
+
+    def _level(self, msg: Level, t: float) -> None:
+        self._update_output(t)
+        self.level_active = True
+        self.armed = False    # LEVEL disarms the watchdog (7.6)
+
+    def _heartbeat(self, msg: Heartbeat, t: float) -> None:
+        pass  # keeps the session alive only (last_host_frame_t above), not the watchdog
 
     def _on_drop(self, reason: str, frame: bytes) -> None:
         # HELLO is frozen across versions: answer one of another version with our own
