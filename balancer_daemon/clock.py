@@ -1,8 +1,10 @@
 """Clocks: the only place in the daemon that reads time.
 
-Everything else takes time as an argument (``ControlLoop.step(now, frame)``), so the same
-loop runs from the real monotonic clock on the rig and from a :class:`VirtualClock` in
-lock-step simulations and tests, where "sleeping" just moves the clock forward.
+Everything else takes time as an argument (``ControlLoop.step(now, frame)``) or a clock
+(the runner, the link, the simulation harness), so the same loop runs from the real
+monotonic clock on the rig and from a :class:`VirtualClock` in lock-step simulations and
+tests, where "sleeping" just moves the clock forward.  The simulated rig (``sim/``) is the
+hardware's stand-in and keeps its own time, as a microcontroller would.
 
 Both clocks count seconds as floats.
 """

@@ -170,8 +170,6 @@ class ControllerConfig:
                                   default=0.005, above=0)
     feedforward: bool = _key("", "use the inverse model's friction and trajectory feedforward",
                              default=True)
-    settle_radius_m: float = _key("m", "distance to target considered 'on target' (telemetry)",
-                                  default=0.001, above=0)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -99,7 +98,8 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     kicks = list(sc.kicks)
     records, truth, refs = [], [], []
     n = int(round(duration / period))
-    wall0 = time.perf_counter()
+    wall_clock = MonotonicClock()
+    wall0 = wall_clock.now()
     progress_every = max(1, int(round(10.0 / period)))
     for k in range(n):
         t = k * period + TICK_PHASE_S
@@ -117,7 +117,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
         records.append(rec)
         truth.append((t, x, y))
         refs.append((rec.x_ref, rec.y_ref))
-    wall = time.perf_counter() - wall0
+    wall = wall_clock.now() - wall0
     return RunResult(sc.name, records, truth, refs, n, 0, wall, n * period, rig.fell_off_at,
                      events=list(runner.events), transitions=list(loop.supervisor.transitions))
 
@@ -135,7 +135,8 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
     with tempfile.TemporaryDirectory(prefix="balancer-sim-") as tmp:
         link_path = Path(tmp) / "rig"
         truth_path = Path(tmp) / "truth.csv"
-        epoch = time.monotonic() + lead_s       # scenario t = 0 for both processes
+        clock = MonotonicClock()
+        epoch = clock.now() + lead_s            # scenario t = 0 for both processes
         cmd = [sys.executable, "-m", "balancer_daemon.cli", "simrig", "--link", str(link_path),
                "--scenario", sc.name, "--seed", str(seed), "--truth", str(truth_path),
                "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0)]
@@ -143,8 +144,7 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
             cmd += ["--config", str(config_path)]
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
-            _wait_for(link_path, child, timeout_s=15.0)
-            clock = MonotonicClock()
+            _wait_for(link_path, child, clock, timeout_s=15.0)
             link = Link.from_config(cfg.serial, str(link_path), clock=clock)
             loop = ControlLoop(cfg, trajectory_of(sc), t0=epoch)
             records: list = []
@@ -153,9 +153,9 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
             runner.run(duration_s=max(0.0, epoch - clock.now()))
             warm = len(records)
             runner.stats = type(runner.stats)()
-            wall0 = time.perf_counter()
+            wall0 = clock.now()
             stats = runner.run(duration_s=duration)
-            wall = time.perf_counter() - wall0
+            wall = clock.now() - wall0
             link.close()
         finally:
             if child.poll() is None:
@@ -177,15 +177,16 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                      transitions=list(loop.supervisor.transitions))
 
 
-def _wait_for(path: Path, child: subprocess.Popen, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
+def _wait_for(path: Path, child: subprocess.Popen, clock: MonotonicClock, timeout_s: float) -> None:
+    deadline = clock.now() + timeout_s
     while not path.exists():
         if child.poll() is not None:
             err = child.stderr.read() if child.stderr else ""
             raise RuntimeError(f"balancer simrig exited early: {err.strip()[-500:]}")
-        if time.monotonic() > deadline:
+        now = clock.now()
+        if now > deadline:
             raise RuntimeError("balancer simrig did not create its pty in time")
-        time.sleep(0.01)
+        clock.sleep_until(now + 0.01)
 
 
 def _resample_truth(rows: list[tuple], times: list[float]) -> list[tuple[float, float, float]]:

@@ -68,7 +68,6 @@ controller:
   integral_limit_m_s2: 0.3  # m/s^2  clamp on the integral term (default 0.3)
   integral_zone_m: 0.005    # m      integrate only this close to the target (default 0.005)
   feedforward: true         #        inverse-model feedforward on/off (default true)
-  settle_radius_m: 0.001    # m      "on target" radius for telemetry (default 0.001)
 
 serial:
   url: /dev/ttyACM0         #        pyserial URL or device path (default /dev/ttyACM0)
