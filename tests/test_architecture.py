@@ -4,7 +4,11 @@
 * ``estimator`` and ``controller`` build on ``model`` (and nothing above them);
 * the per-tick modules import no numpy at all (plain floats on the hot path);
 * ``loop`` never imports ``serial`` or ``balancer_daemon.sim``;
-* ``firmware_protocol`` imports nothing of ``balancer_daemon``.
+* ``firmware_protocol`` imports nothing of ``balancer_daemon``;
+* only ``clock`` reads time on the daemon's side (``sim/``, the hardware's stand-in, keeps
+  its own);
+* the link's parts: ``reconnect`` and ``link_counters`` are plain Python, ``link_port``
+  adds pyserial; the scenario registry (``sim/scenarios``) is plain data.
 """
 
 from __future__ import annotations
@@ -61,7 +65,8 @@ def test_estimator_and_controller_build_on_the_model_only(name):
 
 
 @pytest.mark.parametrize("name", ["estimator", "controller", "trajectories", "supervisor",
-                                  "loop", "clock"])
+                                  "loop", "clock", "runner", "link", "link_port", "link_counters",
+                                  "reconnect"])
 def test_no_numpy_on_the_per_tick_path(name):
     mods = imports_of(PKG / f"{name}.py")
     assert not {m for m in mods if top(m) in ("numpy", "scipy", "filterpy", "control")}
@@ -97,3 +102,21 @@ def test_the_simulator_depends_on_the_model_and_the_protocol_only(path):
     ours = {m for m in imports_of(path) if top(m) in ("balancer_daemon", "firmware_protocol")}
     bad = {m for m in ours if not any(m == a or m.startswith(a + ".") for a in SIM_MAY_IMPORT)}
     assert not bad, bad
+
+
+@pytest.mark.parametrize("path", sorted(PKG.glob("*.py")), ids=lambda p: p.name)
+def test_only_the_clock_reads_time(path):
+    if path.name == "clock.py":
+        return
+    assert "time" not in imports_of(path), f"{path.name} reads time: take a clock instead"
+
+
+@pytest.mark.parametrize("name,allowed", [
+    ("reconnect", set()),
+    ("link_counters", set()),
+    ("link_port", {"serial", "balancer_daemon.link_counters"}),
+    ("sim/scenarios", set()),
+])
+def test_the_small_parts_stay_small(name, allowed):
+    mods = {m for m in imports_of(PKG / f"{name}.py") if top(m) not in STDLIB}
+    assert mods <= allowed, mods - allowed
