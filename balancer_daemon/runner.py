@@ -59,8 +59,9 @@ class Runner:
     ----------
     loop : ControlLoop
     link : Link
-        Anything with ``poll(now) -> list[Message]``, ``send(msg)``, ``state`` and
-        ``drain_events()`` (the serial link, over a real port or a loopback cable).
+        Anything with ``poll(now) -> list[Message]``, ``send(msg)``, ``state`` (a
+        :class:`~balancer_daemon.link.LinkState`) and ``drain_events()`` (the serial link,
+        over a real port or a loopback cable).
     clock : MonotonicClock or VirtualClock
         ``now()`` and ``sleep_until(t)``.
     period_s : float
@@ -156,18 +157,26 @@ class Runner:
             now = self.clock.now()
             if duration_s is not None and now - start >= duration_s:
                 break
-            self.clock.sleep_until(deadline)
-            now = self.clock.now()
-            late = now - deadline
-            self._count(late)
+            now = self._wait_for_tick(deadline)
+            self._count(now - deadline)
             self.tick(now)
-            deadline += self.period_s
-            if now - deadline > self.period_s:
-                # We fell more than a whole period behind (the host stole the CPU): start
-                # afresh from now rather than firing a burst of stale ticks.
-                self.stats.resyncs += 1
-                deadline = now + self.period_s
+            deadline = self._next_deadline(now, deadline)
         return self.stats
+
+    def _wait_for_tick(self, deadline: float) -> float:
+        """Block until the tick due at ``deadline``; returns the time it starts at."""
+        self.clock.sleep_until(deadline)
+        return self.clock.now()
+
+    def _next_deadline(self, now: float, deadline: float) -> float:
+        """The deadline after ``deadline``, for a tick that started at ``now``."""
+        deadline += self.period_s
+        if now - deadline > self.period_s:
+            # We fell more than a whole period behind (the host stole the CPU): start
+            # afresh from now rather than firing a burst of stale ticks.
+            self.stats.resyncs += 1
+            deadline = now + self.period_s
+        return deadline
 
     def _count(self, late: float) -> None:
         s = self.stats
