@@ -14,6 +14,10 @@ State machine (``link.state``)::
       |                    +------- silence > link_lost_after_s, or BOOT (firmware reset)
       +--- I/O error (device unplugged): retry opening with exponential backoff
 
+Its parts: :mod:`.link_port` (the open port: reads, whole-frame writes, frame numbers),
+:mod:`.reconnect` (when to reopen a port), :mod:`.link_counters` (what is counted); this
+module keeps the session: handshake, timers, and the dispatch of received frames by type.
+
 Exceptions: serial and OS errors never leave :meth:`poll` or :meth:`send` (they become
 ``device_lost`` events and a reconnect).  The one exception :meth:`poll` raises is
 :class:`ProtocolMismatch`: the firmware speaks another protocol, and running anyway could
