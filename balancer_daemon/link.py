@@ -27,19 +27,13 @@ turn its bytes into wrong servo commands.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from enum import Enum
 from typing import Protocol
-
-import serial
 
 from firmware_protocol import (
     FIRMWARE_TO_HOST,
     HOST_TO_FIRMWARE,
-    PROTOCOL_VERSION,
-    SCHEMA_HASH,
     Boot,
     FrameDecoder,
     Heartbeat,
@@ -52,14 +46,11 @@ from firmware_protocol import (
 )
 
 from .clock import MonotonicClock
+from .handshake import Handshake, ProtocolMismatch
+from .link_connection import Connection
 from .link_counters import LinkCounters, SeqTracker
-from .link_port import (
-    IO_ERRORS,
-    TX_QUEUE_LIMIT_BYTES,
-    LinkPort,
-    SerialLike,
-    open_serial,
-)
+from .link_events import MAX_EVENTS, EventLog, LinkEvent, LinkEventKind
+from .link_port import IO_ERRORS, TX_QUEUE_LIMIT_BYTES, SerialLike, open_serial
 from .reconnect import ReconnectPolicy
 
 __all__ = [
@@ -73,13 +64,12 @@ __all__ = [
     "open_serial",
     "KEEPALIVE_S",
     "TX_QUEUE_LIMIT_BYTES",
+    "MAX_EVENTS",
 ]
 
 #: Send a HEARTBEAT when nothing was sent for this long while ready, so that the firmware's
 #: session (SESSION_TIMEOUT_S = 1 s) survives a host that is holding level, not commanding.
 KEEPALIVE_S = 0.25
-#: Events kept for drain_events(); older ones are discarded so an undrained link can't grow.
-MAX_EVENTS = 256
 
 
 class LinkState(str, Enum):
@@ -93,68 +83,20 @@ class LinkState(str, Enum):
         return self.value
 
 
-class LinkEventKind(str, Enum):
-    """What a :class:`LinkEvent` says.  A ``str`` enum: ``event.kind == "ready"`` works."""
-
-    OPENED = "opened"
-    OPEN_FAILED = "open_failed"
-    RECONNECT_ATTEMPT = "reconnect_attempt"
-    DEVICE_LOST = "device_lost"
-    HANDSHAKE_RETRY = "handshake_retry"
-    BOOT = "boot"
-    READY = "ready"
-    LINK_LOST = "link_lost"
-    FIRMWARE_RESET = "firmware_reset"
-    PROTOCOL_MISMATCH = "protocol_mismatch"
-    CLOSED = "closed"
-
-    def __str__(self) -> str:
-        return self.value
-
-
-@dataclass(frozen=True)
-class LinkEvent:
-    """Something that happened to the link, for logs and for the runner's state machine.
-
-    ``kind`` is a :class:`LinkEventKind` (a plain string naming one is converted).
-    """
-
-    time_s: float
-    kind: LinkEventKind
-    detail: str
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "kind", LinkEventKind(self.kind))
-
-    def __str__(self) -> str:
-        return f"{self.kind.value}: {self.detail}"
-
-
-class ProtocolMismatch(Exception):
-    """The firmware speaks another protocol version or message schema: refuse to run.
-
-    ``str(exc)`` is one line saying what was expected and what was got.
-    """
-
-    def __init__(self, expected_version: int, got_version: int, expected_schema_hash: int,
-                 got_schema_hash: int | None, firmware_build: int | None = None):
-        self.expected_version = expected_version
-        self.got_version = got_version
-        self.expected_schema_hash = expected_schema_hash
-        self.got_schema_hash = got_schema_hash
-        self.firmware_build = firmware_build
-        got_schema = "unknown" if got_schema_hash is None else f"0x{got_schema_hash:08X}"
-        build = "" if firmware_build is None else f", firmware build 0x{firmware_build:08X}"
-        super().__init__(
-            f"firmware protocol mismatch: expected protocol version {expected_version} "
-            f"schema 0x{expected_schema_hash:08X}, got version {got_version} "
-            f"schema {got_schema}{build}")
-
-
 class Clock(Protocol):
     def now(self) -> float: ...
 
 
+
+
+def _check_settings(**seconds: float) -> None:
+    """Every setting a positive finite number of seconds, and the backoff bounds in order."""
+    for name, value in seconds.items():
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"Link {name} must be a positive number of seconds, got {value!r}")
+    if seconds["reconnect_max_s"] < seconds["reconnect_min_s"]:
+        raise ValueError(f"Link reconnect_max_s ({seconds['reconnect_max_s']}) < reconnect_min_s "
+                         f"({seconds['reconnect_min_s']})")
 
 
 class Link:
@@ -197,22 +139,14 @@ class Link:
         opener: Callable[[str, int], SerialLike] | None = None,
         keepalive_s: float = KEEPALIVE_S,
     ):
-        for name, value in (("link_lost_after_s", link_lost_after_s),
-                            ("handshake_timeout_s", handshake_timeout_s),
-                            ("reconnect_min_s", reconnect_min_s),
-                            ("reconnect_max_s", reconnect_max_s), ("keepalive_s", keepalive_s)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"Link {name} must be a positive number of seconds, got {value!r}")
-        if reconnect_max_s < reconnect_min_s:
-            raise ValueError(f"Link reconnect_max_s ({reconnect_max_s}) < reconnect_min_s "
-                             f"({reconnect_min_s})")
+        _check_settings(link_lost_after_s=link_lost_after_s,
+                        handshake_timeout_s=handshake_timeout_s, reconnect_min_s=reconnect_min_s,
+                        reconnect_max_s=reconnect_max_s, keepalive_s=keepalive_s)
         self.url = url
         self.baudrate = int(baudrate)
         self.link_lost_after_s = float(link_lost_after_s)
-        self.handshake_timeout_s = float(handshake_timeout_s)
         self.keepalive_s = float(keepalive_s)
         self.clock: Clock = clock if clock is not None else MonotonicClock()
-        self._opener = opener if opener is not None else open_serial
         #: When to (re)open the port after a failure.
         self.reconnect = ReconnectPolicy(reconnect_min_s, reconnect_max_s)
 
@@ -224,15 +158,13 @@ class Link:
         self.decoder = FrameDecoder(on_drop=self._on_drop)
         self.counters = LinkCounters(dropped=self.decoder.dropped)  # the decoder's live dict
         self._seq = SeqTracker(self.counters)
-        self._events: deque[LinkEvent] = deque(maxlen=MAX_EVENTS)
+        self._events = EventLog(MAX_EVENTS)
+        self._conn = Connection(url, self.baudrate, opener if opener is not None else open_serial,
+                                self.reconnect, self.counters, self._events)
+        self._handshake = Handshake(handshake_timeout_s)
         # received firmware messages by type; any other type goes to _rx_other
         self._rx_handlers: dict[type, Callable[[float, Message], bool]] = {
             Boot: self._rx_boot, Identify: self._rx_identify}
-
-        self._port: LinkPort | None = None
-        self._closed_by_user = False
-        self._hello_due_s = math.inf
-        self._hellos_this_handshake = 0
         self._last_rx_s = -math.inf
         self._last_tx_s = -math.inf
 
@@ -264,19 +196,21 @@ class Link:
         return self.reconnect.max_s
 
     @property
+    def handshake_timeout_s(self) -> float:
+        return self._handshake.timeout_s
+
+    @property
     def is_open(self) -> bool:
-        return self._port is not None
+        return self._conn.port is not None
 
     def drain_events(self) -> list[LinkEvent]:
         """Return and forget the events since the last call, oldest first."""
-        events = list(self._events)
-        self._events.clear()
-        return events
+        return self._events.drain()
 
     @property
     def events(self) -> list[LinkEvent]:
         """The undrained events (a copy), oldest first."""
-        return list(self._events)
+        return self._events.snapshot()
 
     def poll(self, now: float | None = None) -> list[Message]:
         """Read what is waiting, run the timers; return the firmware's messages.
@@ -296,16 +230,15 @@ class Link:
             now = self.clock.now()
         if self.mismatch is not None:
             raise self.mismatch
-        if self._port is None:
-            if self._closed_by_user or now < self.reconnect.next_attempt(now):
+        if self._conn.port is None:
+            if not self._conn.open_if_due(now):
                 return []
-            self._open(now)
-            if self._port is None:
-                return []
+            self.decoder.reset()  # a partial frame from before belongs to no one
+            self._start_handshake(now)
         messages = self._read(now)
         if self.mismatch is not None:
             raise self.mismatch
-        if self._port is not None:
+        if self._conn.port is not None:
             self._run_timers(now)
         return messages
 
@@ -344,7 +277,7 @@ class Link:
             self.poll(now)
             if self.state is LinkState.READY:
                 return True
-            if now >= deadline or self._closed_by_user:
+            if now >= deadline or self._conn.closed_by_user:
                 return False
             wake = min(deadline, now + 0.001)
             sleep_until = getattr(self.clock, "sleep_until", None) or MonotonicClock().sleep_until
@@ -352,94 +285,49 @@ class Link:
 
     def close(self) -> None:
         """Close the port and stay closed (poll() no longer reopens it)."""
-        self._closed_by_user = True
-        if self._port is not None:
-            self._close_port()
+        if self._conn.close():
             self._event(self.clock.now(), LinkEventKind.CLOSED, f"{self.url} closed by the host")
         self.state = LinkState.CLOSED
 
     def level_and_close(self) -> None:
         """Send LEVEL (best effort, whatever the state) and close: the orderly way out."""
-        if self._port is not None:
+        if self._conn.port is not None:
             self._write(self._encode(Level()), self.clock.now())
         self.close()
 
-    # ------------------------------------------------------------------ opening
-    def _open(self, now: float) -> None:
-        attempt = self.reconnect.attempt_started(now)
-        if attempt > 1:
-            self._event(now, LinkEventKind.RECONNECT_ATTEMPT,
-                        f"reopening {self.url} (attempt {attempt - 1})")
-        try:
-            port = self._opener(self.url, self.baudrate)
-            if not getattr(port, "is_open", True):
-                raise serial.SerialException("port did not open")
-        except (*IO_ERRORS, ValueError) as exc:  # ValueError: pyserial's "invalid URL"
-            self.counters.open_failures += 1
-            self._event(now, LinkEventKind.OPEN_FAILED,
-                        f"{self.url}: {exc}; next attempt in {self.reconnect.delay_s:.2f} s")
-            self.reconnect.attempt_failed(now)
-            return
-        self._port = LinkPort(port, self.counters)  # frames from 0, a delimiter first
-        self.counters.opens += 1
-        self.decoder.reset()  # a partial frame from before belongs to no one
-        self._event(now, LinkEventKind.OPENED, f"{self.url} at {self.baudrate} baud")
-        self._start_handshake(now)
-
-    def _device_lost(self, now: float, exc: BaseException) -> None:
-        self.counters.device_errors += 1
-        self._close_port()
-        self.state = LinkState.CLOSED
-        self._event(now, LinkEventKind.DEVICE_LOST, f"{self.url}: {exc or type(exc).__name__}; "
-                    f"reopening in {self.reconnect.delay_s:.2f} s")
-        self.reconnect.attempt_failed(now)
-
-    def _close_port(self) -> None:
-        port, self._port = self._port, None
-        port.close()
-
     # ------------------------------------------------------------------ handshake
+    def _device_lost(self, now: float, exc: BaseException) -> None:
+        self._conn.lost(now, exc)
+        self.state = LinkState.CLOSED
+
     def _start_handshake(self, now: float) -> None:
         self.state = LinkState.HANDSHAKING
         self._seq.restart()
-        self._hellos_this_handshake = 0
+        self._handshake.restart()
         self._send_hello(now)
 
     def _send_hello(self, now: float) -> None:
-        self._hello_due_s = now + self.handshake_timeout_s
-        self._hellos_this_handshake += 1
-        n = self._hellos_this_handshake
-        if n > 1 and n & (n - 1) == 0:  # 2, 4, 8, ...: say so, without a line per resend
+        if self._handshake.hello_sent(now):
+            n = self._handshake.hellos
             self._event(now, LinkEventKind.HANDSHAKE_RETRY,
                         f"no IDENTIFY after {n - 1} HELLO(s); resending")
         if self._write(self._encode(Hello()), now):
             self.counters.hellos_sent += 1
 
-    def _check_identify(self, now: float, msg: Identify) -> bool:
-        if msg.protocol_version == PROTOCOL_VERSION and msg.schema_hash == SCHEMA_HASH:
-            return True
-        self._refuse(now, ProtocolMismatch(PROTOCOL_VERSION, msg.protocol_version, SCHEMA_HASH,
-                                           msg.schema_hash, msg.firmware_build))
-        return False
-
     def _refuse(self, now: float, mismatch: ProtocolMismatch) -> None:
         self.mismatch = mismatch
         self._event(now, LinkEventKind.PROTOCOL_MISMATCH, str(mismatch))
-        if self._port is not None:
-            self._close_port()
+        self._conn.drop()
         self.state = LinkState.CLOSED
 
     def _on_drop(self, reason: str, frame: bytes) -> None:
-        # A CRC-valid IDENTIFY of another protocol version: the answer to our HELLO from a
-        # firmware we must not talk to (HELLO is version-independent, see PROTOCOL.md).
-        if (reason == "version" and len(frame) >= 2 and frame[1] == Identify.TYPE_ID
-                and self.state is LinkState.HANDSHAKING and self.mismatch is None):
-            self.mismatch = ProtocolMismatch(PROTOCOL_VERSION, frame[0], SCHEMA_HASH, None)
+        if self.state is LinkState.HANDSHAKING and self.mismatch is None:
+            self.mismatch = Handshake.mismatch_in_drop(reason, frame)
 
     # ------------------------------------------------------------------ receiving
     def _read(self, now: float) -> list[Message]:
         try:
-            data = self._port.read()
+            data = self._conn.port.read()
         except IO_ERRORS as exc:
             self._device_lost(now, exc)
             return []
@@ -447,11 +335,11 @@ class Link:
             return []
         out: list[Message] = []
         for msg in self.decoder.feed(data):
-            if self.mismatch is not None or self._port is None:
+            if self.mismatch is not None or self._conn.port is None:
                 break
             if self._accept(now, msg):
                 out.append(msg)
-        if self.mismatch is not None and self._port is not None:
+        if self.mismatch is not None and self._conn.port is not None:
             self._refuse(now, self.mismatch)
         return out
 
@@ -473,7 +361,9 @@ class Link:
 
     def _rx_identify(self, now: float, msg: Identify) -> bool:
         self._seq.track(msg.seq, self.state is LinkState.READY)
-        if not self._check_identify(now, msg):
+        mismatch = Handshake.mismatch(msg)
+        if mismatch is not None:
+            self._refuse(now, mismatch)
             return False
         was_ready = self.state is LinkState.READY
         self.identify = msg
@@ -490,7 +380,7 @@ class Link:
             self._start_handshake(now)  # it just booted and is listening: HELLO right away
             return True
         self._event(now, LinkEventKind.BOOT, f"firmware booted ({detail})")
-        self._hellos_this_handshake = 0  # a fresh start for the firmware, not a retry
+        self._handshake.restart()  # a fresh start for the firmware, not a retry
         self._send_hello(now)
         return False
 
@@ -498,7 +388,7 @@ class Link:
         self.state = LinkState.READY
         self.counters.handshakes += 1
         self.reconnect.connected()
-        self._hello_due_s = math.inf
+        self._handshake.answered()
         self._event(now, LinkEventKind.READY,
                     f"firmware build 0x{msg.firmware_build:08X}, protocol {msg.protocol_version}, "
                     f"schema 0x{msg.schema_hash:08X}, {msg.scan_rate_hz:g} Hz scans, "
@@ -507,7 +397,7 @@ class Link:
     # ------------------------------------------------------------------ timers
     def _run_timers(self, now: float) -> None:
         if self.state is LinkState.HANDSHAKING:
-            if now >= self._hello_due_s:
+            if self._handshake.due(now):
                 self._send_hello(now)
         elif self.state is LinkState.READY:
             if now - self._last_rx_s > self.link_lost_after_s:
@@ -521,10 +411,11 @@ class Link:
 
     # ------------------------------------------------------------------ sending
     def _encode(self, message: Message) -> bytes:
-        return encode(message, seq=self._port.tx_seq if self._port is not None else 0)
+        port = self._conn.port
+        return encode(message, seq=port.tx_seq if port is not None else 0)
 
     def _write(self, frame: bytes, now: float) -> bool:
-        port = self._port
+        port = self._conn.port
         if port is None:
             self.counters.tx_dropped += 1
             return False
@@ -539,4 +430,4 @@ class Link:
         return bool(whole)
 
     def _event(self, now: float, kind: LinkEventKind, detail: str) -> None:
-        self._events.append(LinkEvent(now, kind, detail))
+        self._events.add(now, kind, detail)

@@ -7,8 +7,9 @@
 * ``firmware_protocol`` imports nothing of ``balancer_daemon``;
 * only ``clock`` reads time on the daemon's side (``sim/``, the hardware's stand-in, keeps
   its own);
-* the link's parts: ``reconnect`` and ``link_counters`` are plain Python, ``link_port``
-  adds pyserial; the scenario registry (``sim/scenarios``) is plain data.
+* the link's parts stay below it: ``reconnect``, ``link_counters``, ``link_events`` are
+  plain Python, ``handshake`` adds the protocol, ``link_port`` and ``link_connection``
+  pyserial; the scenario registry (``sim/scenarios``) is plain data.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def test_estimator_and_controller_build_on_the_model_only(name):
 
 @pytest.mark.parametrize("name", ["estimator", "controller", "trajectories", "supervisor",
                                   "loop", "clock", "runner", "link", "link_port", "link_counters",
-                                  "reconnect"])
+                                  "reconnect", "link_connection", "link_events", "handshake"])
 def test_no_numpy_on_the_per_tick_path(name):
     mods = imports_of(PKG / f"{name}.py")
     assert not {m for m in mods if top(m) in ("numpy", "scipy", "filterpy", "control")}
@@ -115,6 +116,10 @@ def test_only_the_clock_reads_time(path):
     ("reconnect", set()),
     ("link_counters", set()),
     ("link_port", {"serial", "balancer_daemon.link_counters"}),
+    ("link_events", set()),
+    ("handshake", {"firmware_protocol"}),
+    ("link_connection", {"serial", "balancer_daemon.link_counters", "balancer_daemon.link_events",
+                         "balancer_daemon.link_port", "balancer_daemon.reconnect"}),
     ("sim/scenarios", set()),
 ])
 def test_the_small_parts_stay_small(name, allowed):

@@ -1,0 +1,91 @@
+"""Keeping the link's port open: open it when the reconnect policy allows, notice its loss.
+
+:class:`Connection` owns the opener and the current :class:`~.link_port.LinkPort` (or
+none); it counts opens, failures and device errors and logs them as link events.  What a
+new or lost port means for the session (handshake, state) is the link's business.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import serial
+
+from .link_counters import LinkCounters
+from .link_events import EventLog, LinkEventKind
+from .link_port import IO_ERRORS, LinkPort, SerialLike
+from .reconnect import ReconnectPolicy
+
+__all__ = ["Connection"]
+
+
+class Connection:
+    """The port of one link across reconnects.
+
+    Parameters
+    ----------
+    url : str
+    baudrate : int
+    opener : callable(url, baudrate) -> serial-like
+    reconnect : ReconnectPolicy
+    counters : LinkCounters
+    events : EventLog
+    """
+
+    def __init__(self, url: str, baudrate: int, opener: Callable[[str, int], SerialLike],
+                 reconnect: ReconnectPolicy, counters: LinkCounters, events: EventLog):
+        self.url = url
+        self.baudrate = baudrate
+        self._opener = opener
+        self.reconnect = reconnect
+        self.counters = counters
+        self._events = events
+        #: The open port, or None.
+        self.port: LinkPort | None = None
+        #: The host closed the link: never reopen.
+        self.closed_by_user = False
+
+    def open_if_due(self, now: float) -> bool:
+        """Try to open the port if it is closed and an attempt is due; returns whether a
+        port was opened just now."""
+        if self.port is not None or self.closed_by_user or now < self.reconnect.next_attempt(now):
+            return False
+        attempt = self.reconnect.attempt_started(now)
+        if attempt > 1:
+            self._events.add(now, LinkEventKind.RECONNECT_ATTEMPT,
+                             f"reopening {self.url} (attempt {attempt - 1})")
+        try:
+            port = self._opener(self.url, self.baudrate)
+            if not getattr(port, "is_open", True):
+                raise serial.SerialException("port did not open")
+        except (*IO_ERRORS, ValueError) as exc:  # ValueError: pyserial's "invalid URL"
+            self.counters.open_failures += 1
+            self._events.add(now, LinkEventKind.OPEN_FAILED,
+                             f"{self.url}: {exc}; next attempt in {self.reconnect.delay_s:.2f} s")
+            self.reconnect.attempt_failed(now)
+            return False
+        self.port = LinkPort(port, self.counters)  # frames from 0, a delimiter first
+        self.counters.opens += 1
+        self._events.add(now, LinkEventKind.OPENED, f"{self.url} at {self.baudrate} baud")
+        return True
+
+    def lost(self, now: float, exc: BaseException) -> None:
+        """The open port failed (unplugged, I/O error): drop it, schedule a reopen."""
+        self.counters.device_errors += 1
+        self.drop()
+        self._events.add(now, LinkEventKind.DEVICE_LOST, f"{self.url}: {exc or type(exc).__name__}; "
+                         f"reopening in {self.reconnect.delay_s:.2f} s")
+        self.reconnect.attempt_failed(now)
+
+    def drop(self) -> None:
+        """Close and forget the port, if any (no event: the caller says why)."""
+        port, self.port = self.port, None
+        if port is not None:
+            port.close()
+
+    def close(self) -> bool:
+        """Close for good (never reopened); returns whether a port was open."""
+        self.closed_by_user = True
+        was_open = self.port is not None
+        self.drop()
+        return was_open

@@ -1,0 +1,59 @@
+"""Connection: opens when the policy says so, counts and logs failures and losses."""
+
+from __future__ import annotations
+
+import serial
+
+from balancer_daemon.link_connection import Connection
+from balancer_daemon.link_counters import LinkCounters
+from balancer_daemon.link_events import EventLog
+from balancer_daemon.reconnect import ReconnectPolicy
+
+
+class Port:
+    in_waiting = 0
+
+    def read(self, n):
+        return b""
+
+    def write(self, data):
+        return len(data)
+
+    def close(self):
+        pass
+
+
+def _conn(opener):
+    counters, events = LinkCounters(), EventLog()
+    return Connection("loop://x", 115200, opener, ReconnectPolicy(0.1, 1.0), counters, events), counters, events
+
+
+def test_failures_back_off_then_an_open_succeeds():
+    results = [serial.SerialException("busy"), ValueError("bad url"), None]
+
+    def opener(url, baud):
+        r = results.pop(0)
+        if r is not None:
+            raise r
+        return Port()
+
+    c, counters, events = _conn(opener)
+    assert c.open_if_due(0.0) is False              # busy: next at 0.1
+    assert c.open_if_due(0.05) is False and results[0] is not None   # not due: not tried
+    assert c.open_if_due(0.1) is False              # bad url: next at 0.3
+    assert c.open_if_due(0.31) is True and c.port is not None
+    assert (counters.open_failures, counters.opens) == (2, 1)
+    kinds = [e.kind.value for e in events.drain()]
+    assert kinds == ["open_failed", "reconnect_attempt", "open_failed", "reconnect_attempt",
+                     "opened"]
+
+
+def test_a_lost_port_is_dropped_and_reopened_later_and_close_is_final():
+    c, counters, events = _conn(lambda url, baud: Port())
+    assert c.open_if_due(0.0)
+    c.lost(1.0, OSError("unplugged"))
+    assert c.port is None and counters.device_errors == 1
+    assert "unplugged" in events.drain()[-1].detail
+    assert not c.open_if_due(1.05) and c.open_if_due(1.1)
+    assert c.close() is True and c.close() is False
+    assert not c.open_if_due(100.0)
