@@ -72,8 +72,6 @@ TUNABLES: dict[str, str] = {
 }
 #: Keys of ``get``/``set``: the tunables plus the reference.
 LIVE_KEYS = tuple(TUNABLES) + ("setpoint", "trajectory")
-#: Trajectory kinds ``set trajectory`` may name (classes of :mod:`.trajectories`).
-TRAJECTORY_KINDS = ("Hold", "Step", "Circle", "Figure8", "Square")
 
 
 _NO_LINE = object()
@@ -102,9 +100,8 @@ def _build_trajectory(spec: Any):
         raise RequestError(f"trajectory: unknown field {sorted(unknown)[0]!r} "
                            "(known: kind, args, start_in_s)")
     kind = spec.get("kind")
-    if kind not in TRAJECTORY_KINDS:
-        raise RequestError(f"trajectory.kind must be one of {', '.join(TRAJECTORY_KINDS)}, "
-                           f"got {kind!r}")
+    if not isinstance(kind, str) or kind not in tr.kinds():
+        raise RequestError(f"trajectory.kind must be one of {', '.join(tr.kinds())}, got {kind!r}")
     args = spec.get("args", {})
     if not isinstance(args, Mapping):
         raise RequestError("trajectory.args must be an object of keyword arguments")
@@ -112,10 +109,8 @@ def _build_trajectory(spec: Any):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise RequestError(f"trajectory.args.{k} must be a number, got {v!r}")
     try:
-        return getattr(tr, kind)(**args)
-    except TypeError as exc:
-        raise RequestError(f"trajectory {kind}: {exc}") from None
-    except ValueError as exc:
+        return tr.build(kind, args)
+    except (TypeError, ValueError) as exc:
         raise RequestError(f"trajectory {kind}: {exc}") from None
 
 

@@ -528,15 +528,14 @@ def simulate_step(cfg, start, target, window_s: float, shape_s: float) -> StepRe
     rest on ``start`` (m), the reference stepping to ``target`` once the simulated daemon
     balances; scored the same way from the simulated daemon's estimate (``truth`` holds the
     figures of the true ball)."""
-    from . import trajectories as tr
-    from .simulation import Scenario, run_lockstep
-    from .sim.scenarios import World
+    from .simulation import run_lockstep
+    from .sim.scenarios import STEP_TIME_S, Scenario, TrajectorySpec, World
 
-    t_step = 1.0                     # time to handshake and acquire the ball, as `sim` does
+    t_step = STEP_TIME_S              # time to handshake and acquire the ball, as `sim` does
     world = World("tune-step", t_step + window_s + 0.01, initial=(start[0], start[1], 0.0, 0.0))
-    sc = Scenario(world, lambda: tr.Step(t_step, start[0], start[1], target[0], target[1],
-                                         shape_s=shape_s))
-    res = run_lockstep(cfg, sc)
+    spec = TrajectorySpec("Step", {"t_step_s": t_step, "x0": start[0], "y0": start[1],
+                                   "x1": target[0], "y1": target[1], "shape_s": shape_s})
+    res = run_lockstep(cfg, Scenario(world, spec, "step"))
     recs = [{"t": r.t, "state": r.state, "x_est": r.x_est, "y_est": r.y_est} for r in res.records]
     band = step_band_m(cfg, math.dist(start, target))
     out = _score_step(recs, t_step, start, target, band, 0)

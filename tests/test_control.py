@@ -22,7 +22,8 @@ from balancer_daemon.runner import Runner
 from balancer_daemon.sim.firmware import FirmwareEmulator
 from balancer_daemon.sim.loopback import loopback_pair
 from balancer_daemon.sim.rig import SimulatedRig
-from balancer_daemon.simulation import TICK_PHASE_S, _make_link
+from balancer_daemon.link import Link
+from balancer_daemon.simulation import TICK_PHASE_S
 from balancer_daemon.telemetry import read_csv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,7 +53,8 @@ class Bench:
         host, self.device = loopback_pair()
         self.rig = SimulatedRig(self.cfg, *initial, seed=3)
         self.fw = FirmwareEmulator(self.cfg, self.rig, send=self.device.write)
-        link = _make_link(self.cfg, self.clock, url="loop://rig", opener=lambda url, baud: host)
+        link = Link.from_config(self.cfg.serial, "loop://rig", clock=self.clock,
+                                opener=lambda url, baud: host)
         self.loop = ControlLoop(self.cfg, trajectory, t0=0.0)
         self.runner = Runner(self.loop, link, self.clock, self.period)
         self.server = ControlServer(self.runner, Tuning(self.cfg), saver=saver,
