@@ -240,8 +240,12 @@ class Tuning:
             pid.integral_zone = float(c.integral_zone_m)
         if c.feedforward != o.feedforward:
             ctl.set_feedforward(c.feedforward)
-        ctl.phi_max = float(new.limits.phi_max)
-        ctl.phidot_max = float(new.limits.phidot_max)
+        set_limits = getattr(ctl, "set_limits", None)
+        if set_limits is not None:        # keeps a firmware's tighter angle limit in force
+            set_limits(new.limits.phi_max, new.limits.phidot_max)
+        else:
+            ctl.phi_max = float(new.limits.phi_max)
+            ctl.phidot_max = float(new.limits.phidot_max)
 
 
 # --------------------------------------------------------------------------- save
@@ -497,6 +501,18 @@ class ControlServer:
         if dt > self.service_max_s:
             self.service_max_s = dt
 
+    def reloaded(self, cfg: Config) -> None:
+        """The daemon re-read its config (SIGHUP): the file's tunables are applied to the
+        loop (bumplessly, between ticks: call it from the loop's thread), and ``save``
+        compares against the file as it is now."""
+        self.tuning._apply(self.runner.loop, cfg)
+        if self.saver is not None:
+            try:
+                self.saver = YamlSaver(cfg.source)
+            except OSError as exc:
+                log.warning("tune save disabled: cannot read %s: %s", cfg.source, exc)
+                self.saver = None
+
     def add_client(self, sock: socket.socket) -> None:
         """Serve an already connected socket (the listener's accept, or a socketpair end)."""
         sock.setblocking(False)
@@ -718,9 +734,12 @@ class ControlServer:
                 "schema_hash": f"0x{ident.schema_hash:08X}",
                 "firmware_build": f"0x{ident.firmware_build:08X}",
                 "watchdog_s": ident.watchdog_s, "scan_rate_hz": ident.scan_rate_hz},
-            "loop": {"rate_hz": 1.0 / r.period_s, "ticks": st.ticks,
-                     "deadline_misses": st.deadline_misses, "resyncs": st.resyncs,
-                     "mean_late_ms": st.mean_late_s * 1e3, "max_late_ms": st.max_late_s * 1e3,
+            "loop": {"rate_hz": 1.0 / r.period_s,
+                     # the runner's counters, whatever it counts (ticks, deadline misses, ...)
+                     **{k: v for k, v in vars(st).items() if isinstance(v, int)
+                        and not isinstance(v, bool)},
+                     "mean_late_ms": getattr(st, "mean_late_s", math.nan) * 1e3,
+                     "max_late_ms": getattr(st, "max_late_s", math.nan) * 1e3,
                      "control_mean_ms": 1e3 * self.service_sum_s / max(1, self.services),
                      "control_max_ms": 1e3 * self.service_max_s},
             "reference": {"x": ref[0], "y": ref[1], "vx": ref[2], "vy": ref[3]},
@@ -866,7 +885,18 @@ _FIELDS: dict[str, set] = {
 
 
 def _line(obj: dict) -> bytes:
-    return (json.dumps(obj, default=_fallback, allow_nan=False) + "\n").encode()
+    return (json.dumps(_clean(obj), default=_fallback, allow_nan=False) + "\n").encode()
+
+
+def _clean(obj):
+    """NaN and infinities as null (JSON has neither), all the way down."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
 
 
 def _fallback(obj):

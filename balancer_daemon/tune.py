@@ -201,9 +201,10 @@ def _status(cfg, args) -> int:
     if fw:
         print(f"firmware build {fw['firmware_build']}, protocol {fw['protocol_version']} "
               f"schema {fw['schema_hash']}, watchdog {fw['watchdog_s']:g} s")
-    print(f"loop {lp['rate_hz']:g} Hz: {lp['ticks']} ticks, {lp['deadline_misses']} deadline "
-          f"misses, late mean {lp['mean_late_ms']:.3f} ms max {lp['max_late_ms']:.3f} ms; "
-          f"control socket {lp['control_mean_ms']:.3f} ms mean per tick")
+    late = (f", late mean {lp['mean_late_ms']:.3f} ms max {lp['max_late_ms']:.3f} ms"
+            if lp.get("mean_late_ms") is not None else "")
+    print(f"loop {lp['rate_hz']:g} Hz: {lp.get('ticks', 0)} ticks, {lp.get('deadline_misses', 0)} "
+          f"deadline misses{late}; control socket {lp['control_mean_ms']:.3f} ms mean per tick")
     print(f"reference ({ref['x'] * 1e3:.1f}, {ref['y'] * 1e3:.1f}) mm, trajectory "
           f"{st['trajectory']['kind']}")
     ball = st.get("ball") or {}
@@ -746,14 +747,15 @@ def _watch(cfg, args) -> int:
                 if shown % max(1, int(args.rate)) == 0 or tty:
                     st = cl.call("status") if shown % max(1, int(args.rate)) == 0 else st
                 if args.json:
-                    print(json.dumps({**ev, "latency_ms": st["loop"]["mean_late_ms"]}), flush=True)
+                    print(json.dumps({**ev, "late_ms": st["loop"].get("mean_late_ms")}), flush=True)
                 else:
                     ex = None if r["x_est"] is None else r["x_est"] - r["x_ref"]
                     ey = None if r["y_est"] is None else r["y_est"] - r["y_ref"]
                     line = (f"t {r['t']:9.2f} s  {r['state']:<12} ball {_mm(r['x_est'])} "
                             f"{_mm(r['y_est'])} mm  error {_mm(ex)} {_mm(ey)} mm  servo "
                             f"{_rad(r['phi_x'])} {_rad(r['phi_y'])} rad  late "
-                            f"{st['loop']['mean_late_ms']:.2f}/{st['loop']['max_late_ms']:.2f} ms"
+                            f"{_ms(st['loop'].get('mean_late_ms'))}/"
+                            f"{_ms(st['loop'].get('max_late_ms'))} ms"
                             + (f"  ({ev['dropped']} dropped)" if ev.get("dropped") else ""))
                     if tty:
                         print("\r\x1b[2K" + line, end="", flush=True)
@@ -768,6 +770,10 @@ def _watch(cfg, args) -> int:
             if tty:
                 print()
     return EXIT_OK
+
+
+def _ms(v) -> str:
+    return "-" if v is None else f"{v:.2f}"
 
 
 def _rad(v) -> str:

@@ -376,6 +376,20 @@ def test_save_refuses_a_file_changed_on_disk(tmp_path):
     assert load_config(path).controller.kd == 12.0
 
 
+def test_after_a_reload_save_compares_with_the_file_as_it_is_now(tmp_path):
+    path = tmp_path / "balancer.yaml"
+    shutil.copy(CONFIG, path)
+    bench = Bench(cfg=load_config(path), saver=YamlSaver(path))
+    sock = bench.client()
+    path.write_text(path.read_text().replace("kd: 12.0 ", "kd: 11.0 "))
+    bench.server.reloaded(load_config(path))                 # what SIGHUP does
+    assert one(bench, sock, {"cmd": "get", "keys": ["kd"]})["values"] == {"kd": 11.0}
+    assert bench.loop.controller.gains[2] == 11.0
+    assert one(bench, sock, {"cmd": "set", "values": {"kp": 41}})["ok"]
+    assert one(bench, sock, {"cmd": "save"})["changed"] == ["controller.kp"]
+    assert load_config(path).controller.kd == 11.0
+
+
 # --------------------------------------------------------------------------- record
 
 def test_record_start_stop_writes_every_tick(tmp_path):
