@@ -132,6 +132,17 @@ def _check_inside(traj, x_max: float, what: str) -> None:
                                f"limits.x_max = {x_max * 1e3:g} mm")
 
 
+def _setpoint(loop, now: float) -> list[float]:
+    """Where the reference rests: a Hold's point, a Step's end (a setpoint move on its
+    way), else where a moving trajectory is now, m."""
+    traj = loop.trajectory
+    if isinstance(traj, tr.Step):
+        return [traj.x1, traj.y1]
+    if isinstance(traj, tr.Hold):
+        return [traj.x, traj.y]
+    return list(loop._sample(now - loop.t0)[:2])
+
+
 def _describe_trajectory(traj) -> dict:
     kind = type(traj).__name__
     names = [n for n in getattr(type(traj), "__slots__", ()) if not n.startswith("_")]
@@ -557,8 +568,9 @@ class ControlServer:
             self.add_client(sock)
 
     def _read(self, c: _Client) -> None:
-        if c.closed:
-            return
+        if c.closed or len(c.rbuf) >= RECV_BYTES:
+            return      # requests still queued: read more once they are handled (the
+            #             client's own socket buffer then holds it back, not our memory)
         try:
             data = c.sock.recv(RECV_BYTES)
         except (BlockingIOError, InterruptedError):
@@ -763,7 +775,7 @@ class ControlServer:
             if short in vals:
                 out[k] = vals[short]
             elif short == "setpoint":
-                out[k] = list(loop._sample(now - loop.t0)[:2])
+                out[k] = _setpoint(loop, now)
             elif short == "trajectory":
                 out[k] = _describe_trajectory(loop.trajectory)
             else:

@@ -817,19 +817,25 @@ def run_plot_command(cfg, args) -> int:
         raise UsageError(f"{args.file}: cannot read: {exc}") from None
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if not records:
+        raise UsageError(f"{args.file}: no rows")
+    # time from the file's first row (a daemon's records carry its own clock)
+    t0 = records[0].t
+    for r in records:
+        r.t -= t0
+    truth = [(t - t0, x, y) for t, x, y in truth] if truth else None
     lo = -math.inf if args.t_from is None else args.t_from
     hi = math.inf if args.t_to is None else args.t_to
     keep = [i for i, r in enumerate(records) if lo <= r.t <= hi]
     if not keep:
-        raise UsageError(f"{args.file}: no rows between --from and --to "
-                         f"({records[0].t:.3f} to {records[-1].t:.3f} s in the file)"
-                         if records else f"{args.file}: no rows")
+        raise UsageError(f"{args.file}: no rows between --from and --to (the file spans 0 to "
+                         f"{records[-1].t:.3f} s)")
     records = [records[i] for i in keep]
     truth = [truth[i] for i in keep] if truth else None
     out = args.output or str(Path(args.file).with_suffix(".png"))
     plot_run(out, records, truth, title=f"{Path(args.file).name}: {len(records)} ticks, "
-             f"{records[0].t:.2f} to {records[-1].t:.2f} s", plate_half_m=cfg.rig.L / 2,
-             phi_limit_rad=cfg.limits.phi_max)
+             f"{records[0].t:.2f} to {records[-1].t:.2f} s from its first row",
+             plate_half_m=cfg.rig.L / 2, phi_limit_rad=cfg.limits.phi_max)
     print(json.dumps({"plot": out}) if args.json else f"plot: {out}")
     return EXIT_OK
 
@@ -930,7 +936,8 @@ def add_parsers(sub, add_config, delegate) -> None:
     add_config(p)
     p.add_argument("file", metavar="FILE.csv")
     p.add_argument("-o", "--output", metavar="FILE.png", help="default: FILE.png beside the CSV")
-    p.add_argument("--from", dest="t_from", type=float, metavar="S", help="first second drawn")
+    p.add_argument("--from", dest="t_from", type=float, metavar="S",
+                   help="first second drawn (from the file's first row)")
     p.add_argument("--to", dest="t_to", type=float, metavar="S", help="last second drawn")
     p.add_argument("--json", action="store_true", help="print {\"plot\": PATH}")
     p.set_defaults(func=delegate(".tune", "run_plot_command"))

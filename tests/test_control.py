@@ -15,7 +15,7 @@ import pytest
 from balancer_daemon import trajectories as tr
 from balancer_daemon.clock import VirtualClock
 from balancer_daemon.config import load_config
-from balancer_daemon.control import (MAX_LINE_BYTES, REQUESTS_PER_TICK, ControlServer, Tuning,
+from balancer_daemon.control import (MAX_LINE_BYTES, RECV_BYTES, REQUESTS_PER_TICK, ControlServer, Tuning,
                                      YamlSaver, _inline, bind_control_socket, open_control_server)
 from balancer_daemon.loop import ControlLoop
 from balancer_daemon.runner import Runner
@@ -156,6 +156,8 @@ def test_set_is_all_or_nothing_and_setpoint_moves_smoothly():
     assert bench.loop.controller.gains[0] == 40.0
     reply = one(bench, sock, {"cmd": "set", "values": {"setpoint": [0.02, -0.01], "ki": 4}})
     assert reply["ok"] and reply["values"]["ki"] == 4.0
+    assert reply["values"]["setpoint"] == [0.02, -0.01]          # where it is going
+    assert one(bench, sock, {"cmd": "status"})["reference"]["x"] < 0.001   # and on its way
     bench.tick(int(1.5 / bench.period))
     refs = [r.x_ref for r in bench.records[-int(1.6 / bench.period):]]
     assert max(abs(b - a) for a, b in zip(refs, refs[1:])) < 0.0005    # no jump of the reference
@@ -260,6 +262,24 @@ def test_requests_are_bounded_per_tick_and_answered_in_order():
     # the per-tick budget (0.5 ms) held: no service took much more than it
     assert bench.server.service_max_s < 0.0015
     assert bench.server.over_budget > 0
+
+
+def test_a_flooding_client_is_held_back_by_its_socket_not_our_memory():
+    bench = Bench()
+    sock = bench.client()
+    line = b'{"cmd": "set", "values": {"kp": -1}}\n'
+    sent = 0
+    for _ in range(60):
+        try:
+            while True:
+                sent += sock.send(line * 256)
+        except BlockingIOError:
+            pass
+        bench.tick()
+        lines(sock)
+        assert len(bench.server.clients[0].rbuf) <= 2 * RECV_BYTES   # bounded
+    assert sent > 4 * RECV_BYTES                             # it did try to flood
+    assert bench.server.requests == 60 * REQUESTS_PER_TICK   # served at the per-tick rate
 
 
 def test_a_client_gone_mid_line_is_forgotten():

@@ -364,7 +364,7 @@ def _change_kp_mid_step(sock: str):
 
 def _reference_at(sock: str, x: float) -> bool:
     with ControlClient(sock) as cl:
-        return abs(cl.call("get", keys=["setpoint"])["values"]["setpoint"][0] - x) < 1e-9
+        return abs(cl.call("status")["reference"]["x"] - x) < 1e-9
 
 
 def _alpha(cfg_path) -> float:
