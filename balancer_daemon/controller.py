@@ -7,7 +7,7 @@ Per axis, the controller asks for a ball *acceleration* (m/s^2):
     D  = kd (r' - x')                 kd in 1/s, x' = the estimator's velocity (no
                                       differentiated noise); r' is analytic
     FF = r'' + friction_phi(x') / alpha          (when feedforward is on; friction along the
-                                                 2-D velocity, see estimator.friction_phi_2d)
+                                                 2-D velocity, see model.friction_phi_2d)
 
 and the simplified inverse model turns it into a servo angle:
 
@@ -39,8 +39,7 @@ from __future__ import annotations
 
 import math
 
-from .estimator import friction_phi_2d
-from .model import InverseModel, RigParams
+from .model import InverseModel, RigParams, friction_phi_2d
 
 __all__ = ["AxisPID", "Controller", "INTEGRAL_ZONE_M"]
 

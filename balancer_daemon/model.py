@@ -38,6 +38,9 @@ __all__ = [
     "tilt_from_servo",
     "servo_from_tilt",
     "tilt_rate",
+    "linkage_tilt",
+    "linkage_sin_cos",
+    "friction_phi_2d",
     "tilt_accel",
     "inverse_model",
     "inverse_model_exact",
@@ -154,9 +157,35 @@ class RigParams:
 
 # --------------------------------------------------------------------------- linkage
 
+def linkage_tilt(phi_rad: float, phidot_rad_s: float, r_p: float, d: float
+                 ) -> tuple[float, float]:
+    """Plate tilt and tilt rate ``(theta, theta')`` (rad, rad/s) for a servo angle and rate.
+
+    The one home of the linkage formula; it takes the lengths ``r_p`` and ``d`` (m) as plain
+    floats so the per-tick callers can pass cached values (see :func:`tilt_from_servo`,
+    :func:`tilt_rate` for the :class:`RigParams` forms).
+    """
+    # theta = atan(r_p phi / d),  theta' = r_p d phi' / (d^2 + r_p^2 phi^2)
+    return (math.atan(r_p * phi_rad / d),
+            r_p * d * phidot_rad_s / (d * d + r_p * r_p * phi_rad * phi_rad))
+
+
+def linkage_sin_cos(phi_rad: float, kl: float) -> tuple[float, float, float]:
+    """``(sin theta, cos theta, dtheta/dphi)`` for a servo angle, ``kl = r_p / d``.
+
+    The same linkage as :func:`linkage_tilt` without a trig call:
+    ``sin(atan(a)) = a / sqrt(1 + a^2)``, ``cos(atan(a)) = 1 / sqrt(1 + a^2)``,
+    ``dtheta/dphi = kl cos^2(theta)`` with ``a = tan(theta) = kl phi``.
+    """
+    a = kl * phi_rad                      # tan(theta)
+    c2 = 1.0 / (1.0 + a * a)              # cos^2(theta)
+    c = math.sqrt(c2)
+    return a * c, c, kl * c2
+
+
 def tilt_from_servo(phi_rad: float, p: RigParams) -> float:
     """Plate tilt for a servo angle: ``theta = arctan(r_p phi / d)`` (rad)."""
-    return math.atan(p.r_p * phi_rad / p.d)
+    return linkage_tilt(phi_rad, 0.0, p.r_p, p.d)[0]
 
 
 def servo_from_tilt(theta_rad: float, p: RigParams) -> float:
@@ -166,8 +195,7 @@ def servo_from_tilt(theta_rad: float, p: RigParams) -> float:
 
 def tilt_rate(phi_rad: float, phidot_rad_s: float, p: RigParams) -> float:
     """``theta' = r_p d phi' / (d^2 + r_p^2 phi^2)`` (rad/s)."""
-    d, rp = p.d, p.r_p
-    return rp * d * phidot_rad_s / (d * d + rp * rp * phi_rad * phi_rad)
+    return linkage_tilt(phi_rad, phidot_rad_s, p.r_p, p.d)[1]
 
 
 def tilt_accel(phi_rad: float, phidot_rad_s: float, phiddot_rad_s2: float, p: RigParams) -> float:
@@ -227,6 +255,22 @@ class InverseModel:
         """The servo angle that cancels friction at velocity ``xdot`` (rad)."""
         return (self.gamma * xdot + self.eta * abs(xdot) * xdot
                 + self.beta * math.tanh(xdot / self.epsilon))
+
+
+def friction_phi_2d(vx: float, vy: float, m: InverseModel) -> tuple[float, float]:
+    r"""Per-axis servo angles (rad) that cancel friction on a ball moving at ``(vx, vy)``.
+
+    The 2-D form of :meth:`InverseModel.friction_phi`: rolling resistance and drag act along
+    the velocity, so each axis gets ``gamma v_i + eta |v| v_i + beta tanh(|v|/eps) v_i/|v|``.
+    Applying the 1-D ``beta tanh(v_i/eps)`` to each axis separately would put almost full
+    rolling resistance on an axis the ball barely moves along (a 2-D limit cycle, turning
+    points of a circle) and 41 % too much on a diagonal.
+    """
+    speed = math.sqrt(vx * vx + vy * vy)
+    if speed == 0.0:
+        return 0.0, 0.0
+    k = m.gamma + m.eta * speed + m.beta * math.tanh(speed / m.epsilon) / speed
+    return k * vx, k * vy
 
 
 def inverse_model(xddot: float, xdot: float, m: InverseModel) -> float:
@@ -337,10 +381,8 @@ def plate_orientation(phi_x: float, phi_y: float, phidot_x: float, phidot_y: flo
                       p: RigParams) -> tuple[float, float, float, float, float, float, float]:
     """Tilts and plate angular velocity: (theta_x, theta_y, Omega_x, Omega_y, Omega_z, tx', ty')."""
     d, rp = p.d, p.r_p
-    tx = math.atan(rp * phi_x / d)
-    ty = math.atan(rp * phi_y / d)
-    txd = rp * d * phidot_x / (d * d + rp * rp * phi_x * phi_x)
-    tyd = rp * d * phidot_y / (d * d + rp * rp * phi_y * phi_y)
+    tx, txd = linkage_tilt(phi_x, phidot_x, rp, d)
+    ty, tyd = linkage_tilt(phi_y, phidot_y, rp, d)
     return tx, ty, -tyd, txd * math.cos(ty), txd * math.sin(ty), txd, tyd
 
 
@@ -390,12 +432,8 @@ def plant_derivatives(t: float, state: Sequence[float], u: Sequence[float], p: R
     """
     x, y, px, py, s = state
     d, rp, r, g, m, half_L, b, mu_mg, eps, k_drag = p._plant_constants
-    # linkage: theta = atan(r_p phi / d), theta' = r_p d phi' / (d^2 + r_p^2 phi^2)
-    phx, phy = u[0], u[1]
-    tx = math.atan(rp * phx / d)
-    ty = math.atan(rp * phy / d)
-    txd = rp * d * u[2] / (d * d + rp * rp * phx * phx)
-    tyd = rp * d * u[3] / (d * d + rp * rp * phy * phy)
+    tx, txd = linkage_tilt(u[0], u[2], rp, d)
+    ty, tyd = linkage_tilt(u[1], u[3], rp, d)
     ctx, stx, cty, sty = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
     ox, oy, oz = -tyd, txd * cty, txd * sty
     uu = x - half_L

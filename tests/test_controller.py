@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 from balancer_daemon import controller as C
 from balancer_daemon.config import load_config
 from balancer_daemon.controller import AxisPID, Controller
-from balancer_daemon.estimator import friction_phi_2d
+from balancer_daemon.model import friction_phi_2d
 from balancer_daemon.model import InverseModel, RigParams, inverse_model
 from balancer_daemon.trajectories import Reference
 

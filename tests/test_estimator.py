@@ -17,6 +17,7 @@ from balancer_daemon import estimator as E
 from balancer_daemon.config import load_config
 from balancer_daemon.estimator import (AxisKalman, BallEstimator, FrameStatus,
                                        measurement_variance, truncated_normal_moments)
+from balancer_daemon.estimator.measurement import cell_pseudo_measurement
 from balancer_daemon.model import (InverseModel, RigParams, forward_model_exact, tilt_from_servo,
                                    tilt_rate)
 from firmware_protocol import Ball
@@ -297,14 +298,14 @@ def test_cell_update_is_the_truncated_prior():
     kf.initialize(0.0101, 0.05, 4e-7, 0.02, P01=2e-5)
     m, v = truncated_normal_moments(kf.pos, kf.P00, 0.01, 0.0125)
     pos0, vel0, P00, P01 = kf.pos, kf.vel, kf.P00, kf.P01
-    z, R = kf.cell_measurement(0.01125, 0.00125)
+    z, R = cell_pseudo_measurement(kf.pos, kf.P00, 0.01125, 0.00125)
     kf.update(z, R)
     assert kf.pos == pytest.approx(m, rel=1e-12)
     assert kf.P00 == pytest.approx(v, rel=1e-9)
     assert kf.vel == pytest.approx(vel0 + P01 / P00 * (m - pos0), rel=1e-12)
     # a prior well inside a wide cell learns nothing
     kf.initialize(0.0, 0.0, 1e-8, 1e-3)
-    assert kf.cell_measurement(0.0, 0.00125) is None
+    assert cell_pseudo_measurement(kf.pos, kf.P00, 0.0, 0.00125) is None
 
 
 @pytest.mark.parametrize("mu,var,a,b", [

@@ -1,0 +1,464 @@
+r"""Ball state estimation: one Kalman filter per axis, driven by the commanded servo angle.
+
+Model (per axis, state ``[xi, xi']``, the grid measures ``x = xi - r_ball theta``)
+-------------------------------------------------------------------------------
+The filter's coordinate is the *rolling centre* ``xi = x + r_ball theta(phi)``: tilting the
+plate by ``theta`` rolls it under the ball, which moves the ball by ``-r_ball theta``
+relative to the plate (the ``-r theta''`` term of :func:`~balancer_daemon.model.axis_acceleration`;
+a zero pair at ``+-sqrt(5 g / 7 r_ball)``).  ``xi`` obeys the still-plate forward model
+exactly, so between two instants
+
+    xi_k+1 = F xi_k + B u_k + w_k,   F = [[1, dt], [0, 1]],  B = [[dt^2/2], [dt]]
+    u_k    = forward_model(mean servo angle over the step, x'_k)            (m/s^2)
+    w_k ~ N(0, Q),  Q = Q_discrete_white_noise(2, dt, process_accel_std^2)
+    z_k + r_ball theta_k = H xi_k + v_k,   H = [1, 0],  R = pitch^2/12 + measurement_std^2
+
+with friction (:func:`~balancer_daemon.model.friction_phi_2d`) acting along the 2-D velocity
+relative to the plate.  The servo angle in effect comes from the
+:class:`~.servo_model.ServoCommandModel` fed by :meth:`BallEstimator.command`, so the
+estimate does not lag behind a moving plate: the filter only has to correct what the model
+gets wrong (``Q``).
+
+The parts, composed here
+------------------------
+* :class:`~.sensor_clock.SensorClock`: frame timestamps and the host/firmware offset;
+* :class:`~.servo_model.ServoCommandModel`: the servo angle from the commands sent;
+* two :class:`~.kalman.AxisKalman` filters;
+* the measurement update, a strategy named by ``estimator.measurement_model``
+  (:mod:`.measurement`);
+* :class:`~.track.TrackPolicy`: gating, re-acquisition, ball loss;
+* :class:`~.predictor.DeadTimePredictor`: the state when a command issued now takes effect.
+
+Timing: a frame that is missing (a gap in the sensor timeline, ball-absent, NaN) is a
+predict-only step; the next good frame is predicted across the gap one scan at a time.
+Optional manoeuvre noise (:data:`MANEUVER_SIGMA`, off by default) widens the covariance as
+for a velocity jump when an innovation is large but inside the gate.
+
+Units: SI (m, m/s, m/s^2, s, rad).  No numpy on this path.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..model import InverseModel, RigParams, friction_phi_2d, linkage_tilt
+from .kalman import AxisKalman, measurement_variance
+from .measurement import MEASUREMENT_MODEL, make_measurement_model
+from .predictor import DeadTimePredictor
+from .sensor_clock import SensorClock
+from .servo_model import ServoCommandModel
+from .timing import EstimatorTiming
+from .track import ACQUIRE_FRAMES, FrameStatus, TrackPolicy
+
+__all__ = ["BallEstimator", "ROLLING_GEOMETRY", "MAX_GAP_S", "INITIAL_VELOCITY_STD_M_S",
+           "MANEUVER_SIGMA", "MANEUVER_AGE_S"]
+
+#: Model the rolling geometry: the filter runs on the rolling centre ``xi = x + r theta``,
+#: whose acceleration is the still-plate forward model exactly.  Without it the model misses
+#: the zero pair at ``+-sqrt(5 g / (7 r))``.
+ROLLING_GEOMETRY = True
+#: Per-axis normalised innovation beyond which a manoeuvre (a velocity jump the model did
+#: not see) is assumed and the covariance widened, so the filter follows a kick at the first
+#: beam crossing.  Off (inf) by default: with frame dropouts, false alarms on the quantised
+#: readings cascade into a limit cycle (e.g. 3.0 suits a sensor with few dropouts).
+MANEUVER_SIGMA = math.inf
+#: Assumed age of a manoeuvre when it is first noticed, s: on a 2.5 mm grid a kicked ball
+#: shows up at the next beam boundary, on average about three scans after the kick.
+MANEUVER_AGE_S = 0.015
+#: Gap in the sensor timeline beyond which the filter restarts from the new frame.
+MAX_GAP_S = 0.25
+#: Standard deviation of the velocity when the filter starts on a first frame, m/s.
+INITIAL_VELOCITY_STD_M_S = 0.1
+
+_STATUS_NONE = FrameStatus.NONE
+_STATUS_ACCEPTED = FrameStatus.ACCEPTED
+
+
+def _snapshot(kf: AxisKalman, updated: bool):
+    """What a test compares with filterpy after an update (None: the axis was skipped)."""
+    if not updated:
+        return None
+    return (kf.x_post, kf.P_post, kf.K, kf.S, kf.y)
+
+
+class BallEstimator:
+    r"""Both axes' Kalman filters, the servo-angle model feeding them, timing and ball loss.
+
+    Parameters
+    ----------
+    cfg : balancer_daemon.config.Config
+        Uses ``rig``/``friction`` (the model), ``estimator``, ``sensor`` (pitch, scan rate,
+        latency) and ``servo.time_constant_s`` (the lag of the servo-angle model).
+    model : InverseModel, optional
+        Per-axis model coefficients; built from ``cfg`` when omitted.
+
+    Attributes
+    ----------
+    kx, ky : AxisKalman
+        The per-axis filters (state at the last measurement's sensor time).
+    model : InverseModel
+    R : float
+        Measurement variance, m^2 (``pitch^2/12 + measurement_std^2``).
+    accel_var : float
+        Process noise variance, (m/s^2)^2.
+    timing : EstimatorTiming
+    scan_period_s, latency_s, dead_time_s, actuator_delay_s, servo_tau_s : float
+        Timing, s (from :attr:`timing`): ``actuator_delay_s`` is when a command takes effect
+        after it is issued.
+    clock : SensorClock
+    servo : ServoCommandModel
+    measurement : MeasurementModel
+        The update strategy (``measurement_model`` is its name).
+    track : TrackPolicy
+        Gating and ball loss; its counters and runs are also readable here
+        (``outliers``, ``missing``, ``late``, ``reacquisitions``, ``accepted``,
+        ``consecutive_missing``, ``consecutive_rejected``, ``consistent_frames``, ``lost``,
+        ``lost_reason``, ``gate_sigma``, ``lost_after_missing``, ``lost_after_rejected``).
+    predictor : DeadTimePredictor
+    maneuvers : int
+        Covariance inflations on a large innovation.
+    status : FrameStatus
+        What the last processed frame did.
+    z_x, z_y : float
+        Last measurement (m), NaN when the last frame had none.
+    trace : list or None
+        When a list, every filter operation is appended to it, with what it produced, so a
+        test can replay it through filterpy: ``("predict", dt, ux, uy, accel_var, prior_x,
+        prior_y)``, ``("update", (zx, Rx) | None, (zy, Ry) | None, post_x, post_y)`` (the
+        measurement and variance actually used per axis, None when the cell told nothing),
+        ``("skip",)`` (gated out / missing: posterior = prior),
+        ``("noise", Qx, Qy, prior_x, prior_y)`` (a manoeuvre: predict with ``F = I`` and
+        ``Q = [[q00, q01], [q01, q11]]``) and
+        ``("init", xi_x, xi_y, xi_vx, xi_vy, R, v_var)`` (the state the filter started from).
+    """
+
+    def __init__(self, cfg, model: InverseModel | None = None):
+        est, sen = cfg.estimator, cfg.sensor
+        self.params = p = RigParams.from_config(cfg)
+        self.model = model if model is not None else InverseModel.from_params(p)
+        self.R = measurement_variance(sen.pitch_m, est.measurement_std_m)
+        self.accel_var = est.process_accel_std_m_s2 ** 2
+        self.pitch_m = float(sen.pitch_m)
+        self.timing = tm = EstimatorTiming.from_config(cfg)
+        self.scan_period_s = tm.scan_period_s
+        self.latency_s = tm.latency_s
+        self.dead_time_s = tm.dead_time_s
+        self.actuator_delay_s = tm.actuator_delay_s
+        self.servo_tau_s = tm.servo_tau_s
+        # rolling geometry: the ball centre relative to the plate is x = xi - r_ball theta(phi)
+        self.rolling = bool(ROLLING_GEOMETRY)
+        self._rb = p.r_ball if self.rolling else 0.0
+        self._rp, self._d = p.r_p, p.d
+        self._ainv = 1.0 / self.model.alpha
+        # the cell of a reading, widened by any extra sensor noise (2 sigma)
+        self.measurement = make_measurement_model(
+            str(getattr(est, "measurement_model", MEASUREMENT_MODEL)), self.R,
+            0.5 * sen.pitch_m + 2.0 * est.measurement_std_m)
+        self.measurement_model = self.measurement.name
+        # a reading this far outside the plate cannot be the ball: an outlier whatever P says
+        self.track = TrackPolicy(est.gate_sigma, 0.5 * cfg.rig.L + 2.0 * sen.pitch_m, sen.pitch_m,
+                                 est.lost_after_missing, est.lost_after_rejected,
+                                 self.scan_period_s)
+        self.clock = SensorClock(self.latency_s)
+        self.servo = ServoCommandModel(self.servo_tau_s)
+        self.predictor = DeadTimePredictor(self.servo, self.model, self._rb, p.r_p, p.d, MAX_GAP_S)
+        self.kx = AxisKalman(self.R)
+        self.ky = AxisKalman(self.R)
+        self.trace: list | None = None
+        self.maneuvers = 0
+        self.reset_all()
+
+    # ------------------------------------------------------------------ the track's figures
+    gate_sigma = property(lambda self: self.track.gate_sigma)
+    lost_after_missing = property(lambda self: self.track.lost_after_missing)
+    lost_after_rejected = property(lambda self: self.track.lost_after_rejected)
+    outliers = property(lambda self: self.track.outliers)
+    missing = property(lambda self: self.track.missing)
+    late = property(lambda self: self.track.late)
+    reacquisitions = property(lambda self: self.track.reacquisitions)
+    accepted = property(lambda self: self.track.accepted)
+    consecutive_missing = property(lambda self: self.track.consecutive_missing)
+    consecutive_rejected = property(lambda self: self.track.consecutive_rejected)
+    consistent_frames = property(lambda self: self.track.consistent_frames)
+    lost = property(lambda self: self.track.lost)
+    lost_reason = property(lambda self: self.track.lost_reason)
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset_all(self) -> None:
+        """Forget everything but the totals: ball, sensor clock, servo model, command history
+        (link down, firmware reset)."""
+        self.clock.reset()
+        self.servo.reset()
+        self._roll_now()
+        self.reset()
+
+    def reset(self, reason: str = "") -> None:
+        """Forget the ball (ball lost, or a new ball): keep clock sync and the servo model."""
+        self.initialized = False
+        self.t_filter = 0.0
+        self.track.reset(reason)
+        self.status = _STATUS_NONE
+        self.z_x = self.z_y = math.nan
+        self.predicted_xi = (math.nan, math.nan, math.nan, math.nan)
+
+    @property
+    def acquired(self) -> bool:
+        """Tracking a ball with enough consistent frames to control it."""
+        tr = self.track
+        return self.initialized and not tr.lost and tr.consistent_frames >= ACQUIRE_FRAMES
+
+    def _roll_now(self) -> None:
+        """Cache the rolling offsets ``r theta``, ``r theta'`` of the servo model's present
+        state (m, m/s)."""
+        s, rb, tau = self.servo, self._rb, self.servo_tau_s
+        px, py = s.px, s.py
+        if tau > 0.0:
+            thx, thdx = linkage_tilt(px, (s.cx - px) / tau, self._rp, self._d)
+            thy, thdy = linkage_tilt(py, (s.cy - py) / tau, self._rp, self._d)
+        else:
+            thx, thdx = linkage_tilt(px, 0.0, self._rp, self._d)
+            thy, thdy = linkage_tilt(py, 0.0, self._rp, self._d)
+        self._ox, self._oxd = rb * thx, rb * thdx
+        self._oy, self._oyd = rb * thy, rb * thdy
+
+    def _advance_servo(self, t1: float) -> tuple[float, float]:
+        """Move the servo model to ``t1``; the mean angles over the step (rad)."""
+        s = self.servo
+        if not t1 - s.t > 0.0:
+            return s.px, s.py
+        m = s.advance(t1)
+        self._roll_now()
+        return m
+
+    @property
+    def state(self) -> tuple[float, float, float, float]:
+        """Filtered ``(x, vx, y, vy)`` of the ball relative to the plate at the last
+        measurement (NaN before any): ``x = xi - r theta``, ``x' = xi' - r theta'``."""
+        if not self.initialized:
+            return (math.nan, math.nan, math.nan, math.nan)
+        kx, ky = self.kx, self.ky
+        return (kx.pos - self._ox, kx.vel - self._oxd, ky.pos - self._oy, ky.vel - self._oyd)
+
+    @property
+    def offset_s(self) -> float | None:
+        """Estimated ``sensor_time - host_time`` (s), None before the first frame."""
+        return self.clock.offset_s
+
+    # ------------------------------------------------------------------ commands
+    def command(self, now: float, phi_x: float, phi_y: float) -> None:
+        """The command sent at host time ``now`` (rad): it takes effect ``actuator_delay_s``
+        later; the servo-angle model follows it from then on."""
+        if not (now - now == 0.0 and phi_x - phi_x == 0.0 and phi_y - phi_y == 0.0):   # finite
+            return
+        off = self.clock.offset_s
+        if off is None:
+            # no sensor time yet: nothing to schedule against; assume the servo got there
+            self.servo.assume(phi_x, phi_y)
+            self._roll_now()
+            return
+        if self.servo.plan(now + off + self.actuator_delay_s, phi_x, phi_y):
+            self._roll_now()
+
+    # ------------------------------------------------------------------ frames
+    def process(self, now: float, frame) -> FrameStatus:
+        """Take this tick's newest frame (or None) at host time ``now``.
+
+        Never raises on bad input: a frame that cannot be used is counted and skipped.
+
+        Returns
+        -------
+        FrameStatus
+            Also kept in :attr:`status`.
+        """
+        if frame is None:
+            self.z_x = self.z_y = math.nan
+            self.track.silence(now, self.initialized)
+            self.status = _STATUS_NONE
+            return _STATUS_NONE
+        try:
+            raw = frame.sensor_time_us
+            if raw.__class__ is not int:
+                raw = int(raw)
+            raw &= 0xFFFF_FFFF
+            zx, zy = frame.x_m, frame.y_m
+            if zx.__class__ is not float:
+                zx = float(zx)
+            if zy.__class__ is not float:
+                zy = float(zy)
+            present = frame.ball_present is True or bool(frame.ball_present)
+        except (TypeError, ValueError, AttributeError, OverflowError):
+            return self._missing("unreadable frame")
+        track = self.track
+        # ---- sensor timeline
+        clock = self.clock
+        t_prev = clock.t_s
+        t_new = clock.unwrap(raw)
+        if t_new is None:
+            track.late_frame()
+            self.status = FrameStatus.LATE
+            self.z_x = self.z_y = math.nan
+            return self.status
+        gap_frames = int((t_new - t_prev) / self.scan_period_s + 0.5) - 1
+        first = clock.offset_s is None
+        if clock.sync(now, t_new):
+            # first frame, or the host clock stepped: commands planned on the old mapping
+            # are void (the servo-angle model itself lives on sensor time and stays)
+            self.servo.clear_plan()
+            if first:
+                self.servo.t = t_new
+        if gap_frames > 0:
+            track.gap(gap_frames)
+        usable = present and zx - zx == 0.0 and zy - zy == 0.0
+        if self.initialized and t_new - self.t_filter > MAX_GAP_S:
+            # too long without a frame to trust the prediction: start afresh (or wait)
+            self.initialized = False
+            track.consistent_frames = 0
+        if not self.initialized:
+            self._advance_servo(t_new)          # keep the servo-angle model in step
+            if not usable:
+                return self._missing("ball absent" if not present else "NaN position")
+            self.z_x, self.z_y = zx, zy
+            self._start(now, t_new, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
+            self.status = FrameStatus.INITIALIZED
+            return self.status
+        # ---- predict across missing scans one at a time, then to this frame
+        period = self.scan_period_s
+        while t_new - self.t_filter > 1.5 * period:
+            self._predict(self.t_filter + period)
+            self._skip()
+        self._predict(t_new)
+        if not usable:
+            # a frame without a ball: predict-only
+            self._skip()
+            return self._missing("ball absent" if not present else "NaN position")
+        self.z_x, self.z_y = zx, zy
+        track.seen(now)
+        return self._update(now, t_new, zx, zy)
+
+    def _update(self, now: float, t: float, zx: float, zy: float) -> FrameStatus:
+        """Gate the reading, then the measurement update (both axes)."""
+        track = self.track
+        # the filter's coordinate is the rolling centre xi = x + r theta
+        ox, oy = self._ox, self._oy
+        kx, ky = self.kx, self.ky
+        R = self.R
+        # ---- gate:  y = z - H x,  S = H P H' + R
+        yx, sx = zx + ox - kx.pos, kx.P00 + R
+        yy, sy = zy + oy - ky.pos, ky.P00 + R
+        dx2, dy2 = yx * yx / sx, yy * yy / sy
+        if track.gated_out(dx2 + dy2, zx, zy):
+            return self._reject(now, t, zx, zy)
+        k2 = MANEUVER_SIGMA * MANEUVER_SIGMA
+        if dx2 > k2 or dy2 > k2:
+            self._maneuver(yx, sx, yy, sy, dx2 > k2, dy2 > k2)
+        meas = self.measurement
+        mx = meas.update(kx, zx + ox)
+        my = meas.update(ky, zy + oy)
+        if self.trace is not None:
+            self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
+                               _snapshot(ky, my is not None)))
+        if not (kx.is_finite() and ky.is_finite()):
+            # numerically broken (cannot happen with sane config, but never propagate NaN)
+            self._start(now, t, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
+            self.status = FrameStatus.INITIALIZED
+            return self.status
+        track.accept()
+        self.status = _STATUS_ACCEPTED
+        return _STATUS_ACCEPTED
+
+    def _maneuver(self, yx: float, sx: float, yy: float, sy: float, on_x: bool, on_y: bool
+                  ) -> None:
+        """An innovation beyond MANEUVER_SIGMA (inside the gate): the model missed something,
+        typically a kick, a velocity jump ``dv`` some time ``T`` ago, seen now as
+        ``y ~ dv T``.  Its covariance ``sigma^2 [[T^2, T], [T, 1]]`` with ``sigma ~ |y| / T``
+        couples the position innovation into the velocity (``dv ~ y / T``) in this very
+        update.  Only the excess over the threshold is blamed on a kick: noise that barely
+        crosses it adds almost nothing, a real kick (``|y| >>`` threshold) nearly all of
+        ``y / T``."""
+        kx, ky = self.kx, self.ky
+        T = MANEUVER_AGE_S
+        ex = abs(yx) - MANEUVER_SIGMA * math.sqrt(sx)
+        ey = abs(yy) - MANEUVER_SIGMA * math.sqrt(sy)
+        qx = ex * ex / (T * T) if on_x else 0.0
+        qy = ey * ey / (T * T) if on_y else 0.0
+        kx.add_noise(qx * T * T, qx * T, qx)
+        ky.add_noise(qy * T * T, qy * T, qy)
+        self.maneuvers += 1
+        if self.trace is not None:
+            self.trace.append(("noise", (qx * T * T, qx * T, qx), (qy * T * T, qy * T, qy),
+                               (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
+
+    def _predict(self, t1: float) -> None:
+        """Predict both filters from ``t_filter`` to ``t1`` through the servo-angle model."""
+        dt = t1 - self.t_filter
+        if self.servo.t < self.t_filter:
+            self._advance_servo(self.t_filter)
+        kx, ky = self.kx, self.ky
+        # friction acts on the velocity relative to the plate, x' = xi' - r theta'
+        fx, fy = friction_phi_2d(kx.vel - self._oxd, ky.vel - self._oyd, self.model)
+        mx, my = self._advance_servo(t1)
+        # u = forward_model(mean angle, x'): the acceleration of xi the model expects (m/s^2)
+        ainv = self._ainv
+        ux = (mx - fx) * ainv
+        uy = (my - fy) * ainv
+        kx.predict(dt, ux, self.accel_var)
+        ky.predict(dt, uy, self.accel_var)
+        self.t_filter = t1
+        if self.trace is not None:
+            self.trace.append(("predict", dt, ux, uy, self.accel_var,
+                               (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
+
+    def _skip(self) -> None:
+        self.kx.skip_update()
+        self.ky.skip_update()
+        if self.trace is not None:
+            self.trace.append(("skip",))
+
+    def _start(self, now: float, t: float, zx: float, zy: float, vx: float, vy: float,
+               v_var: float) -> None:
+        if self.servo.t < t:
+            self._advance_servo(t)
+        self.kx.initialize(zx + self._ox, vx + self._oxd, self.R, v_var)
+        self.ky.initialize(zy + self._oy, vy + self._oyd, self.R, v_var)
+        self.t_filter = t
+        self.initialized = True
+        self.track.started(now)
+        if self.trace is not None:
+            self.trace.append(("init", self.kx.pos, self.ky.pos, self.kx.vel, self.ky.vel,
+                               self.R, v_var))
+
+    def _reject(self, now: float, t: float, zx: float, zy: float) -> FrameStatus:
+        self._skip()
+        again = self.track.reject(t, zx, zy)
+        if again is not None:
+            vx, vy, span = again
+            self._start(now, t, zx, zy, vx, vy, 2.0 * self.R / (span * span))
+            self.status = FrameStatus.REACQUIRED
+            return self.status
+        self.status = FrameStatus.REJECTED
+        return self.status
+
+    def _missing(self, why: str) -> FrameStatus:
+        self.track.missing_frame(why, self.initialized)
+        self.z_x = self.z_y = math.nan
+        self.status = FrameStatus.MISSING
+        return self.status
+
+    # ------------------------------------------------------------------ prediction
+    def predict_ahead(self, now: float) -> tuple[float, float, float, float]:
+        """``(x, vx, y, vy)`` predicted for the moment a command issued at host time ``now``
+        takes effect (m, m/s, relative to the plate): the last estimate run forward by the
+        :attr:`predictor` through the commands already sent.  Does not change the filter.
+        NaN when not tracking.  The rolling-centre prediction is kept in
+        :attr:`predicted_xi`."""
+        off = self.clock.offset_s
+        if not self.initialized or off is None or not now - now == 0.0:
+            return (math.nan, math.nan, math.nan, math.nan)
+        t = self.t_filter
+        if self.servo.t < t:
+            self._advance_servo(t)
+        kx, ky = self.kx, self.ky
+        ball, self.predicted_xi = self.predictor.predict(
+            t, now + off + self.actuator_delay_s, kx.pos, kx.vel, ky.pos, ky.vel,
+            kx.vel - self._oxd, ky.vel - self._oyd)
+        return ball

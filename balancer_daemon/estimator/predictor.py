@@ -1,0 +1,98 @@
+r"""The dead-time predictor: the ball state when a command issued now takes effect.
+
+The controller acts on this predicted state (a Smith predictor in state form), so neither
+the sensor latency nor the PWM wait is inside the feedback loop; the servo lag itself is
+part of the modelled plant.  From the last filtered state ``xi`` (the rolling centre, see
+:mod:`.ball`) at sensor time ``t0`` to ``t1``, with ``T = t1 - t0`` and the servo angle
+``phi`` of the :class:`~.servo_model.ServoCommandModel` (the commands already sent):
+
+    xi(t1)  = xi + xi' T + (int (t1 - s) phi ds) / alpha - f T^2 / 2
+    xi'(t1) = xi' + (int phi ds) / alpha - f T
+
+``f`` is friction as an acceleration, evaluated once at the start of the horizon (the
+velocity cannot change enough over a dead time to matter).  The result is converted back to
+the ball relative to the plate, ``x = xi - r_ball theta(phi)``, ``x' = xi' - r_ball theta'``.
+"""
+
+from __future__ import annotations
+
+from ..model import InverseModel, friction_phi_2d, linkage_tilt
+from .servo_model import ServoCommandModel
+
+__all__ = ["DeadTimePredictor"]
+
+
+class DeadTimePredictor:
+    """Runs the filtered state forward through the servo-command model (read-only).
+
+    Parameters
+    ----------
+    servo : ServoCommandModel
+    model : InverseModel
+        ``alpha`` (rad per m/s^2) and friction.
+    r_ball, r_p, d : float
+        Rolling radius (0: no rolling geometry) and linkage lengths, m.
+    max_horizon_s : float
+        Longest horizon predicted across, s.
+    """
+
+    def __init__(self, servo: ServoCommandModel, model: InverseModel, r_ball: float, r_p: float,
+                 d: float, max_horizon_s: float):
+        self.servo = servo
+        self.model = model
+        self._ainv = 1.0 / model.alpha
+        self._rb, self._rp, self._d = float(r_ball), float(r_p), float(d)
+        self.max_horizon_s = float(max_horizon_s)
+
+    def predict(self, t0: float, t1: float, x: float, vx: float, y: float, vy: float,
+                rel_vx: float, rel_vy: float) -> tuple[tuple, tuple]:
+        """Predict from sensor time ``t0`` to ``t1`` (s).
+
+        Parameters
+        ----------
+        x, vx, y, vy : float
+            Rolling-centre state at ``t0`` (m, m/s).
+        rel_vx, rel_vy : float
+            Ball velocity relative to the plate at ``t0`` (m/s), for friction.
+
+        Returns
+        -------
+        ball : tuple of 4 floats
+            ``(x, vx, y, vy)`` of the ball relative to the plate at ``t1``.
+        xi : tuple of 4 floats
+            The rolling-centre state at ``t1``.
+        """
+        if t1 - t0 > self.max_horizon_s:
+            t1 = t0 + self.max_horizon_s
+        ainv = self._ainv
+        servo = self.servo
+        # friction on the velocity relative to the plate, as an acceleration (m/s^2)
+        fx, fy = friction_phi_2d(rel_vx, rel_vy, self.model)
+        fx *= ainv
+        fy *= ainv
+        T = t1 - t0
+        if T > 0.0:
+            i1x, i1y, i2x, i2y, px, py, cx, cy = servo.integrate(t0, t1)
+            hh = 0.5 * T * T
+            # xi(t1) = xi + xi' T + int (t1 - s) phi / alpha - f T^2/2
+            x += vx * T + i2x * ainv - fx * hh
+            y += vy * T + i2y * ainv - fy * hh
+            # xi'(t1) = xi' + int phi / alpha - f T
+            vx += i1x * ainv - fx * T
+            vy += i1y * ainv - fy * T
+        else:
+            px, py, cx, cy = servo.px, servo.py, servo.cx, servo.cy
+        xi = (x, vx, y, vy)
+        rb = self._rb
+        if rb == 0.0:
+            return xi, xi
+        tau = servo.tau_s
+        # back to the ball relative to the plate: x = xi - r theta, x' = xi' - r theta'
+        rp, d = self._rp, self._d
+        if tau > 0.0:
+            thx, thdx = linkage_tilt(px, (cx - px) / tau, rp, d)
+            thy, thdy = linkage_tilt(py, (cy - py) / tau, rp, d)
+        else:
+            thx, thdx = linkage_tilt(px, 0.0, rp, d)
+            thy, thdy = linkage_tilt(py, 0.0, rp, d)
+        return (x - rb * thx, vx - rb * thdx, y - rb * thy, vy - rb * thdy), xi

@@ -1,0 +1,90 @@
+r"""The sensor's clock: unwrapped frame timestamps and the host/firmware offset.
+
+* ``dt`` comes from the sensor's own timestamps (``Ball.sensor_time_us``, a wrapping u32 of
+  microseconds), never from when the host happened to read the frame.  Frames older than
+  (or as old as) the last one are late.
+* The host and the firmware clocks are related by an offset tracked from arrival times: a
+  frame cannot arrive earlier than ``latency`` after its scan, so the largest
+  ``sensor_time + latency - now`` seen is the best offset; it decays by
+  :data:`CLOCK_DRIFT_PPM` to follow crystal drift.  An arrival much earlier than the offset
+  allows (:data:`CLOCK_RESYNC_S`) is a clock step: the offset restarts from it.
+
+Units: s (µs for the raw u32).
+"""
+
+from __future__ import annotations
+
+__all__ = ["SensorClock", "CLOCK_DRIFT_PPM", "CLOCK_RESYNC_S"]
+
+#: The offset estimate decays at this rate (ppm) so it can follow a clock drifting slower.
+CLOCK_DRIFT_PPM = 200.0
+#: An arrival this much earlier than the offset allows means a clock step: re-synchronise.
+CLOCK_RESYNC_S = 0.05
+
+
+class SensorClock:
+    """Sensor time of each frame (s since the first frame) and ``sensor - host`` offset.
+
+    Parameters
+    ----------
+    latency_s : float
+        Least time between a scan and the host receiving its frame, s.
+
+    Attributes
+    ----------
+    offset_s : float or None
+        Estimated ``sensor_time - host_time`` (s), None before the first frame.
+    t_s : float
+        Sensor time of the newest frame, s (0 for the first).
+    """
+
+    __slots__ = ("latency_s", "offset_s", "_offset_host_t", "_raw_us", "_t_us", "t_s")
+
+    def __init__(self, latency_s: float):
+        self.latency_s = float(latency_s)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the timeline and the offset (link down, firmware reset)."""
+        self.offset_s: float | None = None
+        self._offset_host_t = 0.0
+        self._raw_us: int | None = None       # last frame's raw u32 timestamp
+        self._t_us = 0                        # unwrapped sensor time of that frame, us
+        self.t_s = 0.0
+
+    def unwrap(self, raw_us: int) -> float | None:
+        """Sensor time (s) of a frame stamped ``raw_us`` (a u32, already masked), or None
+        when it is not newer than the last frame (late: out of order or a duplicate)."""
+        if self._raw_us is None:
+            self._raw_us = raw_us
+            self._t_us = 0
+            self.t_s = 0.0
+            return 0.0
+        delta = (raw_us - self._raw_us) & 0xFFFF_FFFF
+        if delta >= 0x8000_0000:
+            delta -= 0x1_0000_0000          # an older timestamp (wrap-aware)
+        if delta <= 0:
+            return None
+        self._raw_us = raw_us
+        self._t_us += delta
+        t = self._t_us * 1e-6
+        self.t_s = t
+        return t
+
+    def sync(self, now: float, t_sensor: float) -> bool:
+        """Refine the offset with a frame of sensor time ``t_sensor`` received at host time
+        ``now``.  Returns True when the offset restarted (first frame or a clock step):
+        anything planned on the old mapping is void."""
+        if not now - now == 0.0:      # not finite
+            return False
+        # a frame arrives no earlier than `latency` after its scan: this is a lower bound
+        sample = t_sensor + self.latency_s - now
+        off = self.offset_s
+        restarted = off is None or sample < off - CLOCK_RESYNC_S
+        if restarted:
+            self.offset_s = sample
+        else:
+            decayed = off - CLOCK_DRIFT_PPM * 1e-6 * max(0.0, now - self._offset_host_t)
+            self.offset_s = sample if sample > decayed else decayed
+        self._offset_host_t = now
+        return restarted

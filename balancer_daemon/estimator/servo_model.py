@@ -1,0 +1,156 @@
+r"""The servo-command model: the servo angle in effect, from the commands sent.
+
+Each command takes effect ``actuator_delay_s`` after it was issued (the PWM frame it waits
+for, held until the next) and the servo follows it with a first-order lag of
+``servo.time_constant_s``: between two command changes
+
+    phi(s) = c + (p - c) e^{-s/tau}
+
+with ``p`` the angle at the start and ``c`` the command in effect.  The model lives on
+sensor time (s).  :meth:`ServoCommandModel.integrate` is the one place this is integrated:
+the filter's predict step takes the mean angle over a step from it (committing), and the
+dead-time predictor (:mod:`.predictor`) the first and second integrals over its horizon
+(without committing).  The integrals of the lag over a segment are exact.
+
+Units: rad, s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+__all__ = ["ServoCommandModel", "MAX_PLANNED_COMMANDS"]
+
+#: Commands kept planned ahead; when frames stop the model does not advance, so bound it.
+MAX_PLANNED_COMMANDS = 64
+
+
+class ServoCommandModel:
+    """Both axes' servo angle in effect, and the commands planned to take effect.
+
+    Parameters
+    ----------
+    tau_s : float
+        Servo lag time constant, s (0: the servo jumps to the command).
+
+    Attributes
+    ----------
+    t : float
+        Sensor time the present state is at, s.
+    px, py : float
+        Angle in effect at :attr:`t`, rad.
+    cx, cy : float
+        Command in effect at :attr:`t`, rad.
+    """
+
+    __slots__ = ("tau_s", "t", "px", "py", "cx", "cy", "_sched")
+
+    def __init__(self, tau_s: float):
+        self.tau_s = float(tau_s)
+        self._sched: deque = deque()          # (t_effect_sensor_s, phi_x, phi_y)
+        self.reset()
+
+    def reset(self) -> None:
+        """Level servo, no planned commands, at sensor time 0."""
+        self.px = self.py = 0.0
+        self.cx = self.cy = 0.0
+        self.t = 0.0
+        self._sched.clear()
+
+    def clear_plan(self) -> None:
+        """Drop the planned commands (their host -> sensor time mapping is void)."""
+        self._sched.clear()
+
+    def assume(self, phi_x: float, phi_y: float) -> None:
+        """No sensor time yet: assume the servo is at this command already (rad)."""
+        self.cx = self.px = phi_x
+        self.cy = self.py = phi_y
+
+    def plan(self, t_effect: float, phi_x: float, phi_y: float) -> bool:
+        """A command (rad) taking effect at sensor time ``t_effect`` (s).  Returns True when it
+        is in effect at once (``t_effect`` not after :attr:`t`), so the command changed now."""
+        sched = self._sched
+        if sched and t_effect < sched[-1][0]:
+            # time went backwards (clock step / resync): drop the future we had planned
+            sched.clear()
+        if t_effect <= self.t:
+            self.cx, self.cy = phi_x, phi_y
+            sched.clear()
+            return True
+        sched.append((t_effect, phi_x, phi_y))
+        if len(sched) > MAX_PLANNED_COMMANDS:
+            _t0, self.cx, self.cy = sched.popleft()
+        return False
+
+    def integrate(self, t0: float, t1: float, commit: bool = False) -> tuple:
+        r"""Integrals of the angle from sensor time ``t0`` to ``t1`` (the present state taken
+        at ``t0``), through the planned commands.
+
+        Returns
+        -------
+        tuple of 8 floats
+            ``(i1x, i1y, i2x, i2y, px, py, cx, cy)``: ``i1 = int_t0^t1 phi`` (rad s),
+            ``i2 = int_t0^t1 (t1 - s) phi(s) ds`` (rad s^2), and the angle and command in
+            effect at ``t1``.  With ``commit`` the model moves to ``t1`` (the commands that
+            took effect are consumed).
+        """
+        sched = self._sched
+        n = len(sched)
+        i = 0
+        tau = self.tau_s
+        px, py, cx, cy = self.px, self.py, self.cx, self.cy
+        i1x = i1y = i2x = i2y = 0.0
+        t = t0
+        while True:
+            if i < n and sched[i][0] < t1:
+                tb = sched[i][0]
+                if tb < t:
+                    tb = t
+            else:
+                tb = t1
+            h = tb - t
+            if h > 0.0:
+                hh = 0.5 * h * h
+                # int_0^h (h - s) phi over this segment, plus what came before held over h
+                i2x += i1x * h
+                i2y += i1y * h
+                if tau > 0.0:
+                    # int_0^h phi = c h + (p - c) tau (1 - e^{-h/tau});
+                    # int_0^h (h - s) phi = c h^2/2 + (p - c) tau (h - tau (1 - e^{-h/tau}))
+                    one_e = -math.expm1(-h / tau)
+                    k2 = tau * (h - tau * one_e)
+                    dx, dy = px - cx, py - cy
+                    i1x += cx * h + dx * tau * one_e
+                    i1y += cy * h + dy * tau * one_e
+                    i2x += cx * hh + dx * k2
+                    i2y += cy * hh + dy * k2
+                    px, py = cx + dx * (1.0 - one_e), cy + dy * (1.0 - one_e)
+                else:
+                    i1x += cx * h
+                    i1y += cy * h
+                    i2x += cx * hh
+                    i2y += cy * hh
+                    px, py = cx, cy
+            t = tb
+            if tb >= t1:
+                break
+            _, cx, cy = sched[i]
+            i += 1
+            if tau <= 0.0:
+                px, py = cx, cy
+        if commit:
+            for _ in range(i):
+                sched.popleft()
+            self.px, self.py, self.cx, self.cy = px, py, cx, cy
+            self.t = t1
+        return i1x, i1y, i2x, i2y, px, py, cx, cy
+
+    def advance(self, t1: float) -> tuple[float, float]:
+        """Move the model to sensor time ``t1``; return the mean angles over the interval
+        (rad), or the present angles when ``t1`` is not after :attr:`t`."""
+        h = t1 - self.t
+        if not h > 0.0:
+            return self.px, self.py
+        r = self.integrate(self.t, t1, True)
+        return r[0] / h, r[1] / h
