@@ -41,7 +41,7 @@ import math
 
 from .model import InverseModel, RigParams, friction_phi_2d
 
-__all__ = ["AxisPID", "Controller", "INTEGRAL_ZONE_M"]
+__all__ = ["AxisPID", "Controller", "INTEGRAL_ZONE_M", "weight_time_constant"]
 
 #: The integral only integrates while ``|r - x|`` is within this distance, m (integral
 #: separation): far from the target P and D do the work, and a kick or a step does not wind
@@ -52,6 +52,14 @@ INTEGRAL_ZONE_M = 0.005
 
 def _finite(v: float) -> bool:
     return v - v == 0.0
+
+
+def weight_time_constant(kp: float, ki: float) -> float:
+    """``T_w = kp / ki`` (s) of the setpoint-weight prefilter of :class:`AxisPID`
+    (``1/sqrt(kp)`` if ``ki = 0``, 0 without gains)."""
+    if ki > 0.0:
+        return kp / ki
+    return 1.0 / math.sqrt(kp) if kp > 0.0 else 0.0
 
 
 class AxisPID:
@@ -112,10 +120,8 @@ class AxisPID:
 
     @property
     def weight_time_constant_s(self) -> float:
-        """``T_w = kp / ki`` of the setpoint-weight prefilter (``1/sqrt(kp)`` if ``ki = 0``)."""
-        if self.ki > 0.0:
-            return self.kp / self.ki
-        return 1.0 / math.sqrt(self.kp) if self.kp > 0.0 else 0.0
+        """``T_w`` of the setpoint-weight prefilter (see :func:`weight_time_constant`)."""
+        return weight_time_constant(self.kp, self.ki)
 
     def step(self, dt: float, r: float, rd: float, ff: float, x: float, v: float,
              alpha: float, lo: float, hi: float) -> float:

@@ -53,13 +53,15 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import control as ct
 
-from .estimator import AxisKalman, measurement_variance
-from .model import InverseModel, RigParams
+from .controller import weight_time_constant
+from .estimator import EstimatorTiming, make_measurement_model, measurement_variance
+from .estimator.measurement import steady_state_gain
+from .model import InverseModel, RigParams, tilt_from_servo
 from .trajectories import MIN_JERK_PEAK_ACCEL as MIN_JERK_PEAK
 
 __all__ = ["LoopTiming", "GainDesign", "loop_timing", "propose_gains", "analyse_gains",
            "format_design", "build_loop", "pole_placement", "steady_state_kalman_gain",
-           "KICK_M_S", "PADE_ORDER"]
+           "effective_kalman_gain", "KICK_M_S", "PADE_ORDER"]
 
 #: Velocity of the disturbance kick whose response is predicted, m/s.
 KICK_M_S = 0.1
@@ -199,38 +201,46 @@ class GainDesign:
 
 # --------------------------------------------------------------------------- the model
 
-def steady_state_kalman_gain(dt: float, accel_var: float, R: float, iterations: int = 20000
-                             ) -> tuple[float, float]:
-    """Steady-state gains ``(K0, K1)`` of the estimator's per-axis filter at a fixed ``dt``."""
-    kf = AxisKalman(R)
-    kf.initialize(0.0, 0.0, R, 1.0)
-    prev = (math.nan, math.nan)
-    for _ in range(iterations):
-        kf.predict(dt, 0.0, accel_var)
-        kf.update(0.0)
-        if abs(kf.K[0] - prev[0]) < 1e-15 and abs(kf.K[1] - prev[1]) < 1e-13:
-            break
-        prev = kf.K
-    return kf.K
+def steady_state_kalman_gain(dt: float, accel_var: float, R: float) -> tuple[float, float]:
+    """Steady-state gains ``(K0, K1)`` of the estimator's per-axis filter at a fixed ``dt``
+    with the textbook (``"gaussian"``) update of variance ``R``."""
+    return steady_state_gain(make_measurement_model("gaussian", R, 0.0), dt, accel_var)
+
+
+_GAIN_CACHE: dict = {}
+
+
+def effective_kalman_gain(cfg) -> tuple[float, float]:
+    """``(K0, K1)`` of the update the estimator runs (``estimator.measurement_model``) at the
+    scan period: see :func:`~.estimator.measurement.steady_state_gain` for why the cell
+    update's gain is an average."""
+    est, sen = cfg.estimator, cfg.sensor
+    R = measurement_variance(sen.pitch_m, est.measurement_std_m)
+    # the same strategy, R and cell as BallEstimator builds
+    key = (est.measurement_model, R, sen.pitch_m, est.measurement_std_m, sen.scan_rate_hz,
+           est.process_accel_std_m_s2)
+    if key not in _GAIN_CACHE:
+        strategy = make_measurement_model(est.measurement_model, R,
+                                          0.5 * sen.pitch_m + 2.0 * est.measurement_std_m)
+        _GAIN_CACHE[key] = steady_state_gain(strategy, 1.0 / sen.scan_rate_hz,
+                                             est.process_accel_std_m_s2 ** 2)
+    return _GAIN_CACHE[key]
 
 
 def loop_timing(cfg) -> LoopTiming:
     """Delays, lags and Kalman gains of one axis, from the config."""
-    est, sen = cfg.estimator, cfg.sensor
-    scan = 1.0 / sen.scan_rate_hz
-    latency = sen.latency_scans * scan
-    model_delay = max(0.0, est.dead_time_s - latency)
-    R = measurement_variance(sen.pitch_m, est.measurement_std_m)
-    K0, K1 = steady_state_kalman_gain(scan, est.process_accel_std_m_s2 ** 2, R)
+    tm = EstimatorTiming.from_config(cfg)
+    scan = tm.scan_period_s
+    K0, K1 = effective_kalman_gain(cfg)
     # discrete error dynamics e+ = (I - K H) F e: poles z -> s = ln(z) / T
     A = (np.eye(2) - np.array([[K0], [K1]]) @ np.array([[1.0, 0.0]])) @ np.array([[1.0, scan], [0.0, 1.0]])
     zs = np.linalg.eigvals(A).astype(complex)
     poles = tuple(complex(np.log(z) / scan) for z in zs)
     p = RigParams.from_config(cfg)
     alpha = InverseModel.from_params(p).alpha
-    return LoopTiming(period_s=1.0 / cfg.controller.rate_hz, latency_s=latency,
-                      pwm_wait_s=0.5 / cfg.servo.pwm_rate_hz, model_delay_s=model_delay,
-                      horizon_s=latency + model_delay, servo_tau_s=cfg.servo.time_constant_s,
+    return LoopTiming(period_s=1.0 / cfg.controller.rate_hz, latency_s=tm.latency_s,
+                      pwm_wait_s=0.5 / cfg.servo.pwm_rate_hz, model_delay_s=tm.actuator_delay_s,
+                      horizon_s=tm.latency_s + tm.actuator_delay_s, servo_tau_s=tm.servo_tau_s,
                       scan_period_s=scan, K0=float(K0), K1=float(K1), observer_poles=poles,
                       rolling_k_s2=p.r_ball * p.r_p / p.d * alpha)
 
@@ -331,13 +341,6 @@ def _open_loops(timing: LoopTiming, gain_ratio: float = 1.0, extra_delay_s: floa
         _OPEN_CACHE.clear()
     _OPEN_CACHE[key] = (plant_open, broken_open)
     return plant_open, broken_open
-
-
-def weight_time_constant(kp: float, ki: float) -> float:
-    """``T_w`` of the controller's setpoint-weight prefilter (see :class:`~.controller.AxisPID`)."""
-    if ki > 0.0:
-        return kp / ki
-    return 1.0 / math.sqrt(kp) if kp > 0.0 else 0.0
 
 
 def build_loop(timing: LoopTiming, kp: float, ki: float, kd: float, b: float = 1.0,
@@ -603,7 +606,7 @@ def _evaluate(cfg, timing: LoopTiming, kp: float, ki: float, kd: float, b: float
 
 def _max_accel(cfg) -> float:
     p = RigParams.from_config(cfg)
-    theta = math.atan(p.r_p * cfg.limits.phi_max / p.d)
+    theta = tilt_from_servo(cfg.limits.phi_max, p)
     return 5.0 / 7.0 * p.g * math.sin(theta)
 
 

@@ -101,6 +101,10 @@ class TelemetryRecord:
 _LEVEL_CMD = Level()
 _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
+#: Frame outcomes in which the sensor saw a ball (telemetry's ``present``).  A tuple, not a
+#: set: membership by identity, without calling the Enum's Python-level ``__hash__``.
+_BALL_SEEN = (FrameStatus.ACCEPTED, FrameStatus.INITIALIZED, FrameStatus.REJECTED,
+              FrameStatus.REACQUIRED)
 
 
 def _sampler(trajectory):
@@ -275,26 +279,26 @@ class ControlLoop:
 
         est = self.estimator
         status = est.process(now, frame)
-        present = status in (FrameStatus.ACCEPTED, FrameStatus.INITIALIZED,
-                             FrameStatus.REJECTED, FrameStatus.REACQUIRED)
+        present = status in _BALL_SEEN
         ctl = self.controller
+        track = est.track
         if state is _S_BAL:
-            if est.lost:
-                reason = f"ball lost: {est.lost_reason}"
+            if track.lost:
+                reason = f"ball lost: {track.lost_reason}"
                 est.reset(reason)
                 ctl.reset()
                 sup.to(now, _S_LOST, reason)
                 state = _S_LOST
         elif state is _S_LEVEL:
-            if est.lost:
-                est.reset(est.lost_reason)
+            if track.lost:
+                est.reset(track.lost_reason)
             elif est.acquired:
                 ctl.reset()         # integral from 0; output continues from the last angle
                 sup.to(now, _S_BAL, f"ball acquired ({ACQUIRE_FRAMES} consistent frames)")
                 state = _S_BAL
         else:  # BALL_LOST
-            if est.lost:
-                est.reset(est.lost_reason)
+            if track.lost:
+                est.reset(track.lost_reason)
             elif est.initialized:
                 sup.to(now, _S_LEVEL, "ball seen again")
                 state = _S_LEVEL
@@ -315,6 +319,7 @@ class ControlLoop:
 
     def _record(self, now: float, present: bool, phx: float, phy: float, pred) -> TelemetryRecord:
         est = self.estimator
+        tr = est.track
         if est.initialized:
             # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
             kx, ky = est.kx, est.ky
@@ -332,8 +337,8 @@ class ControlLoop:
             return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
                                    xe, ye, vxe, vye, xr, yr, phx, phy,
                                    px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
-                                   est.outliers, est.missing, pred[0], pred[2])
+                                   tr.outliers, tr.missing, pred[0], pred[2])
         n = _NAN
         return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
                                xe, ye, vxe, vye, xr, yr, phx, phy, n, n, n, n, n, n, n, n,
-                               est.outliers, est.missing, n, n)
+                               tr.outliers, tr.missing, n, n)

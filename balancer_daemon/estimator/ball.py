@@ -70,8 +70,11 @@ MAX_GAP_S = 0.25
 #: Standard deviation of the velocity when the filter starts on a first frame, m/s.
 INITIAL_VELOCITY_STD_M_S = 0.1
 
-_STATUS_NONE = FrameStatus.NONE
-_STATUS_ACCEPTED = FrameStatus.ACCEPTED
+# Enum members as module constants: reading a member off the Enum class is several times
+# slower than a global on this per-tick path.
+_NONE, _MISSING, _LATE = FrameStatus.NONE, FrameStatus.MISSING, FrameStatus.LATE
+_INITIALIZED, _ACCEPTED = FrameStatus.INITIALIZED, FrameStatus.ACCEPTED
+_REJECTED, _REACQUIRED = FrameStatus.REJECTED, FrameStatus.REACQUIRED
 
 
 def _snapshot(kf: AxisKalman, updated: bool):
@@ -197,7 +200,7 @@ class BallEstimator:
         self.initialized = False
         self.t_filter = 0.0
         self.track.reset(reason)
-        self.status = _STATUS_NONE
+        self.status = _NONE
         self.z_x = self.z_y = math.nan
         self.predicted_xi = (math.nan, math.nan, math.nan, math.nan)
 
@@ -224,11 +227,12 @@ class BallEstimator:
     def _advance_servo(self, t1: float) -> tuple[float, float]:
         """Move the servo model to ``t1``; the mean angles over the step (rad)."""
         s = self.servo
-        if not t1 - s.t > 0.0:
+        h = t1 - s.t
+        if not h > 0.0:
             return s.px, s.py
-        m = s.advance(t1)
+        r = s.integrate(s.t, t1, True, False)
         self._roll_now()
-        return m
+        return r[0] / h, r[1] / h
 
     @property
     def state(self) -> tuple[float, float, float, float]:
@@ -273,8 +277,8 @@ class BallEstimator:
         if frame is None:
             self.z_x = self.z_y = math.nan
             self.track.silence(now, self.initialized)
-            self.status = _STATUS_NONE
-            return _STATUS_NONE
+            self.status = _NONE
+            return _NONE
         try:
             raw = frame.sensor_time_us
             if raw.__class__ is not int:
@@ -291,16 +295,15 @@ class BallEstimator:
         track = self.track
         # ---- sensor timeline
         clock = self.clock
-        t_prev = clock.t_s
-        t_new = clock.unwrap(raw)
+        first = clock.offset_s is None
+        t_new = clock.receive(now, raw)
         if t_new is None:
             track.late_frame()
-            self.status = FrameStatus.LATE
+            self.status = _LATE
             self.z_x = self.z_y = math.nan
             return self.status
-        gap_frames = int((t_new - t_prev) / self.scan_period_s + 0.5) - 1
-        first = clock.offset_s is None
-        if clock.sync(now, t_new):
+        gap_frames = int((t_new - clock.prev_t_s) / self.scan_period_s + 0.5) - 1
+        if clock.restarted:
             # first frame, or the host clock stepped: commands planned on the old mapping
             # are void (the servo-angle model itself lives on sensor time and stays)
             self.servo.clear_plan()
@@ -319,7 +322,7 @@ class BallEstimator:
                 return self._missing("ball absent" if not present else "NaN position")
             self.z_x, self.z_y = zx, zy
             self._start(now, t_new, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
-            self.status = FrameStatus.INITIALIZED
+            self.status = _INITIALIZED
             return self.status
         # ---- predict across missing scans one at a time, then to this frame
         period = self.scan_period_s
@@ -332,12 +335,8 @@ class BallEstimator:
             self._skip()
             return self._missing("ball absent" if not present else "NaN position")
         self.z_x, self.z_y = zx, zy
-        track.seen(now)
-        return self._update(now, t_new, zx, zy)
-
-    def _update(self, now: float, t: float, zx: float, zy: float) -> FrameStatus:
-        """Gate the reading, then the measurement update (both axes)."""
-        track = self.track
+        t = t_new
+        # ---- gate, then the measurement update (both axes)
         # the filter's coordinate is the rolling centre xi = x + r theta
         ox, oy = self._ox, self._oy
         kx, ky = self.kx, self.ky
@@ -346,25 +345,23 @@ class BallEstimator:
         yx, sx = zx + ox - kx.pos, kx.P00 + R
         yy, sy = zy + oy - ky.pos, ky.P00 + R
         dx2, dy2 = yx * yx / sx, yy * yy / sy
-        if track.gated_out(dx2 + dy2, zx, zy):
+        if track.gated_out(now, dx2 + dy2, zx, zy):
             return self._reject(now, t, zx, zy)
         k2 = MANEUVER_SIGMA * MANEUVER_SIGMA
         if dx2 > k2 or dy2 > k2:
             self._maneuver(yx, sx, yy, sy, dx2 > k2, dy2 > k2)
-        meas = self.measurement
-        mx = meas.update(kx, zx + ox)
-        my = meas.update(ky, zy + oy)
+        mx, my = self.measurement.update(kx, ky, zx + ox, zy + oy)
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
                                _snapshot(ky, my is not None)))
         if not (kx.is_finite() and ky.is_finite()):
             # numerically broken (cannot happen with sane config, but never propagate NaN)
             self._start(now, t, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
-            self.status = FrameStatus.INITIALIZED
+            self.status = _INITIALIZED
             return self.status
         track.accept()
-        self.status = _STATUS_ACCEPTED
-        return _STATUS_ACCEPTED
+        self.status = _ACCEPTED
+        return _ACCEPTED
 
     def _maneuver(self, yx: float, sx: float, yy: float, sy: float, on_x: bool, on_y: bool
                   ) -> None:
@@ -433,15 +430,15 @@ class BallEstimator:
         if again is not None:
             vx, vy, span = again
             self._start(now, t, zx, zy, vx, vy, 2.0 * self.R / (span * span))
-            self.status = FrameStatus.REACQUIRED
+            self.status = _REACQUIRED
             return self.status
-        self.status = FrameStatus.REJECTED
+        self.status = _REJECTED
         return self.status
 
     def _missing(self, why: str) -> FrameStatus:
         self.track.missing_frame(why, self.initialized)
         self.z_x = self.z_y = math.nan
-        self.status = FrameStatus.MISSING
+        self.status = _MISSING
         return self.status
 
     # ------------------------------------------------------------------ prediction
@@ -458,7 +455,8 @@ class BallEstimator:
         if self.servo.t < t:
             self._advance_servo(t)
         kx, ky = self.kx, self.ky
-        ball, self.predicted_xi = self.predictor.predict(
-            t, now + off + self.actuator_delay_s, kx.pos, kx.vel, ky.pos, ky.vel,
-            kx.vel - self._oxd, ky.vel - self._oyd)
+        pr = self.predictor
+        ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
+                          kx.vel - self._oxd, ky.vel - self._oyd)
+        self.predicted_xi = pr.xi
         return ball

@@ -21,7 +21,7 @@ import math
 
 __all__ = ["MeasurementModel", "CellMeasurement", "GaussianMeasurement", "MEASUREMENT_MODELS",
            "MEASUREMENT_MODEL", "make_measurement_model", "cell_pseudo_measurement",
-           "truncated_normal_moments"]
+           "truncated_normal_moments", "steady_state_gain"]
 
 #: The measurement model used when the config does not name one.
 MEASUREMENT_MODEL = "cell"
@@ -108,9 +108,10 @@ class MeasurementModel:
         self.R = float(R)
         self.half_width_m = float(half_width_m)
 
-    def update(self, kf, z: float) -> tuple[float, float] | None:
-        """Update ``kf`` with the reading ``z`` (m); return the ``(z, R)`` the filter's update
-        used, or None when the axis was not updated (its posterior is the prior)."""
+    def update(self, kx, ky, zx: float, zy: float) -> tuple:
+        """Update the filters ``kx``, ``ky`` with the readings ``zx``, ``zy`` (m); return per
+        axis the ``(z, R)`` the filter's update used, or None when that axis was not updated
+        (its posterior is the prior).  Both axes in one call: this is on the per-tick path."""
         raise NotImplementedError
 
 
@@ -119,9 +120,10 @@ class GaussianMeasurement(MeasurementModel):
 
     name = "gaussian"
 
-    def update(self, kf, z: float) -> tuple[float, float]:
-        kf.update(z)
-        return (z, self.R)
+    def update(self, kx, ky, zx: float, zy: float) -> tuple:
+        kx.update(zx)
+        ky.update(zy)
+        return (zx, self.R), (zy, self.R)
 
 
 class CellMeasurement(MeasurementModel):
@@ -129,13 +131,19 @@ class CellMeasurement(MeasurementModel):
 
     name = "cell"
 
-    def update(self, kf, z: float) -> tuple[float, float] | None:
-        m = cell_pseudo_measurement(kf.pos, kf.P00, z, self.half_width_m)
-        if m is None:
-            kf.skip_update()
+    def update(self, kx, ky, zx: float, zy: float) -> tuple:
+        w = self.half_width_m
+        mx = cell_pseudo_measurement(kx.pos, kx.P00, zx, w)
+        my = cell_pseudo_measurement(ky.pos, ky.P00, zy, w)
+        if mx is None:
+            kx.skip_update()
         else:
-            kf.update(m[0], m[1])
-        return m
+            kx.update(mx[0], mx[1])
+        if my is None:
+            ky.skip_update()
+        else:
+            ky.update(my[0], my[1])
+        return mx, my
 
 
 #: name (``estimator.measurement_model``) -> strategy class.
@@ -151,3 +159,57 @@ def make_measurement_model(name: str, R: float, half_width_m: float) -> Measurem
         known = ", ".join(repr(k) for k in MEASUREMENT_MODELS)
         raise ValueError(f"estimator.measurement_model must be one of {known}, got {name!r}") from None
     return cls(R, half_width_m)
+
+
+# --------------------------------------------------------------------------- steady state
+# The gain design (offline, :mod:`balancer_daemon.design`) needs the filter's steady-state
+# gain ``(K0, K1)`` at the scan period.  It is computed by running the filter's own predict
+# and the strategy's own update, so it models the update the estimator really runs.
+
+def _gaussian_steady_state(kf, dt: float, accel_var: float, iterations: int = 20000
+                           ) -> tuple[float, float]:
+    """The Riccati fixed point, by iterating predict + update until the gain settles."""
+    prev = (math.nan, math.nan)
+    for _ in range(iterations):
+        kf.predict(dt, 0.0, accel_var)
+        kf.update(0.0)
+        if abs(kf.K0 - prev[0]) < 1e-15 and abs(kf.K1 - prev[1]) < 1e-13:
+            break
+        prev = (kf.K0, kf.K1)
+    return kf.K0, kf.K1
+
+
+def steady_state_gain(strategy: MeasurementModel, dt: float, accel_var: float,
+                      warmup: int = 4000, steps: int = 8000) -> tuple[float, float]:
+    r"""Effective steady-state gain ``(K0, K1)`` (1, 1/s) of one axis' filter with this update.
+
+    ``"gaussian"``: the Riccati fixed point (the gain is the same at every step).
+
+    Any other strategy (``"cell"``): the gain depends on where the prior sits in its cell (a
+    prior far from the cell edges learns nothing, ``K = 0``; one reaching an edge gets a
+    large gain), so there is no fixed point.  The design linearises around the ball held
+    at its setpoint: there the reading stays on one cell, the filter runs its own predict
+    (at ``dt``, process noise ``accel_var``) and the strategy's own update on that reading,
+    its covariance grows until the cell edges bite and shrinks again, a cycle.  The gain (0
+    on steps the update skipped) is averaged over ``steps`` scans after ``warmup``: the
+    linear observer of the design with this mean gain takes in the same information per
+    scan on average.  Deterministic (no random numbers).
+    """
+    from .kalman import AxisKalman          # local: the filter knows nothing of the strategies
+    R = strategy.R
+    kx, ky = AxisKalman(R), AxisKalman(R)
+    kx.initialize(0.0, 0.0, R, 1.0)
+    if isinstance(strategy, GaussianMeasurement):
+        return _gaussian_steady_state(kx, dt, accel_var)
+    ky.initialize(0.0, 0.0, R, 1.0)
+    s0 = s1 = 0.0
+    for k in range(warmup + steps):
+        kx.predict(dt, 0.0, accel_var)
+        ky.predict(dt, 0.0, accel_var)
+        # both axes are the same filter on the same reading: one is enough, the strategy's
+        # update takes two
+        mx, _my = strategy.update(kx, ky, 0.0, 0.0)
+        if k >= warmup and mx is not None:
+            s0 += kx.K0
+            s1 += kx.K1
+    return s0 / steps, s1 / steps

@@ -16,6 +16,8 @@ the ball relative to the plate, ``x = xi - r_ball theta(phi)``, ``x' = xi' - r_b
 
 from __future__ import annotations
 
+import math
+
 from ..model import InverseModel, friction_phi_2d, linkage_tilt
 from .servo_model import ServoCommandModel
 
@@ -34,6 +36,11 @@ class DeadTimePredictor:
         Rolling radius (0: no rolling geometry) and linkage lengths, m.
     max_horizon_s : float
         Longest horizon predicted across, s.
+
+    Attributes
+    ----------
+    xi : tuple of 4 floats
+        The rolling-centre state ``(xi_x, xi_x', xi_y, xi_y')`` of the last prediction.
     """
 
     def __init__(self, servo: ServoCommandModel, model: InverseModel, r_ball: float, r_p: float,
@@ -43,27 +50,27 @@ class DeadTimePredictor:
         self._ainv = 1.0 / model.alpha
         self._rb, self._rp, self._d = float(r_ball), float(r_p), float(d)
         self.max_horizon_s = float(max_horizon_s)
+        self.xi = (math.nan, math.nan, math.nan, math.nan)
 
-    def predict(self, t0: float, t1: float, x: float, vx: float, y: float, vy: float,
-                rel_vx: float, rel_vy: float) -> tuple[tuple, tuple]:
-        """Predict from sensor time ``t0`` to ``t1`` (s).
+    def predict(self, t0: float, t1: float, kx, ky, rel_vx: float, rel_vy: float) -> tuple:
+        """Predict the filters' state from sensor time ``t0`` to ``t1`` (s).
 
         Parameters
         ----------
-        x, vx, y, vy : float
-            Rolling-centre state at ``t0`` (m, m/s).
+        kx, ky : AxisKalman
+            The filters, at ``t0``: their state is the rolling centre ``xi`` (m, m/s).
         rel_vx, rel_vy : float
             Ball velocity relative to the plate at ``t0`` (m/s), for friction.
 
         Returns
         -------
-        ball : tuple of 4 floats
-            ``(x, vx, y, vy)`` of the ball relative to the plate at ``t1``.
-        xi : tuple of 4 floats
-            The rolling-centre state at ``t1``.
+        tuple of 4 floats
+            ``(x, vx, y, vy)`` of the ball relative to the plate at ``t1``; the rolling-centre
+            state is kept in :attr:`xi`.
         """
         if t1 - t0 > self.max_horizon_s:
             t1 = t0 + self.max_horizon_s
+        x, vx, y, vy = kx.pos, kx.vel, ky.pos, ky.vel
         ainv = self._ainv
         servo = self.servo
         # friction on the velocity relative to the plate, as an acceleration (m/s^2)
@@ -82,10 +89,10 @@ class DeadTimePredictor:
             vy += i1y * ainv - fy * T
         else:
             px, py, cx, cy = servo.px, servo.py, servo.cx, servo.cy
-        xi = (x, vx, y, vy)
+        self.xi = (x, vx, y, vy)
         rb = self._rb
         if rb == 0.0:
-            return xi, xi
+            return self.xi
         tau = servo.tau_s
         # back to the ball relative to the plate: x = xi - r theta, x' = xi' - r theta'
         rp, d = self._rp, self._d
@@ -95,4 +102,4 @@ class DeadTimePredictor:
         else:
             thx, thdx = linkage_tilt(px, 0.0, rp, d)
             thy, thdy = linkage_tilt(py, 0.0, rp, d)
-        return (x - rb * thx, vx - rb * thdx, y - rb * thy, vy - rb * thdy), xi
+        return (x - rb * thx, vx - rb * thdx, y - rb * thy, vy - rb * thdy)

@@ -36,9 +36,14 @@ class SensorClock:
         Estimated ``sensor_time - host_time`` (s), None before the first frame.
     t_s : float
         Sensor time of the newest frame, s (0 for the first).
+    prev_t_s : float
+        Sensor time of the frame before it (set by :meth:`receive`).
+    restarted : bool
+        The last :meth:`receive` restarted the offset (first frame or a clock step).
     """
 
-    __slots__ = ("latency_s", "offset_s", "_offset_host_t", "_raw_us", "_t_us", "t_s")
+    __slots__ = ("latency_s", "offset_s", "_offset_host_t", "_raw_us", "_t_us", "t_s",
+                 "prev_t_s", "restarted")
 
     def __init__(self, latency_s: float):
         self.latency_s = float(latency_s)
@@ -51,40 +56,47 @@ class SensorClock:
         self._raw_us: int | None = None       # last frame's raw u32 timestamp
         self._t_us = 0                        # unwrapped sensor time of that frame, us
         self.t_s = 0.0
+        self.prev_t_s = 0.0
+        self.restarted = False
 
-    def unwrap(self, raw_us: int) -> float | None:
-        """Sensor time (s) of a frame stamped ``raw_us`` (a u32, already masked), or None
-        when it is not newer than the last frame (late: out of order or a duplicate)."""
+    def receive(self, now: float, raw_us: int) -> float | None:
+        """A frame stamped ``raw_us`` (a u32, already masked) received at host time ``now``.
+
+        Returns its sensor time (s), or None when it is not newer than the last frame (late:
+        out of order or a duplicate; nothing changes).  Otherwise :attr:`prev_t_s` is the
+        previous frame's sensor time and :attr:`restarted` tells whether the offset
+        restarted (first frame or a clock step: anything planned on the old mapping is
+        void).  One method, not two, because it is on the per-tick path.
+        """
+        # ---- unwrap the u32 timestamp
+        t_prev = self.t_s
         if self._raw_us is None:
             self._raw_us = raw_us
             self._t_us = 0
-            self.t_s = 0.0
-            return 0.0
-        delta = (raw_us - self._raw_us) & 0xFFFF_FFFF
-        if delta >= 0x8000_0000:
-            delta -= 0x1_0000_0000          # an older timestamp (wrap-aware)
-        if delta <= 0:
-            return None
-        self._raw_us = raw_us
-        self._t_us += delta
-        t = self._t_us * 1e-6
+            t = 0.0
+        else:
+            delta = (raw_us - self._raw_us) & 0xFFFF_FFFF
+            if delta >= 0x8000_0000:
+                delta -= 0x1_0000_0000          # an older timestamp (wrap-aware)
+            if delta <= 0:
+                return None
+            self._raw_us = raw_us
+            self._t_us += delta
+            t = self._t_us * 1e-6
         self.t_s = t
-        return t
-
-    def sync(self, now: float, t_sensor: float) -> bool:
-        """Refine the offset with a frame of sensor time ``t_sensor`` received at host time
-        ``now``.  Returns True when the offset restarted (first frame or a clock step):
-        anything planned on the old mapping is void."""
+        self.prev_t_s = t_prev
+        # ---- refine the offset
+        self.restarted = False
         if not now - now == 0.0:      # not finite
-            return False
+            return t
         # a frame arrives no earlier than `latency` after its scan: this is a lower bound
-        sample = t_sensor + self.latency_s - now
+        sample = t + self.latency_s - now
         off = self.offset_s
-        restarted = off is None or sample < off - CLOCK_RESYNC_S
-        if restarted:
+        if off is None or sample < off - CLOCK_RESYNC_S:
             self.offset_s = sample
+            self.restarted = True
         else:
             decayed = off - CLOCK_DRIFT_PPM * 1e-6 * max(0.0, now - self._offset_host_t)
             self.offset_s = sample if sample > decayed else decayed
         self._offset_host_t = now
-        return restarted
+        return t

@@ -83,7 +83,8 @@ class ServoCommandModel:
             _t0, self.cx, self.cy = sched.popleft()
         return False
 
-    def integrate(self, t0: float, t1: float, commit: bool = False) -> tuple:
+    def integrate(self, t0: float, t1: float, commit: bool = False, second: bool = True
+                  ) -> tuple:
         r"""Integrals of the angle from sensor time ``t0`` to ``t1`` (the present state taken
         at ``t0``), through the planned commands.
 
@@ -93,7 +94,8 @@ class ServoCommandModel:
             ``(i1x, i1y, i2x, i2y, px, py, cx, cy)``: ``i1 = int_t0^t1 phi`` (rad s),
             ``i2 = int_t0^t1 (t1 - s) phi(s) ds`` (rad s^2), and the angle and command in
             effect at ``t1``.  With ``commit`` the model moves to ``t1`` (the commands that
-            took effect are consumed).
+            took effect are consumed).  Without ``second``, ``i2`` is not computed (0): the
+            filter's predict step needs only the mean angle, and this is its per-tick path.
         """
         sched = self._sched
         n = len(sched)
@@ -102,46 +104,53 @@ class ServoCommandModel:
         px, py, cx, cy = self.px, self.py, self.cx, self.cy
         i1x = i1y = i2x = i2y = 0.0
         t = t0
+        nxt = sched[0] if n else None
         while True:
-            if i < n and sched[i][0] < t1:
-                tb = sched[i][0]
+            if nxt is not None and nxt[0] < t1:
+                tb = nxt[0]
                 if tb < t:
                     tb = t
             else:
                 tb = t1
             h = tb - t
             if h > 0.0:
-                hh = 0.5 * h * h
-                # int_0^h (h - s) phi over this segment, plus what came before held over h
-                i2x += i1x * h
-                i2y += i1y * h
+                if second:
+                    # int_0^h (h - s) phi over this segment, plus what came before held over h
+                    hh = 0.5 * h * h
+                    i2x += i1x * h
+                    i2y += i1y * h
                 if tau > 0.0:
-                    # int_0^h phi = c h + (p - c) tau (1 - e^{-h/tau});
-                    # int_0^h (h - s) phi = c h^2/2 + (p - c) tau (h - tau (1 - e^{-h/tau}))
+                    # int_0^h phi = c h + (p - c) tau (1 - e^{-h/tau})
                     one_e = -math.expm1(-h / tau)
-                    k2 = tau * (h - tau * one_e)
                     dx, dy = px - cx, py - cy
+                    if second:
+                        # int_0^h (h - s) phi = c h^2/2 + (p - c) tau (h - tau (1 - e^{-h/tau}))
+                        k2 = tau * (h - tau * one_e)
+                        i2x += cx * hh + dx * k2
+                        i2y += cy * hh + dy * k2
                     i1x += cx * h + dx * tau * one_e
                     i1y += cy * h + dy * tau * one_e
-                    i2x += cx * hh + dx * k2
-                    i2y += cy * hh + dy * k2
                     px, py = cx + dx * (1.0 - one_e), cy + dy * (1.0 - one_e)
                 else:
+                    if second:
+                        i2x += cx * hh
+                        i2y += cy * hh
                     i1x += cx * h
                     i1y += cy * h
-                    i2x += cx * hh
-                    i2y += cy * hh
                     px, py = cx, cy
             t = tb
             if tb >= t1:
                 break
-            _, cx, cy = sched[i]
-            i += 1
+            _, cx, cy = nxt
+            if commit:
+                sched.popleft()
+                nxt = sched[0] if sched else None
+            else:
+                i += 1
+                nxt = sched[i] if i < n else None
             if tau <= 0.0:
                 px, py = cx, cy
         if commit:
-            for _ in range(i):
-                sched.popleft()
             self.px, self.py, self.cx, self.cy = px, py, cx, cy
             self.t = t1
         return i1x, i1y, i2x, i2y, px, py, cx, cy
@@ -152,5 +161,5 @@ class ServoCommandModel:
         h = t1 - self.t
         if not h > 0.0:
             return self.px, self.py
-        r = self.integrate(self.t, t1, True)
+        r = self.integrate(self.t, t1, True, False)
         return r[0] / h, r[1] / h

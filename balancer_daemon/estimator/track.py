@@ -112,17 +112,15 @@ class TrackPolicy:
         lim = self.position_limit_m
         return -lim <= zx <= lim and -lim <= zy <= lim
 
-    def gated_out(self, d2: float, zx: float, zy: float) -> bool:
-        """Reject a reading of squared joint Mahalanobis distance ``d2``?"""
-        g = self.gate_sigma
-        return d2 > g * g or not self.within_plate(zx, zy) or not d2 >= 0.0
-
-    # ------------------------------------------------------------------ outcomes
-    def seen(self, now: float) -> None:
-        """A usable ball frame arrived at host time ``now`` (before gating)."""
+    def gated_out(self, now: float, d2: float, zx: float, zy: float) -> bool:
+        """A usable ball frame arrived at host time ``now``: reject its reading (m), of squared
+        joint Mahalanobis distance ``d2``?"""
         self._host_valid = now
         self.consecutive_missing = 0
+        g, lim = self.gate_sigma, self.position_limit_m
+        return d2 > g * g or not (-lim <= zx <= lim and -lim <= zy <= lim) or not d2 >= 0.0
 
+    # ------------------------------------------------------------------ outcomes
     def accept(self) -> None:
         """The frame updated the filter."""
         self.accepted += 1
