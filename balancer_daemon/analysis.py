@@ -392,7 +392,8 @@ def _run_axis(p: RigParams, m: InverseModel, prof: Profile, x0: float, t_resp: f
 
     def kin(t):
         ph, phd = prof(t)
-        return ph, math.atan(rp * ph / d), rp * d * phd / (d * d + rp * rp * ph * ph)
+        th, thd = M.linkage_tilt(ph, phd, rp, d)
+        return ph, th, thd
 
     def f(k, x, P, xe, ve, xs, vs):
         ph, th, thd = k

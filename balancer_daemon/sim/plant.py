@@ -7,8 +7,8 @@ It evaluates the *same* right-hand side with the arithmetic inlined, in plain fl
 * the linkage (tilts, their sines and cosines, ``dtheta/dphi``) depends on the servo angles
   only; RK4 needs it at three angles per step (start, midpoint, end), and the end of one
   step is usually the start of the next, so it is cached;
-* ``sin(atan(a)) = a / sqrt(1 + a^2)``, ``cos(atan(a)) = 1 / sqrt(1 + a^2)`` and
-  ``dtheta/dphi = (r_p/d) cos^2(theta)``;
+* the linkage's ``sin theta``, ``cos theta`` and ``dtheta/dphi`` without a trig call:
+  :func:`balancer_daemon.model.linkage_sin_cos`, the model's one home of that formula;
 * the plate's angular velocity, ``g`` along the plate and the rolling-resistance scale are
   computed once per stage input (three per step), not per derivative;
 * in ``P'`` the Coriolis, spin-coupling and ``-5/7 Omega_z v`` terms collapse,
@@ -26,8 +26,8 @@ in time, so the rate ``(u1 - u0) / h`` is constant over the step; the RK4 stages
 the midpoint (twice) and ``u1``.  :meth:`Plant.step_sampled` takes the servo's own angles
 *and* rates at the start, midpoint and end of the step instead.  The simulated rig uses the
 latter: linear interpolation of the servo's exponential costs an ``O(h^2)`` error in the
-angle that adds up in the ball position (17-140 um over 2 s at 400 Hz, still 0.7-6 um at
-2 kHz: ``benchmarks/bench_sim.py``), whereas with the sampled input RK4 keeps its fourth
+angle that adds up in the ball position (``benchmarks/bench_sim.py`` prints how much),
+whereas with the sampled input RK4 keeps its fourth
 order as long as the servo's rate is smooth inside each step (the rig splits a step where it
 is not).
 
@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from ..model import RigParams, plant_derivatives
+from ..model import RigParams, linkage_sin_cos, plant_derivatives
 
 __all__ = ["Plant"]
 
@@ -55,19 +55,15 @@ def _linkage(p: RigParams, phx: float, phy: float
              ) -> tuple[float, float, float, float, float, float]:
     """``(sin tx, cos tx, sin ty, cos ty, dtx/dphi_x, dty/dphi_y)`` at the servo angles."""
     kl = p.r_p / p.d
-    ax = kl * phx                         # tan(theta_x)
-    ay = kl * phy
-    cx2 = 1.0 / (1.0 + ax * ax)           # cos^2(theta_x)
-    cy2 = 1.0 / (1.0 + ay * ay)
-    cx = math.sqrt(cx2)
-    cy = math.sqrt(cy2)
-    return (ax * cx, cx, ay * cy, cy, kl * cx2, kl * cy2)
+    sx, cx, lx = linkage_sin_cos(phx, kl)
+    sy, cy, ly = linkage_sin_cos(phy, kl)
+    return (sx, cx, sy, cy, lx, ly)
 
 
 def _make_rk4(p: RigParams):
     """``rk4(state..., h, input...)``: one RK4 step of ``model.plant_derivatives``.
 
-    The four stages are written out (a function call per stage costs ~15% more).  Each
+    The four stages are written out (a function call per stage would cost more).  Each
     stage block is the same right-hand side; the plate block before it sets the plate's
     angular velocity ``Omega = (ox, oy, oz)`` and ``g`` along the plate for the stage's
     servo input, from the linkage ``(sx, cx, sy, cy, lx, ly)`` = (sin, cos of the tilts,
@@ -89,7 +85,7 @@ def _make_rk4(p: RigParams):
     inv_eps = 1.0 / p.epsilon
     r04 = 0.4 * r
     inv_r = 1.0 / r
-    sqrt = math.sqrt
+    linkage = linkage_sin_cos
     hypot = math.hypot
     tanh = math.tanh
 
@@ -127,16 +123,8 @@ def _make_rk4(p: RigParams):
         a4 = K * fy - oz * xd
         a5 = -(ox * xd + oy * yd) * inv_r
         # ---- stages 2 and 3: input at the midpoint
-        ax = kl * pmx
-        ay = kl * pmy
-        cx2 = 1.0 / (1.0 + ax * ax)
-        cy2 = 1.0 / (1.0 + ay * ay)
-        cx = sqrt(cx2)
-        cy = sqrt(cy2)
-        sx = ax * cx
-        sy = ay * cy
-        lx = kl * cx2
-        ly = kl * cy2
+        sx, cx, lx = linkage(pmx, kl)
+        sy, cy, ly = linkage(pmy, kl)
         txd = lx * pdmx
         ox = -ly * pdmy
         oy = txd * cy
@@ -199,16 +187,8 @@ def _make_rk4(p: RigParams):
         c4 = K * fy - oz * xd
         c5 = -(ox * xd + oy * yd) * inv_r
         # ---- stage 4: input at the end
-        ax = kl * p1x
-        ay = kl * p1y
-        cx2 = 1.0 / (1.0 + ax * ax)
-        cy2 = 1.0 / (1.0 + ay * ay)
-        cx = sqrt(cx2)
-        cy = sqrt(cy2)
-        sx = ax * cx
-        sy = ay * cy
-        lx = kl * cx2
-        ly = kl * cy2
+        sx, cx, lx = linkage(p1x, kl)
+        sy, cy, ly = linkage(p1y, kl)
         lk1 = (sx, cx, sy, cy, lx, ly)
         txd = lx * pd1x
         ox = -ly * pd1y
