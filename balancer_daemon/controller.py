@@ -45,7 +45,7 @@ __all__ = ["AxisPID", "Controller", "INTEGRAL_ZONE_M", "weight_time_constant"]
 
 #: The integral only integrates while ``|r - x|`` is within this distance, m (integral
 #: separation): far from the target P and D do the work, and a kick or a step does not wind
-#: up an integral that would later hold the ball off target.  Candidate config key
+#: up an integral that would later hold the ball off target.  Used when the config has no
 #: ``controller.integral_zone_m``.
 INTEGRAL_ZONE_M = 0.005
 
@@ -71,7 +71,7 @@ class AxisPID:
     ``r_w - x``.  For the linear loop this is the textbook ``P = kp (b r - x)``,
     ``I = ki int(r - x)``; unlike it, the ball still settles on target when the integral is
     clamped or outside its zone (the textbook form needs the integral to carry
-    ``kp (1 - b) r``: 0.7 m/s^2 for 30 mm on the reference rig, beyond the 0.3 clamp).
+    ``kp (1 - b) r``, which can be beyond the integral's clamp).
 
     Parameters
     ----------

@@ -3,7 +3,7 @@ r"""Gain design on the linearised rig, with the servo lag, the dead times and th
 Why not the textbook recipe
 ---------------------------
 Quanser's 2DBB places the poles of ``x'' = u`` under PD control from a settling time and an
-overshoot (``kp = wn^2, kd = 2 zeta wn``).  That ignores the 20 ms servo lag, the PWM wait,
+overshoot (``kp = wn^2, kd = 2 zeta wn``).  That ignores the servo lag, the PWM wait,
 the sensor latency and the Kalman filter; on this rig it overshoots more than asked and the
 quantised sensor then drives a limit cycle whose size is set by the gain margin.  Here the
 *whole* loop is modelled (per axis, in m/s^2 of commanded acceleration, linear, small angle):
@@ -22,7 +22,12 @@ quantised sensor then drives a limit cycle whose size is set by the gain margin.
   ``d_pwm = 1/(2 pwm_rate)`` the true mean wait for a PWM frame, ``T/2`` the control period's
   hold (common to both); every delay is a ``control.pade`` approximation.
 * The Kalman filter is the continuous observer whose error poles equal those of the
-  discrete steady-state filter (same process and measurement noise as the estimator).
+  discrete steady-state filter (same process and measurement noise as the estimator), with
+  the gain of the update the estimator really runs (``estimator.measurement_model``): the
+  textbook update's Riccati gain for ``gaussian``; for ``cell``, whose gain depends on where
+  the prior sits in its cell, the mean gain of the filter's own predict and update on a
+  ball held on one cell (:func:`~.estimator.measurement.steady_state_gain`), because the
+  design linearises around the ball held at its setpoint.
 * The predictor is exact: ``x_p = xi_x + H xi_v + lag * int_0^H tau e^{-s tau} dtau * u``,
   realised with the Pade polynomials (``[1 - P(s)(1 + H s)] / s^2`` and
   ``[1 - P(s)] / s``).  With a perfect model the delays leave the feedback loop (a Smith
@@ -33,7 +38,7 @@ The predicted step is the *hard* step (``r' = r'' = 0``) with the setpoint weigh
 reference preview of the loop (the reference is read ``d_m`` ahead, so the response is shown
 on the true time axis).  The margins are those of the loop broken at the servo command.
 
-Extra predictions (things that the targets of issue #4 depend on):
+Extra predictions (things the closed-loop targets depend on):
 
 * ``kick_max_deviation_m``: largest excursion after a 0.1 m/s velocity kick (linear, no
   saturation; the Kalman lag on the unmodelled kick is included).

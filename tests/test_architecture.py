@@ -49,12 +49,30 @@ def test_model_imports_numpy_and_stdlib_only():
     assert not bad, bad
 
 
+def module_imports(name: str) -> set[str]:
+    """Imports of a module, or of every file of a package (``estimator`` is a package)."""
+    if (PKG / name).is_dir():
+        return set().union(*(imports_of(f) for f in sorted((PKG / name).glob("*.py"))))
+    return imports_of(PKG / f"{name}.py")
+
+
+#: The estimator package's modules (one concern each, see its ``__init__``).
+ESTIMATOR_MODULES = {"ball", "sensor_clock", "servo_model", "kalman", "measurement", "track",
+                     "predictor", "rolling", "timing"}
+
+
+def test_the_estimator_package_holds_its_modules():
+    files = {f.stem for f in (PKG / "estimator").glob("*.py")} - {"__init__"}
+    assert files == ESTIMATOR_MODULES
+
+
 @pytest.mark.parametrize("name", ["estimator", "controller"])
 def test_estimator_and_controller_build_on_the_model_only(name):
-    mods = imports_of(PKG / f"{name}.py")
+    mods = module_imports(name)
     assert "balancer_daemon.model" in mods
     ours = {m for m in mods if top(m) == "balancer_daemon"}
-    allowed = {"balancer_daemon.model", "balancer_daemon.estimator"}
+    allowed = {"balancer_daemon.model", "balancer_daemon.estimator"} | {
+        f"balancer_daemon.estimator.{m}" for m in ESTIMATOR_MODULES}
     assert ours <= allowed, ours - allowed
     third = {m for m in mods if top(m) not in STDLIB | {"balancer_daemon"}}
     assert not third, third
@@ -63,7 +81,7 @@ def test_estimator_and_controller_build_on_the_model_only(name):
 @pytest.mark.parametrize("name", ["estimator", "controller", "trajectories", "supervisor",
                                   "loop", "clock"])
 def test_no_numpy_on_the_per_tick_path(name):
-    mods = imports_of(PKG / f"{name}.py")
+    mods = module_imports(name)
     assert not {m for m in mods if top(m) in ("numpy", "scipy", "filterpy", "control")}
 
 

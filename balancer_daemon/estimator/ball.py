@@ -34,24 +34,35 @@ predict-only step; the next good frame is predicted across the gap one scan at a
 Optional manoeuvre noise (:data:`MANEUVER_SIGMA`, off by default) widens the covariance as
 for a velocity jump when an innovation is large but inside the gate.
 
+Trace: when :attr:`BallEstimator.trace` is a list, every filter operation is appended to
+it, with what it produced, so a test can replay it through filterpy: ``("predict", dt, ux,
+uy, accel_var, prior_x, prior_y)``, ``("update", (zx, Rx) | None, (zy, Ry) | None, post_x,
+post_y)`` (the measurement and variance actually used per axis, None when the cell told
+nothing), ``("skip",)`` (gated out / missing: posterior = prior), ``("noise", Qx, Qy,
+prior_x, prior_y)`` (a manoeuvre: predict with ``F = I`` and ``Q = [[q00, q01], [q01,
+q11]]``) and ``("init", xi_x, xi_y, xi_vx, xi_vy, R, v_var)`` (the state the filter
+started from).
+
 Units: SI (m, m/s, m/s^2, s, rad).  No numpy on this path.
 """
 
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 
-from ..model import InverseModel, RigParams, friction_phi_2d, linkage_tilt
+from ..model import InverseModel, RigParams, friction_phi_2d
 from .kalman import AxisKalman, measurement_variance
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
 from .predictor import DeadTimePredictor
+from .rolling import RollingGeometry
 from .sensor_clock import SensorClock
 from .servo_model import ServoCommandModel
 from .timing import EstimatorTiming
 from .track import ACQUIRE_FRAMES, FrameStatus, TrackPolicy
 
 __all__ = ["BallEstimator", "ROLLING_GEOMETRY", "MAX_GAP_S", "INITIAL_VELOCITY_STD_M_S",
-           "MANEUVER_SIGMA", "MANEUVER_AGE_S"]
+           "MANEUVER_SIGMA", "MANEUVER_AGE_S", "maneuver_noise"]
 
 #: Model the rolling geometry: the filter runs on the rolling centre ``xi = x + r theta``,
 #: whose acceleration is the still-plate forward model exactly.  Without it the model misses
@@ -77,6 +88,29 @@ _INITIALIZED, _ACCEPTED = FrameStatus.INITIALIZED, FrameStatus.ACCEPTED
 _REJECTED, _REACQUIRED = FrameStatus.REJECTED, FrameStatus.REACQUIRED
 
 
+#: Attributes of :class:`~.track.TrackPolicy` that :class:`BallEstimator` exposes read-only.
+_TRACK_FIGURES = ("gate_sigma", "lost_after_missing", "lost_after_rejected", "outliers",
+                  "missing", "late", "reacquisitions", "accepted", "consecutive_missing",
+                  "consecutive_rejected", "consistent_frames", "lost", "lost_reason")
+
+
+def maneuver_noise(y: float, S: float, on: bool) -> tuple[float, float, float]:
+    """Process noise ``(q00, q01, q11)`` for a manoeuvre seen as the innovation ``y`` (m) of
+    variance ``S`` (m^2) beyond :data:`MANEUVER_SIGMA` (``on``; zeros otherwise).
+
+    The model missed something, typically a kick: a velocity jump ``dv`` some time ``T``
+    ago, seen now as ``y ~ dv T``.  Its covariance ``sigma^2 [[T^2, T], [T, 1]]`` with
+    ``sigma ~ |y| / T`` couples the position innovation into the velocity (``dv ~ y / T``)
+    in this very update.  Only the excess over the threshold is blamed on a kick: noise that
+    barely crosses it adds almost nothing, a real kick (``|y| >>`` threshold) nearly all of
+    ``y / T``.
+    """
+    T = MANEUVER_AGE_S
+    e = abs(y) - MANEUVER_SIGMA * math.sqrt(S)
+    q = e * e / (T * T) if on else 0.0
+    return (q * T * T, q * T, q)
+
+
 def _snapshot(kf: AxisKalman, updated: bool):
     """What a test compares with filterpy after an update (None: the axis was skipped)."""
     if not updated:
@@ -99,25 +133,15 @@ class BallEstimator:
     ----------
     kx, ky : AxisKalman
         The per-axis filters (state at the last measurement's sensor time).
-    model : InverseModel
-    R : float
-        Measurement variance, m^2 (``pitch^2/12 + measurement_std^2``).
-    accel_var : float
-        Process noise variance, (m/s^2)^2.
+    clock, servo, measurement, track, predictor
+        The parts (see the module doc); ``measurement_model`` is the strategy's name.
+    R, accel_var : float
+        Measurement variance (m^2) and process noise variance ((m/s^2)^2).
     timing : EstimatorTiming
-    scan_period_s, latency_s, dead_time_s, actuator_delay_s, servo_tau_s : float
-        Timing, s (from :attr:`timing`): ``actuator_delay_s`` is when a command takes effect
-        after it is issued.
-    clock : SensorClock
-    servo : ServoCommandModel
-    measurement : MeasurementModel
-        The update strategy (``measurement_model`` is its name).
-    track : TrackPolicy
-        Gating and ball loss; its counters and runs are also readable here
-        (``outliers``, ``missing``, ``late``, ``reacquisitions``, ``accepted``,
-        ``consecutive_missing``, ``consecutive_rejected``, ``consistent_frames``, ``lost``,
-        ``lost_reason``, ``gate_sigma``, ``lost_after_missing``, ``lost_after_rejected``).
-    predictor : DeadTimePredictor
+        Also as ``scan_period_s``, ``latency_s``, ``dead_time_s``, ``actuator_delay_s``
+        (when a command takes effect after it is issued) and ``servo_tau_s``.
+    outliers, missing, late, reacquisitions, accepted, lost, lost_reason, ...
+        The track's counters and runs, read-only (:class:`~.track.TrackPolicy`).
     maneuvers : int
         Covariance inflations on a large innovation.
     status : FrameStatus
@@ -125,14 +149,7 @@ class BallEstimator:
     z_x, z_y : float
         Last measurement (m), NaN when the last frame had none.
     trace : list or None
-        When a list, every filter operation is appended to it, with what it produced, so a
-        test can replay it through filterpy: ``("predict", dt, ux, uy, accel_var, prior_x,
-        prior_y)``, ``("update", (zx, Rx) | None, (zy, Ry) | None, post_x, post_y)`` (the
-        measurement and variance actually used per axis, None when the cell told nothing),
-        ``("skip",)`` (gated out / missing: posterior = prior),
-        ``("noise", Qx, Qy, prior_x, prior_y)`` (a manoeuvre: predict with ``F = I`` and
-        ``Q = [[q00, q01], [q01, q11]]``) and
-        ``("init", xi_x, xi_y, xi_vx, xi_vy, R, v_var)`` (the state the filter started from).
+        When a list, every filter operation is appended to it (see the module doc).
     """
 
     def __init__(self, cfg, model: InverseModel | None = None):
@@ -149,9 +166,8 @@ class BallEstimator:
         self.actuator_delay_s = tm.actuator_delay_s
         self.servo_tau_s = tm.servo_tau_s
         # rolling geometry: the ball centre relative to the plate is x = xi - r_ball theta(phi)
-        self.rolling = bool(ROLLING_GEOMETRY)
-        self._rb = p.r_ball if self.rolling else 0.0
-        self._rp, self._d = p.r_p, p.d
+        self.rolling = RollingGeometry(p.r_ball if ROLLING_GEOMETRY else 0.0, p.r_p, p.d,
+                                       self.servo_tau_s)
         self._ainv = 1.0 / self.model.alpha
         # the cell of a reading, widened by any extra sensor noise (2 sigma)
         self.measurement = make_measurement_model(
@@ -164,27 +180,12 @@ class BallEstimator:
                                  self.scan_period_s)
         self.clock = SensorClock(self.latency_s)
         self.servo = ServoCommandModel(self.servo_tau_s)
-        self.predictor = DeadTimePredictor(self.servo, self.model, self._rb, p.r_p, p.d, MAX_GAP_S)
+        self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
         self.kx = AxisKalman(self.R)
         self.ky = AxisKalman(self.R)
         self.trace: list | None = None
         self.maneuvers = 0
         self.reset_all()
-
-    # ------------------------------------------------------------------ the track's figures
-    gate_sigma = property(lambda self: self.track.gate_sigma)
-    lost_after_missing = property(lambda self: self.track.lost_after_missing)
-    lost_after_rejected = property(lambda self: self.track.lost_after_rejected)
-    outliers = property(lambda self: self.track.outliers)
-    missing = property(lambda self: self.track.missing)
-    late = property(lambda self: self.track.late)
-    reacquisitions = property(lambda self: self.track.reacquisitions)
-    accepted = property(lambda self: self.track.accepted)
-    consecutive_missing = property(lambda self: self.track.consecutive_missing)
-    consecutive_rejected = property(lambda self: self.track.consecutive_rejected)
-    consistent_frames = property(lambda self: self.track.consistent_frames)
-    lost = property(lambda self: self.track.lost)
-    lost_reason = property(lambda self: self.track.lost_reason)
 
     # ------------------------------------------------------------------ lifecycle
     def reset_all(self) -> None:
@@ -211,18 +212,9 @@ class BallEstimator:
         return self.initialized and not tr.lost and tr.consistent_frames >= ACQUIRE_FRAMES
 
     def _roll_now(self) -> None:
-        """Cache the rolling offsets ``r theta``, ``r theta'`` of the servo model's present
-        state (m, m/s)."""
-        s, rb, tau = self.servo, self._rb, self.servo_tau_s
-        px, py = s.px, s.py
-        if tau > 0.0:
-            thx, thdx = linkage_tilt(px, (s.cx - px) / tau, self._rp, self._d)
-            thy, thdy = linkage_tilt(py, (s.cy - py) / tau, self._rp, self._d)
-        else:
-            thx, thdx = linkage_tilt(px, 0.0, self._rp, self._d)
-            thy, thdy = linkage_tilt(py, 0.0, self._rp, self._d)
-        self._ox, self._oxd = rb * thx, rb * thdx
-        self._oy, self._oyd = rb * thy, rb * thdy
+        """Cache the rolling offsets ``xi - x`` of the servo model's present state."""
+        s = self.servo
+        self._ox, self._oxd, self._oy, self._oyd = self.rolling.offsets(s.px, s.py, s.cx, s.cy)
 
     def _advance_servo(self, t1: float) -> tuple[float, float]:
         """Move the servo model to ``t1``; the mean angles over the step (rad)."""
@@ -336,12 +328,10 @@ class BallEstimator:
             return self._missing("ball absent" if not present else "NaN position")
         self.z_x, self.z_y = zx, zy
         t = t_new
-        # ---- gate, then the measurement update (both axes)
-        # the filter's coordinate is the rolling centre xi = x + r theta
+        # ---- gate:  y = z - H x,  S = H P H' + R  (on the rolling centre xi = x + r theta)
         ox, oy = self._ox, self._oy
         kx, ky = self.kx, self.ky
         R = self.R
-        # ---- gate:  y = z - H x,  S = H P H' + R
         yx, sx = zx + ox - kx.pos, kx.P00 + R
         yy, sy = zy + oy - ky.pos, ky.P00 + R
         dx2, dy2 = yx * yx / sx, yy * yy / sy
@@ -365,25 +355,14 @@ class BallEstimator:
 
     def _maneuver(self, yx: float, sx: float, yy: float, sy: float, on_x: bool, on_y: bool
                   ) -> None:
-        """An innovation beyond MANEUVER_SIGMA (inside the gate): the model missed something,
-        typically a kick, a velocity jump ``dv`` some time ``T`` ago, seen now as
-        ``y ~ dv T``.  Its covariance ``sigma^2 [[T^2, T], [T, 1]]`` with ``sigma ~ |y| / T``
-        couples the position innovation into the velocity (``dv ~ y / T``) in this very
-        update.  Only the excess over the threshold is blamed on a kick: noise that barely
-        crosses it adds almost nothing, a real kick (``|y| >>`` threshold) nearly all of
-        ``y / T``."""
+        """Widen the covariance for a kick (see :func:`maneuver_noise`)."""
         kx, ky = self.kx, self.ky
-        T = MANEUVER_AGE_S
-        ex = abs(yx) - MANEUVER_SIGMA * math.sqrt(sx)
-        ey = abs(yy) - MANEUVER_SIGMA * math.sqrt(sy)
-        qx = ex * ex / (T * T) if on_x else 0.0
-        qy = ey * ey / (T * T) if on_y else 0.0
-        kx.add_noise(qx * T * T, qx * T, qx)
-        ky.add_noise(qy * T * T, qy * T, qy)
+        qx, qy = maneuver_noise(yx, sx, on_x), maneuver_noise(yy, sy, on_y)
+        kx.add_noise(*qx)
+        ky.add_noise(*qy)
         self.maneuvers += 1
         if self.trace is not None:
-            self.trace.append(("noise", (qx * T * T, qx * T, qx), (qy * T * T, qy * T, qy),
-                               (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
+            self.trace.append(("noise", qx, qy, (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
 
     def _predict(self, t1: float) -> None:
         """Predict both filters from ``t_filter`` to ``t1`` through the servo-angle model."""
@@ -460,3 +439,10 @@ class BallEstimator:
                           kx.vel - self._oxd, ky.vel - self._oyd)
         self.predicted_xi = pr.xi
         return ball
+
+
+# The track's figures, readable on the estimator too (C-level getters: telemetry reads some
+# every tick).
+for _name in _TRACK_FIGURES:
+    setattr(BallEstimator, _name, property(attrgetter("track." + _name)))
+del _name

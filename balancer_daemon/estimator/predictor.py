@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import math
 
-from ..model import InverseModel, friction_phi_2d, linkage_tilt
+from ..model import InverseModel, friction_phi_2d
+from .rolling import RollingGeometry
 from .servo_model import ServoCommandModel
 
 __all__ = ["DeadTimePredictor"]
@@ -32,8 +33,8 @@ class DeadTimePredictor:
     servo : ServoCommandModel
     model : InverseModel
         ``alpha`` (rad per m/s^2) and friction.
-    r_ball, r_p, d : float
-        Rolling radius (0: no rolling geometry) and linkage lengths, m.
+    rolling : RollingGeometry
+        ``xi - x`` for a servo state.
     max_horizon_s : float
         Longest horizon predicted across, s.
 
@@ -43,12 +44,12 @@ class DeadTimePredictor:
         The rolling-centre state ``(xi_x, xi_x', xi_y, xi_y')`` of the last prediction.
     """
 
-    def __init__(self, servo: ServoCommandModel, model: InverseModel, r_ball: float, r_p: float,
-                 d: float, max_horizon_s: float):
+    def __init__(self, servo: ServoCommandModel, model: InverseModel, rolling: RollingGeometry,
+                 max_horizon_s: float):
         self.servo = servo
         self.model = model
+        self.rolling = rolling
         self._ainv = 1.0 / model.alpha
-        self._rb, self._rp, self._d = float(r_ball), float(r_p), float(d)
         self.max_horizon_s = float(max_horizon_s)
         self.xi = (math.nan, math.nan, math.nan, math.nan)
 
@@ -90,16 +91,6 @@ class DeadTimePredictor:
         else:
             px, py, cx, cy = servo.px, servo.py, servo.cx, servo.cy
         self.xi = (x, vx, y, vy)
-        rb = self._rb
-        if rb == 0.0:
-            return self.xi
-        tau = servo.tau_s
         # back to the ball relative to the plate: x = xi - r theta, x' = xi' - r theta'
-        rp, d = self._rp, self._d
-        if tau > 0.0:
-            thx, thdx = linkage_tilt(px, (cx - px) / tau, rp, d)
-            thy, thdy = linkage_tilt(py, (cy - py) / tau, rp, d)
-        else:
-            thx, thdx = linkage_tilt(px, 0.0, rp, d)
-            thy, thdy = linkage_tilt(py, 0.0, rp, d)
-        return (x - rb * thx, vx - rb * thdx, y - rb * thy, vy - rb * thdy)
+        ox, oxd, oy, oyd = self.rolling.offsets(px, py, cx, cy)
+        return (x - ox, vx - oxd, y - oy, vy - oyd)

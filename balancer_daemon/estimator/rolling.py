@@ -1,0 +1,50 @@
+r"""The rolling geometry: where the ball is relative to the plate, from the rolling centre.
+
+Tilting the plate by ``theta`` rolls it under the ball, which moves the ball by
+``-r_ball theta`` relative to the plate, so the filter runs on the rolling centre
+``xi = x + r_ball theta(phi)`` (whose acceleration is the still-plate forward model) and
+
+    x = xi - r_ball theta(phi),   x' = xi' - r_ball theta'(phi, phi')
+
+with the servo's rate ``phi' = (c - phi) / tau`` of its first-order lag towards the command
+``c``.  The linkage itself is :func:`balancer_daemon.model.linkage_tilt`.
+"""
+
+from __future__ import annotations
+
+from ..model import linkage_tilt
+
+__all__ = ["RollingGeometry"]
+
+
+class RollingGeometry:
+    """``r_ball theta`` and ``r_ball theta'`` of both axes for a servo state.
+
+    Parameters
+    ----------
+    r_ball : float
+        Rolling radius, m (0 turns the geometry off: ``xi = x``).
+    r_p, d : float
+        Linkage lengths, m.
+    tau_s : float
+        Servo lag time constant, s (0: the servo is at its command, no rate).
+    """
+
+    __slots__ = ("r_ball", "r_p", "d", "tau_s")
+
+    def __init__(self, r_ball: float, r_p: float, d: float, tau_s: float):
+        self.r_ball, self.r_p, self.d = float(r_ball), float(r_p), float(d)
+        self.tau_s = float(tau_s)
+
+    def offsets(self, px: float, py: float, cx: float, cy: float
+                ) -> tuple[float, float, float, float]:
+        """``(r theta_x, r theta_x', r theta_y, r theta_y')`` (m, m/s) for the servo angles
+        ``px, py`` and commands ``cx, cy`` in effect (rad): ``xi - x`` and ``xi' - x'``."""
+        rb, rp, d, tau = self.r_ball, self.r_p, self.d, self.tau_s
+        if tau > 0.0:
+            thx, thdx = linkage_tilt(px, (cx - px) / tau, rp, d)
+            thy, thdy = linkage_tilt(py, (cy - py) / tau, rp, d)
+        else:
+            thx, thdx = linkage_tilt(px, 0.0, rp, d)
+            thy, thdy = linkage_tilt(py, 0.0, rp, d)
+        return rb * thx, rb * thdx, rb * thy, rb * thdy
