@@ -4,7 +4,12 @@
 * ``estimator`` and ``controller`` build on ``model`` (and nothing above them);
 * the per-tick modules import no numpy at all (plain floats on the hot path);
 * ``loop`` never imports ``serial`` or ``balancer_daemon.sim``;
-* ``firmware_protocol`` imports nothing of ``balancer_daemon``.
+* ``firmware_protocol`` imports nothing of ``balancer_daemon``;
+* only ``clock`` reads time on the daemon's side (``sim/``, the hardware's stand-in, keeps
+  its own);
+* the link's parts stay below it: ``reconnect``, ``link_counters``, ``link_events`` are
+  plain Python, ``handshake`` adds the protocol, ``link_port`` and ``link_connection``
+  pyserial; the scenario registry (``sim/scenarios``) is plain data.
 """
 
 from __future__ import annotations
@@ -79,7 +84,8 @@ def test_estimator_and_controller_build_on_the_model_only(name):
 
 
 @pytest.mark.parametrize("name", ["estimator", "controller", "trajectories", "supervisor",
-                                  "loop", "clock"])
+                                  "loop", "clock", "runner", "link", "link_port", "link_counters",
+                                  "reconnect", "link_connection", "link_events", "handshake"])
 def test_no_numpy_on_the_per_tick_path(name):
     mods = module_imports(name)
     assert not {m for m in mods if top(m) in ("numpy", "scipy", "filterpy", "control")}
@@ -115,3 +121,25 @@ def test_the_simulator_depends_on_the_model_and_the_protocol_only(path):
     ours = {m for m in imports_of(path) if top(m) in ("balancer_daemon", "firmware_protocol")}
     bad = {m for m in ours if not any(m == a or m.startswith(a + ".") for a in SIM_MAY_IMPORT)}
     assert not bad, bad
+
+
+@pytest.mark.parametrize("path", sorted(PKG.glob("*.py")), ids=lambda p: p.name)
+def test_only_the_clock_reads_time(path):
+    if path.name == "clock.py":
+        return
+    assert "time" not in imports_of(path), f"{path.name} reads time: take a clock instead"
+
+
+@pytest.mark.parametrize("name,allowed", [
+    ("reconnect", set()),
+    ("link_counters", set()),
+    ("link_port", {"serial", "balancer_daemon.link_counters"}),
+    ("link_events", set()),
+    ("handshake", {"firmware_protocol"}),
+    ("link_connection", {"serial", "balancer_daemon.link_counters", "balancer_daemon.link_events",
+                         "balancer_daemon.link_port", "balancer_daemon.reconnect"}),
+    ("sim/scenarios", set()),
+])
+def test_the_small_parts_stay_small(name, allowed):
+    mods = {m for m in imports_of(PKG / f"{name}.py") if top(m) not in STDLIB}
+    assert mods <= allowed, mods - allowed
