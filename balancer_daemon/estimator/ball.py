@@ -52,7 +52,7 @@ import math
 from operator import attrgetter
 
 from ..model import InverseModel, RigParams, friction_phi_2d
-from .kalman import AxisKalman, measurement_variance
+from .kalman import AxisKalman, both_finite, measurement_variance
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
 from .predictor import DeadTimePredictor
 from .rolling import RollingGeometry
@@ -158,34 +158,36 @@ class BallEstimator:
         self.model = model if model is not None else InverseModel.from_params(p)
         self.R = measurement_variance(sen.pitch_m, est.measurement_std_m)
         self.accel_var = est.process_accel_std_m_s2 ** 2
-        self.pitch_m = float(sen.pitch_m)
+        # (no more than 30 instance attributes: beyond that CPython's key-sharing dict, and
+        # with it the fast attribute access on the per-tick path, is lost)
         self.timing = tm = EstimatorTiming.from_config(cfg)
         self.scan_period_s = tm.scan_period_s
-        self.latency_s = tm.latency_s
-        self.dead_time_s = tm.dead_time_s
         self.actuator_delay_s = tm.actuator_delay_s
-        self.servo_tau_s = tm.servo_tau_s
         # rolling geometry: the ball centre relative to the plate is x = xi - r_ball theta(phi)
         self.rolling = RollingGeometry(p.r_ball if ROLLING_GEOMETRY else 0.0, p.r_p, p.d,
-                                       self.servo_tau_s)
+                                       tm.servo_tau_s)
         self._ainv = 1.0 / self.model.alpha
         # the cell of a reading, widened by any extra sensor noise (2 sigma)
         self.measurement = make_measurement_model(
             str(getattr(est, "measurement_model", MEASUREMENT_MODEL)), self.R,
             0.5 * sen.pitch_m + 2.0 * est.measurement_std_m)
-        self.measurement_model = self.measurement.name
         # a reading this far outside the plate cannot be the ball: an outlier whatever P says
         self.track = TrackPolicy(est.gate_sigma, 0.5 * cfg.rig.L + 2.0 * sen.pitch_m, sen.pitch_m,
                                  est.lost_after_missing, est.lost_after_rejected,
                                  self.scan_period_s)
-        self.clock = SensorClock(self.latency_s)
-        self.servo = ServoCommandModel(self.servo_tau_s)
+        self.clock = SensorClock(tm.latency_s)
+        self.servo = ServoCommandModel(tm.servo_tau_s)
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
         self.kx = AxisKalman(self.R)
         self.ky = AxisKalman(self.R)
         self.trace: list | None = None
         self.maneuvers = 0
         self.reset_all()
+
+    latency_s = property(attrgetter("timing.latency_s"))
+    dead_time_s = property(attrgetter("timing.dead_time_s"))
+    servo_tau_s = property(attrgetter("timing.servo_tau_s"))
+    measurement_model = property(attrgetter("measurement.name"))
 
     # ------------------------------------------------------------------ lifecycle
     def reset_all(self) -> None:
@@ -223,7 +225,8 @@ class BallEstimator:
         if not h > 0.0:
             return s.px, s.py
         r = s.integrate(s.t, t1, True, False)
-        self._roll_now()
+        # _roll_now, inlined (per-tick path)
+        self._ox, self._oxd, self._oy, self._oyd = self.rolling.offsets(s.px, s.py, s.cx, s.cy)
         return r[0] / h, r[1] / h
 
     @property
@@ -344,7 +347,7 @@ class BallEstimator:
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
                                _snapshot(ky, my is not None)))
-        if not (kx.is_finite() and ky.is_finite()):
+        if not both_finite(kx, ky):
             # numerically broken (cannot happen with sane config, but never propagate NaN)
             self._start(now, t, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
             self.status = _INITIALIZED

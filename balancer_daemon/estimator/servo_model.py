@@ -101,6 +101,7 @@ class ServoCommandModel:
         n = len(sched)
         i = 0
         tau = self.tau_s
+        expm1 = math.expm1
         px, py, cx, cy = self.px, self.py, self.cx, self.cy
         i1x = i1y = i2x = i2y = 0.0
         t = t0
@@ -121,7 +122,8 @@ class ServoCommandModel:
                     i2y += i1y * h
                 if tau > 0.0:
                     # int_0^h phi = c h + (p - c) tau (1 - e^{-h/tau})
-                    one_e = -math.expm1(-h / tau)
+                    one_e = -expm1(-h / tau)
+                    keep = 1.0 - one_e
                     dx, dy = px - cx, py - cy
                     if second:
                         # int_0^h (h - s) phi = c h^2/2 + (p - c) tau (h - tau (1 - e^{-h/tau}))
@@ -130,7 +132,7 @@ class ServoCommandModel:
                         i2y += cy * hh + dy * k2
                     i1x += cx * h + dx * tau * one_e
                     i1y += cy * h + dy * tau * one_e
-                    px, py = cx + dx * (1.0 - one_e), cy + dy * (1.0 - one_e)
+                    px, py = cx + dx * keep, cy + dy * keep
                 else:
                     if second:
                         i2x += cx * hh
