@@ -11,7 +11,6 @@ from hypothesis import given, settings, strategies as st
 from balancer_daemon import controller as C
 from balancer_daemon.config import load_config
 from balancer_daemon.controller import AxisPID, Controller
-from balancer_daemon.model import friction_phi_2d
 from balancer_daemon.model import InverseModel, RigParams, inverse_model
 from balancer_daemon.trajectories import Reference
 
@@ -151,19 +150,6 @@ def test_feedforward_is_the_inverse_model():
         assert phy == 0.0
 
 
-def test_two_dimensional_friction_acts_along_the_velocity():
-    m = InverseModel.from_params(RigParams.from_config(BASE))
-    # one axis: the 1-D model exactly
-    for v in (0.05, -0.003, 1e-5):
-        assert friction_phi_2d(v, 0.0, m)[0] == pytest.approx(m.friction_phi(v), rel=1e-12)
-    # moving along y only: no rolling resistance on x
-    assert friction_phi_2d(0.0, 0.05, m)[0] == 0.0
-    # diagonal: the same magnitude as 1-D at that speed, split along the direction
-    fx, fy = friction_phi_2d(0.03, 0.04, m)
-    assert math.hypot(fx, fy) == pytest.approx(abs(m.friction_phi(0.05)), rel=1e-12)
-    assert fx / fy == pytest.approx(0.75, rel=1e-12)
-
-
 def test_bumpless_gain_change():
     cfg = PLAIN.replace(**{"controller.ki": 0.0})
     c = Controller(cfg)
@@ -251,3 +237,11 @@ def test_any_inputs_give_limited_finite_outputs(seq):
             assert math.isfinite(o) and abs(o) <= lim.phi_max
             assert abs(o - l) <= allowed
         last = out
+
+
+def test_weight_time_constant_has_one_home():
+    assert C.weight_time_constant(40.0, 5.0) == 8.0
+    assert C.weight_time_constant(16.0, 0.0) == 0.25
+    assert C.weight_time_constant(0.0, 0.0) == 0.0
+    pid = AxisPID(40.0, 5.0, 12.0, setpoint_weight=0.5)
+    assert pid.weight_time_constant_s == C.weight_time_constant(40.0, 5.0)

@@ -136,3 +136,22 @@ def test_bad_specifications_are_refused():
         D.propose_gains(BASE, 0.0, 3.0)
     with pytest.raises(ValueError):
         D.propose_gains(BASE, 0.6, 120.0)
+
+
+def test_the_design_gain_is_the_update_the_estimator_runs():
+    """loop_timing's Kalman gain follows estimator.measurement_model: the Riccati gain for
+    'gaussian', the cell update's own mean gain for 'cell' (smaller: a held ball's reading
+    tells less), and the observer poles follow the gain."""
+    from balancer_daemon.estimator import BallEstimator
+    from balancer_daemon.estimator.measurement import steady_state_gain
+    gauss = BASE.replace(**{"estimator.measurement_model": "gaussian"})
+    cell = BASE.replace(**{"estimator.measurement_model": "cell"})
+    tg, tc = D.loop_timing(gauss), D.loop_timing(cell)
+    est = BallEstimator(gauss)
+    assert (tg.K0, tg.K1) == pytest.approx(
+        D.steady_state_kalman_gain(est.scan_period_s, est.accel_var, est.R), rel=1e-12)
+    est = BallEstimator(cell)
+    assert (tc.K0, tc.K1) == pytest.approx(
+        steady_state_gain(est.measurement, est.scan_period_s, est.accel_var), rel=1e-12)
+    assert tc.K0 < tg.K0 and tc.K1 < tg.K1
+    assert max(p.real for p in tc.observer_poles) > max(p.real for p in tg.observer_poles)

@@ -1,5 +1,6 @@
-"""Estimator: the hand-unrolled filter against filterpy (the oracle), convergence, gating,
-timing (gaps, wraps, late frames), ball loss, re-acquisition and dead-time prediction."""
+"""BallEstimator, the composition: its whole F/Q/B/u/H/R sequence against filterpy (the
+oracle), convergence, gating, timing (gaps, wraps, late frames), ball loss, re-acquisition
+and dead-time prediction.  The parts have their own test files (test_estimator_*.py)."""
 
 from __future__ import annotations
 
@@ -8,19 +9,17 @@ import random
 
 import numpy as np
 import pytest
-from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as fp_predict
 from filterpy.kalman import update as fp_update
 
 from balancer_daemon import estimator as E
 from balancer_daemon.config import load_config
-from balancer_daemon.estimator import (AxisKalman, BallEstimator, FrameStatus,
-                                       measurement_variance, truncated_normal_moments)
-from balancer_daemon.estimator.measurement import cell_pseudo_measurement
+from balancer_daemon.estimator import BallEstimator, FrameStatus, measurement_variance
 from balancer_daemon.model import (InverseModel, RigParams, forward_model_exact, tilt_from_servo,
                                    tilt_rate)
 from firmware_protocol import Ball
+from test_estimator_kalman import _filterpy_pair, _fpmats
 
 CFG = load_config()
 SCAN = 1.0 / CFG.sensor.scan_rate_hz
@@ -52,71 +51,6 @@ def test_measurement_noise_is_quantisation_variance():
     est = BallEstimator(CFG)
     assert est.R == pytest.approx(CFG.sensor.pitch_m ** 2 / 12.0, rel=1e-15)
     assert est.accel_var == pytest.approx(CFG.estimator.process_accel_std_m_s2 ** 2)
-
-
-def _filterpy_pair(x0, v0, P00, P11, R):
-    kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
-    kf.x = np.array([[x0], [v0]])
-    kf.P = np.array([[P00, 0.0], [0.0, P11]])
-    kf.H = np.array([[1.0, 0.0]])
-    kf.R = np.array([[R]])
-    return kf, (kf.x.copy(), kf.P.copy())
-
-
-def _fpmats(dt, var):
-    F = np.array([[1.0, dt], [0.0, 1.0]])
-    B = np.array([[0.5 * dt ** 2], [dt]])
-    Q = Q_discrete_white_noise(dim=2, dt=dt, var=var)
-    return F, B, Q
-
-
-def test_axis_kalman_matches_filterpy_step_by_step():
-    """Random predicts (varying dt, u, Q), updates (varying z, R) and skipped updates:
-    every x, P, prior, K, S, y equal filterpy's object and procedural API to 1e-12."""
-    rng = random.Random(1234)
-    R0 = measurement_variance(PITCH)
-    mine = AxisKalman(R0)
-    mine.initialize(0.012, -0.03, R0, 0.01)
-    kf, (x, P) = _filterpy_pair(0.012, -0.03, R0, 0.01, R0)
-    H = np.array([[1.0, 0.0]])
-    for k in range(400):
-        dt = rng.choice([SCAN, SCAN, SCAN, 2 * SCAN, 0.0049, 0.0012])
-        u = rng.uniform(-1.5, 1.5)
-        var = rng.choice([0.09, 0.25, 1.0])
-        mine.predict(dt, u, var)
-        F, B, Q = _fpmats(dt, var)
-        kf.predict(u=np.array([[u]]), B=B, F=F, Q=Q)
-        x, P = fp_predict(x, P, F=F, Q=Q, u=np.array([[u]]), B=B)
-        close(mine.x_prior, kf.x_prior, f"x_prior {k}", scale=0.05)
-        close(mine.P_prior, kf.P_prior, f"P_prior {k}")
-        close(mine.x, x, f"procedural x {k}")
-        close(mine.P, P, f"procedural P {k}")
-        close(mine.F, F, "F")
-        close(mine.B, B, "B")
-        close(mine.Q, Q, "Q")
-        r = rng.random()
-        if r < 0.2:
-            mine.skip_update()
-            kf.update(None)
-            x, P = fp_update(x, P, None, R0)
-        else:
-            z = mine.pos + rng.gauss(0.0, 0.001)
-            Rk = R0 if r < 0.6 else rng.uniform(1e-8, 1e-6)
-            mine.update(z, Rk)
-            kf.update(z, R=Rk)
-            x, P, y, K, S, _ll = fp_update(x, P, np.array([[z]]), np.array([[Rk]]), H,
-                                           return_all=True)
-            close(mine.K, kf.K, f"K {k}")
-            close(mine.S, kf.S, f"S {k}")
-            close(mine.y, kf.y, f"y {k}", scale=0.05)
-            close(mine.K, K, f"procedural K {k}")
-            close(mine.S, S, f"procedural S {k}")
-            close(mine.y, y, f"procedural y {k}", scale=0.05)
-            assert mine.mahalanobis == pytest.approx(kf.mahalanobis, rel=1e-12)
-        close(mine.x_post, kf.x_post, f"x_post {k}")
-        close(mine.P_post, kf.P_post, f"P_post {k}")
-        close(mine.x, x, f"procedural x_post {k}")
-        close(mine.P, P, f"procedural P_post {k}")
 
 
 # --------------------------------------------------------------------------- the estimator vs filterpy
@@ -289,46 +223,6 @@ def test_estimator_replays_through_filterpy(monkeypatch, model):
     # missing scans and outliers became predict-only steps
     assert n_skip >= 4 + 3 + 2
     assert est.outliers == 3
-
-
-def test_cell_update_is_the_truncated_prior():
-    """The pseudo-measurement reproduces the truncated-Gaussian moments exactly, and the
-    velocity moves by the prior's regression P01/P00."""
-    kf = AxisKalman(measurement_variance(PITCH))
-    kf.initialize(0.0101, 0.05, 4e-7, 0.02, P01=2e-5)
-    m, v = truncated_normal_moments(kf.pos, kf.P00, 0.01, 0.0125)
-    pos0, vel0, P00, P01 = kf.pos, kf.vel, kf.P00, kf.P01
-    z, R = cell_pseudo_measurement(kf.pos, kf.P00, 0.01125, 0.00125)
-    kf.update(z, R)
-    assert kf.pos == pytest.approx(m, rel=1e-12)
-    assert kf.P00 == pytest.approx(v, rel=1e-9)
-    assert kf.vel == pytest.approx(vel0 + P01 / P00 * (m - pos0), rel=1e-12)
-    # a prior well inside a wide cell learns nothing
-    kf.initialize(0.0, 0.0, 1e-8, 1e-3)
-    assert cell_pseudo_measurement(kf.pos, kf.P00, 0.0, 0.00125) is None
-
-
-@pytest.mark.parametrize("mu,var,a,b", [
-    (0.0, 1.0, -1.0, 1.0), (0.3, 0.5, 0.0, 2.0), (0.0, 1.0, 2.0, 3.0), (0.0, 1.0, -6.0, -3.5),
-    (0.0, 1e-8, 1e-3, 2e-3),                      # cell 10 sigma away: the tail formula
-    (0.0, 1e-8, -2e-3, -1e-3), (0.01, 4e-7, 0.0075, 0.01),
-])
-def test_truncated_normal_moments_against_quadrature(mu, var, a, b):
-    s = math.sqrt(var)
-    # integrate on a fine grid in the region where the mass is (near the nearest edge)
-    lo, hi = max(a, mu - 12 * s), min(b, mu + 12 * s)
-    if lo >= hi:       # all the mass at an edge: integrate next to it
-        lo, hi = (a, a + 40 * s * s / max(abs(a - mu), s)) if a > mu else (b - 40 * s * s / max(abs(b - mu), s), b)
-    x = np.linspace(lo, hi, 400001)
-    w = np.exp(-0.5 * ((x - mu) / s) ** 2 - 0.5 * ((max(a - mu, mu - b, 0.0) / s) ** 2) * 0)
-    # shift the exponent for numerical range
-    logw = -0.5 * ((x - mu) / s) ** 2
-    w = np.exp(logw - logw.max())
-    m_ref = np.trapezoid(w * x, x) / np.trapezoid(w, x)
-    v_ref = np.trapezoid(w * (x - m_ref) ** 2, x) / np.trapezoid(w, x)
-    m, v = truncated_normal_moments(mu, var, a, b)
-    assert m == pytest.approx(m_ref, rel=1e-6, abs=1e-6 * (b - a))
-    assert v == pytest.approx(v_ref, rel=2e-3)
 
 
 # --------------------------------------------------------------------------- behaviour

@@ -548,3 +548,33 @@ def test_reference_rig_coefficients(ref):
     assert close(m.alpha, 7 * 0.09 / (5 * 9.81 * 0.08))     # 0.1606 rad s^2/m
     assert close(m.beta, 0.003 * 0.09 / 0.08)               # 3.375e-3 rad
     assert abs(m.alpha - 0.16055) < 1e-5
+
+
+def test_two_dimensional_friction_acts_along_the_velocity():
+    m = M.InverseModel.from_params(RigParams.from_config(load_config()))
+    # one axis: the 1-D model exactly
+    for v in (0.05, -0.003, 1e-5):
+        assert M.friction_phi_2d(v, 0.0, m)[0] == pytest.approx(m.friction_phi(v), rel=1e-12)
+    # moving along y only: no rolling resistance on x
+    assert M.friction_phi_2d(0.0, 0.05, m)[0] == 0.0
+    # diagonal: the same magnitude as 1-D at that speed, split along the direction
+    fx, fy = M.friction_phi_2d(0.03, 0.04, m)
+    assert math.hypot(fx, fy) == pytest.approx(abs(m.friction_phi(0.05)), rel=1e-12)
+    assert fx / fy == pytest.approx(0.75, rel=1e-12)
+
+
+@settings(max_examples=200, derandomize=True, deadline=None)
+@given(phi=st.floats(-1.2, 1.2), phid=st.floats(-10, 10))
+def test_the_linkage_helpers_are_the_formula(phi, phid):
+    """``linkage_tilt`` is atan(r_p phi / d) and its rate, bit for bit; ``linkage_sin_cos``
+    the sine, cosine and slope of that tilt without a trig call."""
+    p = RigParams.from_config(load_config())
+    rp, d = p.r_p, p.d
+    th, thd = M.linkage_tilt(phi, phid, rp, d)
+    assert th == math.atan(rp * phi / d)
+    assert thd == rp * d * phid / (d * d + rp * rp * phi * phi)
+    assert (M.tilt_from_servo(phi, p), M.tilt_rate(phi, phid, p)) == (th, thd)
+    s, c, slope = M.linkage_sin_cos(phi, rp / d)
+    assert s == pytest.approx(math.sin(th), rel=1e-12, abs=1e-15)
+    assert c == pytest.approx(math.cos(th), rel=1e-12)
+    assert slope == pytest.approx(rp * d / (d * d + rp * rp * phi * phi), rel=1e-12)

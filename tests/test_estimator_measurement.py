@@ -1,0 +1,129 @@
+"""Measurement strategies: the cell update is the truncated prior, the registry builds a
+strategy by name, and the steady-state gain the design uses is the filter's own."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from balancer_daemon.config import load_config
+from balancer_daemon.estimator import AxisKalman, BallEstimator, measurement_variance
+from balancer_daemon.estimator import measurement as M
+from balancer_daemon.estimator.measurement import (CellMeasurement, GaussianMeasurement,
+                                                   MeasurementModel, cell_pseudo_measurement,
+                                                   make_measurement_model, steady_state_gain,
+                                                   truncated_normal_moments)
+
+CFG = load_config()
+PITCH = CFG.sensor.pitch_m
+SCAN = 1.0 / CFG.sensor.scan_rate_hz
+
+
+def test_cell_update_is_the_truncated_prior():
+    """The pseudo-measurement reproduces the truncated-Gaussian moments exactly, and the
+    velocity moves by the prior's regression P01/P00."""
+    kf = AxisKalman(measurement_variance(PITCH))
+    kf.initialize(0.0101, 0.05, 4e-7, 0.02, P01=2e-5)
+    m, v = truncated_normal_moments(kf.pos, kf.P00, 0.01, 0.0125)
+    pos0, vel0, P00, P01 = kf.pos, kf.vel, kf.P00, kf.P01
+    z, R = cell_pseudo_measurement(kf.pos, kf.P00, 0.01125, 0.00125)
+    kf.update(z, R)
+    assert kf.pos == pytest.approx(m, rel=1e-12)
+    assert kf.P00 == pytest.approx(v, rel=1e-9)
+    assert kf.vel == pytest.approx(vel0 + P01 / P00 * (m - pos0), rel=1e-12)
+    # a prior well inside a wide cell learns nothing
+    kf.initialize(0.0, 0.0, 1e-8, 1e-3)
+    assert cell_pseudo_measurement(kf.pos, kf.P00, 0.0, 0.00125) is None
+
+
+@pytest.mark.parametrize("mu,var,a,b", [
+    (0.0, 1.0, -1.0, 1.0), (0.3, 0.5, 0.0, 2.0), (0.0, 1.0, 2.0, 3.0), (0.0, 1.0, -6.0, -3.5),
+    (0.0, 1e-8, 1e-3, 2e-3),                      # cell 10 sigma away: the tail formula
+    (0.0, 1e-8, -2e-3, -1e-3), (0.01, 4e-7, 0.0075, 0.01),
+])
+def test_truncated_normal_moments_against_quadrature(mu, var, a, b):
+    s = math.sqrt(var)
+    # integrate on a fine grid in the region where the mass is (near the nearest edge)
+    lo, hi = max(a, mu - 12 * s), min(b, mu + 12 * s)
+    if lo >= hi:       # all the mass at an edge: integrate next to it
+        lo, hi = (a, a + 40 * s * s / max(abs(a - mu), s)) if a > mu else (b - 40 * s * s / max(abs(b - mu), s), b)
+    x = np.linspace(lo, hi, 400001)
+    w = np.exp(-0.5 * ((x - mu) / s) ** 2 - 0.5 * ((max(a - mu, mu - b, 0.0) / s) ** 2) * 0)
+    # shift the exponent for numerical range
+    logw = -0.5 * ((x - mu) / s) ** 2
+    w = np.exp(logw - logw.max())
+    m_ref = np.trapezoid(w * x, x) / np.trapezoid(w, x)
+    v_ref = np.trapezoid(w * (x - m_ref) ** 2, x) / np.trapezoid(w, x)
+    m, v = truncated_normal_moments(mu, var, a, b)
+    assert m == pytest.approx(m_ref, rel=1e-6, abs=1e-6 * (b - a))
+    assert v == pytest.approx(v_ref, rel=2e-3)
+
+
+def test_the_registry_builds_each_strategy_by_name():
+    R = measurement_variance(PITCH)
+    assert set(M.MEASUREMENT_MODELS) == {"cell", "gaussian"}
+    for name, cls in M.MEASUREMENT_MODELS.items():
+        m = make_measurement_model(name, R, 0.5 * PITCH)
+        assert type(m) is cls and m.name == name and m.R == R and m.half_width_m == 0.5 * PITCH
+    with pytest.raises(ValueError, match="measurement_model must be one of 'cell', 'gaussian'"):
+        make_measurement_model("kalman2", R, 0.5 * PITCH)
+
+
+def test_a_third_strategy_is_one_registered_class(monkeypatch):
+    """What the estimator runs comes from the registry: a new class registered under a name
+    is what BallEstimator uses for that name (the config's choices are config.py's)."""
+    seen = []
+
+    class Halved(GaussianMeasurement):
+        name = "halved"
+
+        def update(self, kx, ky, zx, zy):
+            seen.append((zx, zy))
+            kx.update(zx, 4.0 * self.R)
+            ky.update(zy, 4.0 * self.R)
+            return (zx, 4.0 * self.R), (zy, 4.0 * self.R)
+
+    monkeypatch.setitem(M.MEASUREMENT_MODELS, "halved", Halved)
+    cfg = CFG.replace(**{"estimator.measurement_model": "gaussian"})
+    est = BallEstimator(cfg)
+    est.measurement = make_measurement_model("halved", est.R, 0.5 * PITCH)
+    from firmware_protocol import Ball
+    for k in range(4):
+        est.process(k * SCAN, Ball(k * 5000, 0.001, 0.0, True, 16))
+    assert len(seen) == 3 and est.measurement_model == "halved"
+    assert est.kx.R == est.R and est.kx.S == pytest.approx(est.kx.P_prior[0][0] + 4.0 * est.R)
+
+
+def test_gaussian_and_cell_updates_report_what_they_used():
+    R = measurement_variance(PITCH)
+    kx, ky = AxisKalman(R), AxisKalman(R)
+    kx.initialize(0.0, 0.0, R, 1.0)
+    ky.initialize(0.0, 0.0, R, 1.0)
+    mx, my = GaussianMeasurement(R, 0.5 * PITCH).update(kx, ky, 0.001, -0.001)
+    assert mx == (0.001, R) and my == (-0.001, R)
+    assert kx.y == 0.001 and ky.y == -0.001
+    # the cell update on a prior well inside the cell: no update, the posterior is the prior
+    kx.initialize(0.0, 0.0, 1e-10, 1.0)
+    ky.initialize(0.0, 0.0, 1e-10, 1.0)
+    mx, my = CellMeasurement(R, 0.5 * PITCH).update(kx, ky, 0.0, 0.0)
+    assert mx is None and my is None and kx.x_post == kx.x_prior
+    assert isinstance(CellMeasurement(R, 1.0), MeasurementModel)
+
+
+def test_steady_state_gain_of_each_update():
+    """Gaussian: the Riccati fixed point (filterpy agreement is in test_design.py).  Cell: a
+    deterministic mean gain, positive and below the Gaussian one (a reading on a held ball
+    tells less than white noise of variance pitch^2/12 would), with the same sign pattern."""
+    R, var = measurement_variance(PITCH), CFG.estimator.process_accel_std_m_s2 ** 2
+    g = steady_state_gain(make_measurement_model("gaussian", R, 0.5 * PITCH), SCAN, var)
+    cell = make_measurement_model("cell", R, 0.5 * PITCH)
+    c = steady_state_gain(cell, SCAN, var)
+    assert c == steady_state_gain(cell, SCAN, var)                 # deterministic
+    assert 0.0 < c[0] < g[0] and 0.0 < c[1] < g[1]
+    # the average does not depend on the window once past the warm-up
+    c2 = steady_state_gain(cell, SCAN, var, warmup=6000, steps=16000)
+    assert c2 == pytest.approx(c, rel=0.02)
+    assert all(math.isfinite(v) for v in c + g)
+    assert np.isfinite(np.asarray(c)).all()

@@ -1,0 +1,44 @@
+"""SensorClock: u32 timestamps unwrapped, late frames refused, the host/firmware offset."""
+
+from __future__ import annotations
+
+import pytest
+
+from balancer_daemon.estimator.sensor_clock import CLOCK_DRIFT_PPM, CLOCK_RESYNC_S, SensorClock
+
+
+def test_timestamps_unwrap_across_the_u32_wrap_and_late_frames_change_nothing():
+    c = SensorClock(latency_s=0.005)
+    start = 0xFFFF_FFFF - 4999                      # 5 ms before the wrap
+    assert c.receive(1.0, start) == 0.0 and c.restarted
+    assert c.receive(1.005, (start + 5000) & 0xFFFF_FFFF) == pytest.approx(0.005)
+    assert c.receive(1.010, (start + 10000) & 0xFFFF_FFFF) == pytest.approx(0.010)
+    assert c.prev_t_s == pytest.approx(0.005) and not c.restarted
+    assert c.receive(1.011, (start + 10000) & 0xFFFF_FFFF) is None     # duplicate
+    assert c.receive(1.012, (start + 5000) & 0xFFFF_FFFF) is None      # out of order
+    assert c.t_s == pytest.approx(0.010)
+
+
+def test_offset_is_the_earliest_arrival_and_decays_slowly():
+    c = SensorClock(latency_s=0.005)
+    c.receive(10.0, 0)
+    assert c.offset_s == pytest.approx(0.005 - 10.0)
+    # a frame that arrives 2 ms later than the bound does not move the offset down...
+    c.receive(10.007, 5000)
+    off = c.offset_s
+    assert off == pytest.approx(0.005 - 10.0 - CLOCK_DRIFT_PPM * 1e-6 * 0.007)
+    # ...one that arrives earlier than the offset allows moves it up at once
+    c.receive(10.0095, 10000)
+    assert c.offset_s == pytest.approx(0.010 + 0.005 - 10.0095)
+
+
+def test_a_clock_step_restarts_the_offset_and_a_nan_host_time_is_ignored():
+    c = SensorClock(latency_s=0.005)
+    c.receive(10.0, 0)
+    c.receive(10.0 + 0.005 + 2 * CLOCK_RESYNC_S, 5000)    # the host clock jumped forward
+    assert c.restarted and c.offset_s == pytest.approx(0.005 + 0.005 - 10.0 - 0.005 - 2 * CLOCK_RESYNC_S)
+    off = c.offset_s
+    assert c.receive(float("nan"), 10000) == pytest.approx(0.010)
+    assert c.offset_s == off and not c.restarted
+    c.reset()
+    assert c.offset_s is None and c.t_s == 0.0
