@@ -127,3 +127,15 @@ def test_steady_state_gain_of_each_update():
     assert c2 == pytest.approx(c, rel=0.02)
     assert all(math.isfinite(v) for v in c + g)
     assert np.isfinite(np.asarray(c)).all()
+
+
+def test_the_config_offers_exactly_the_registered_strategies():
+    """config.py (a leaf module: it imports nothing of the estimator) lists the choices of
+    estimator.measurement_model itself; this keeps that list and the registry one set, so a
+    third strategy that is registered but not offered (or the reverse) fails here."""
+    import dataclasses
+
+    from balancer_daemon.config import EstimatorConfig
+
+    field = {f.name: f for f in dataclasses.fields(EstimatorConfig)}["measurement_model"]
+    assert set(field.metadata["choices"]) == set(M.MEASUREMENT_MODELS)
