@@ -7,7 +7,7 @@ Per axis, the controller asks for a ball *acceleration* (m/s^2):
     D  = kd (r' - x')                 kd in 1/s, x' = the estimator's velocity (no
                                       differentiated noise); r' is analytic
     FF = r'' + friction_phi(x') / alpha          (when feedforward is on; friction along the
-                                                 2-D velocity, see estimator.friction_phi_2d)
+                                                 2-D velocity, see model.friction_phi_2d)
 
 and the simplified inverse model turns it into a servo angle:
 
@@ -39,20 +39,27 @@ from __future__ import annotations
 
 import math
 
-from .estimator import friction_phi_2d
-from .model import InverseModel, RigParams
+from .model import InverseModel, RigParams, friction_phi_2d
 
-__all__ = ["AxisPID", "Controller", "INTEGRAL_ZONE_M"]
+__all__ = ["AxisPID", "Controller", "INTEGRAL_ZONE_M", "weight_time_constant"]
 
 #: The integral only integrates while ``|r - x|`` is within this distance, m (integral
 #: separation): far from the target P and D do the work, and a kick or a step does not wind
-#: up an integral that would later hold the ball off target.  Candidate config key
+#: up an integral that would later hold the ball off target.  Used when the config has no
 #: ``controller.integral_zone_m``.
 INTEGRAL_ZONE_M = 0.005
 
 
 def _finite(v: float) -> bool:
     return v - v == 0.0
+
+
+def weight_time_constant(kp: float, ki: float) -> float:
+    """``T_w = kp / ki`` (s) of the setpoint-weight prefilter of :class:`AxisPID`
+    (``1/sqrt(kp)`` if ``ki = 0``, 0 without gains)."""
+    if ki > 0.0:
+        return kp / ki
+    return 1.0 / math.sqrt(kp) if kp > 0.0 else 0.0
 
 
 class AxisPID:
@@ -64,7 +71,7 @@ class AxisPID:
     ``r_w - x``.  For the linear loop this is the textbook ``P = kp (b r - x)``,
     ``I = ki int(r - x)``; unlike it, the ball still settles on target when the integral is
     clamped or outside its zone (the textbook form needs the integral to carry
-    ``kp (1 - b) r``: 0.7 m/s^2 for 30 mm on the reference rig, beyond the 0.3 clamp).
+    ``kp (1 - b) r``, which can be beyond the integral's clamp).
 
     Parameters
     ----------
@@ -113,10 +120,8 @@ class AxisPID:
 
     @property
     def weight_time_constant_s(self) -> float:
-        """``T_w = kp / ki`` of the setpoint-weight prefilter (``1/sqrt(kp)`` if ``ki = 0``)."""
-        if self.ki > 0.0:
-            return self.kp / self.ki
-        return 1.0 / math.sqrt(self.kp) if self.kp > 0.0 else 0.0
+        """``T_w`` of the setpoint-weight prefilter (see :func:`weight_time_constant`)."""
+        return weight_time_constant(self.kp, self.ki)
 
     def step(self, dt: float, r: float, rd: float, ff: float, x: float, v: float,
              alpha: float, lo: float, hi: float) -> float:
