@@ -797,6 +797,10 @@ class ControlServer:
         loop = self.runner.loop
         if loop.supervisor.state.name != "FAULT":
             return {"ok": True, "state": loop.supervisor.state.name, "note": "nothing to resume"}
+        link_state = str(getattr(self.runner.link, "state", "ready"))
+        if link_state != "ready":
+            raise RequestError(f"the link to the rig is {link_state}: resume once it is connected "
+                               "(the plate stays level meanwhile)")
         loop.clear_fault(now, "resumed by the operator (balancer tune resume)")
         return {"ok": True, "state": loop.supervisor.state.name}
 

@@ -360,6 +360,22 @@ def test_level_then_resume():
     bench.balance()
 
 
+def test_resume_waits_for_the_link():
+    from types import SimpleNamespace
+
+    bench = Bench()
+    sock = bench.client()
+    bench.balance()
+    assert one(bench, sock, {"cmd": "level"})["ok"]
+    real, bench.runner.link = bench.runner.link, SimpleNamespace(state="handshaking")
+    sock.sendall(b'{"cmd": "resume"}\n')
+    bench.server.service(bench.records[-1].t + 0.005, None)      # between ticks, link not up
+    reply = lines(sock)[0]
+    assert not reply["ok"] and "link to the rig is handshaking" in reply["error"]
+    assert bench.loop.supervisor.state.name == "FAULT"
+    bench.runner.link = real
+
+
 # --------------------------------------------------------------------------- save
 
 def test_save_round_trips_the_file_with_its_comments(tmp_path):
