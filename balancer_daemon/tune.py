@@ -287,7 +287,7 @@ def _record(cfg, args) -> int:
 
 def _live_cfg(cfg, values: dict):
     """The config with the daemon's live tuning in it."""
-    from .control import TUNABLES
+    from .tuning import TUNABLES
 
     try:
         return override(cfg, {TUNABLES[k]: v for k, v in values.items() if k in TUNABLES})

@@ -24,7 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from balancer_daemon.clock import VirtualClock  # noqa: E402
 from balancer_daemon.config import load_config  # noqa: E402
-from balancer_daemon.control import ControlServer, Tuning, _inline  # noqa: E402
+from balancer_daemon.control import ControlServer, _inline  # noqa: E402
+from balancer_daemon.tuning import Tuning  # noqa: E402
 from balancer_daemon.link import Link  # noqa: E402
 from balancer_daemon.loop import ControlLoop  # noqa: E402
 from balancer_daemon.runner import Runner  # noqa: E402

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import socket
@@ -15,19 +14,21 @@ import pytest
 from balancer_daemon import trajectories as tr
 from balancer_daemon.clock import VirtualClock
 from balancer_daemon.config import load_config
-from balancer_daemon.control import (MAX_LINE_BYTES, RECV_BYTES, REQUESTS_PER_TICK, ControlServer, Tuning,
-                                     YamlSaver, _inline, bind_control_socket, open_control_server)
+from balancer_daemon.control import (MAX_LINE_BYTES, RECV_BYTES, REQUESTS_PER_TICK, ControlServer,
+                                     _inline, bind_control_socket, open_control_server)
+from balancer_daemon.link import Link
 from balancer_daemon.loop import ControlLoop
 from balancer_daemon.runner import Runner
 from balancer_daemon.sim.firmware import FirmwareEmulator
 from balancer_daemon.sim.loopback import loopback_pair
 from balancer_daemon.sim.rig import SimulatedRig
-from balancer_daemon.link import Link
-from balancer_daemon.simulation import TICK_PHASE_S
 from balancer_daemon.telemetry import read_csv
+from balancer_daemon.tuning import Tuning, YamlSaver
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "balancer.yaml"
+#: Ticks fall this long after the firmware's scans (as in the lock-step simulator).
+TICK_PHASE_S = 0.0005
 
 
 class FakeTimer:

@@ -1,0 +1,69 @@
+"""Live tuning: validation of a whole change, and saving it back into the YAML file."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from balancer_daemon.config import load_config
+from balancer_daemon.loop import ControlLoop
+from balancer_daemon.tuning import RequestError, Tuning, YamlSaver, setpoint
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
+
+
+@pytest.fixture
+def copy(tmp_path) -> Path:
+    path = tmp_path / "balancer.yaml"
+    shutil.copy(CONFIG, path)
+    return path
+
+
+def test_prepare_validates_everything_before_applying(cfg):
+    loop = ControlLoop(cfg)
+    tuning = Tuning(cfg)
+    with pytest.raises(RequestError, match="controller.ki: must be >= 0"):
+        tuning.prepare({"kp": 45, "ki": -1}, loop, 0.0)
+    with pytest.raises(RequestError, match="either setpoint or trajectory"):
+        tuning.prepare({"setpoint": [0, 0], "trajectory": {"kind": "Hold"}}, loop, 0.0)
+    with pytest.raises(RequestError, match="start_in_s"):
+        tuning.prepare({"trajectory": {"kind": "Hold", "start_in_s": -1}}, loop, 0.0)
+    assert tuning.values()["kp"] == 40.0 and loop.controller.gains[0] == 40.0
+    apply = tuning.prepare({"kp": 45, "setpoint": [0.01, 0.0]}, loop, 2.0)
+    assert loop.controller.gains[0] == 40.0                  # nothing until applied
+    assert apply() == {"t0": 2.0}
+    assert loop.controller.gains[0] == 45.0 and tuning.cfg.controller.kp == 45.0
+    assert setpoint(loop, 2.0) == [0.01, 0.0]
+    assert loop.trajectory.shape_s > 0                          # a move, not a jump
+
+
+def test_saver_adds_a_key_the_file_lacked_into_its_section(copy):
+    text = copy.read_text().replace("  integral_zone_m: 0.005    # m      integrate only this close "
+                                    "to the target (default 0.005)\n", "")
+    copy.write_text(text)
+    saver = YamlSaver(copy)
+    out = saver.save({"controller.integral_zone_m": 0.004, "controller.kp": 40.0})
+    assert out["changed"] == ["controller.integral_zone_m"]
+    assert load_config(copy).controller.integral_zone_m == 0.004
+    lines = copy.read_text().splitlines()
+    assert len(lines) == len(text.splitlines()) + 1 and "# m/s^2  clamp" in copy.read_text()
+    assert saver.save({"controller.integral_zone_m": 0.005})["changed"] == [
+        "controller.integral_zone_m"]                            # present now: rewritten
+
+
+def test_saver_refuses_a_changed_file_and_leaves_it(copy):
+    saver = YamlSaver(copy)
+    copy.write_text(copy.read_text().replace("kd: 12.0 ", "kd: 13.0 "))
+    with pytest.raises(RequestError, match="changed on disk"):
+        saver.save({"controller.kp": 41.0})
+    assert load_config(copy).controller.kp == 40.0 and load_config(copy).controller.kd == 13.0
+
+
+def test_saver_never_writes_a_file_that_would_not_load(copy):
+    saver = YamlSaver(copy)
+    before = copy.read_text()
+    with pytest.raises(RequestError, match="would not load"):
+        saver.save({"limits.x_max": 0.2})                        # beyond rig.L / 2
+    assert copy.read_text() == before and not list(copy.parent.glob(".*tmp"))
