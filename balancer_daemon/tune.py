@@ -555,8 +555,9 @@ def _design_prediction(live, amplitude_m: float, shape_s: float) -> dict:
             "applies": shape_s == 0.0, "step_response": d.step_response}
 
 
-def _ascii_plot(res: StepResult, amplitude_m: float, axis: str, width: int = 60, height: int = 12) -> str:
-    """The step (estimate) as text: time across, position up, target marked ``-``."""
+def _ascii_plot(res: StepResult, axis: str, width: int = 60, height: int = 12) -> str:
+    """The step (the estimate along ``axis``) as text: time across, position up (mm), the
+    target marked ``-``."""
     sig = res.x if axis == "x" else res.y
     a0 = res.start_m[0 if axis == "x" else 1]
     a1 = res.target_m[0 if axis == "x" else 1]
@@ -573,8 +574,8 @@ def _ascii_plot(res: StepResult, amplitude_m: float, axis: str, width: int = 60,
     for ti, v in zip(res.t, sig):
         c = min(width - 1, int(ti / t_end * (width - 1)))
         rows[row(v)][c] = "*"
-    lines = [f"{(hi if i == 0 else lo if i == height - 1 else math.nan) * 1e3:7.1f} |"
-             .replace("    nan", "       ") + "".join(r) for i, r in enumerate(rows)]
+    labels = {0: f"{hi * 1e3:7.1f}", height - 1: f"{lo * 1e3:7.1f}"}     # mm, top and bottom
+    lines = [labels.get(i, " " * 7) + " |" + "".join(r) for i, r in enumerate(rows)]
     lines.append(" " * 8 + "+" + "-" * width)
     lines.append(" " * 9 + f"0 s{'':{width - 12}}{t_end:.1f} s")
     return "\n".join(lines)
@@ -665,7 +666,7 @@ def _step(cfg, args) -> int:
     dropped = sum(r.dropped for r in results)
     if dropped:
         print(f"  note: {dropped} telemetry records were dropped on the way (slow client)")
-    print(_ascii_plot(results[0], amp, args.axis))
+    print(_ascii_plot(results[0], args.axis))
     if args.plot:
         print(f"plot: {args.plot}")
     return EXIT_OK
