@@ -5,20 +5,11 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 
 from balancer_daemon import analysis as AN
 from balancer_daemon import model as M
-from balancer_daemon.config import load_config
-
-REFERENCE = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(REFERENCE)
 
 
 @pytest.fixture(scope="module")

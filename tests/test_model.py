@@ -26,17 +26,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from balancer_daemon import model as M
-from balancer_daemon.config import load_config
 from balancer_daemon.model import RigParams
-
-from pathlib import Path
-
-REFERENCE = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 
 
 @pytest.fixture(scope="module")
-def ref() -> RigParams:
-    return RigParams.from_config(load_config(REFERENCE))
+def ref(cfg) -> RigParams:
+    return RigParams.from_config(cfg)
 
 
 def random_rig(rng: random.Random) -> RigParams:
@@ -550,8 +545,8 @@ def test_reference_rig_coefficients(ref):
     assert abs(m.alpha - 0.16055) < 1e-5
 
 
-def test_two_dimensional_friction_acts_along_the_velocity():
-    m = M.InverseModel.from_params(RigParams.from_config(load_config()))
+def test_two_dimensional_friction_acts_along_the_velocity(ref):
+    m = M.InverseModel.from_params(ref)
     # one axis: the 1-D model exactly
     for v in (0.05, -0.003, 1e-5):
         assert M.friction_phi_2d(v, 0.0, m)[0] == pytest.approx(m.friction_phi(v), rel=1e-12)
@@ -565,10 +560,10 @@ def test_two_dimensional_friction_acts_along_the_velocity():
 
 @settings(max_examples=200, derandomize=True, deadline=None)
 @given(phi=st.floats(-1.2, 1.2), phid=st.floats(-10, 10))
-def test_the_linkage_helpers_are_the_formula(phi, phid):
+def test_the_linkage_helpers_are_the_formula(ref, phi, phid):
     """``linkage_tilt`` is atan(r_p phi / d) and its rate, bit for bit; ``linkage_sin_cos``
     the sine, cosine and slope of that tilt without a trig call."""
-    p = RigParams.from_config(load_config())
+    p = ref
     rp, d = p.r_p, p.d
     th, thd = M.linkage_tilt(phi, phid, rp, d)
     assert th == math.atan(rp * phi / d)
