@@ -23,6 +23,12 @@ def cfg():
     return load_config(REFERENCE_CONFIG)
 
 
+@pytest.fixture(scope="session")
+def reference_config_path():
+    """The reference config's path, for tests of what reads the file itself (the loader, the CLI)."""
+    return REFERENCE_CONFIG
+
+
 @pytest.fixture
 def clock():
     """A fresh :class:`VirtualClock` at t = 0: time moves only when the test says so."""

@@ -3,20 +3,16 @@
 from __future__ import annotations
 
 import contextlib
-import copy
 import io
 import json
 import math
-from pathlib import Path
 
 import pytest
 import yaml
 
 from balancer_daemon import model as M
-from balancer_daemon.config import load_config, parse_config
+from balancer_daemon.config import parse_config
 from balancer_daemon.report import format_model_report, model_report
-
-REFERENCE = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 
 # Rigs unlike the reference one: big plate / small pinion; heavy ball, hinge-side rack;
 # low gravity.  Only rig, friction and limits change.
@@ -36,21 +32,21 @@ OTHER_RIGS = {
 }
 
 
-def _cfg(name: str):
-    data = yaml.safe_load(REFERENCE.read_text())
+def _cfg(cfg, name: str):
+    """The reference config, or it with one of OTHER_RIGS' rig, friction and limits."""
     if name == "reference":
-        return parse_config(data, "reference")
+        return cfg
     rig, fr, lim = OTHER_RIGS[name]
-    data = copy.deepcopy(data)
-    data["rig"] = {**{"g": 9.81}, **rig}
-    data["friction"] = fr
-    data["limits"] = lim
-    return parse_config(data, name)
+    keys = {**{f"rig.{k}": v for k, v in {**{"g": 9.81}, **rig}.items()},
+            **{f"friction.{k}": v for k, v in fr.items()},
+            **{f"limits.{k}": v for k, v in lim.items()}}
+    return cfg.replace(**keys, source=name)
 
 
 @pytest.fixture(scope="module")
-def reports():
-    return {name: (_cfg(name), model_report(_cfg(name))) for name in ["reference", *OTHER_RIGS]}
+def reports(cfg):
+    return {name: (_cfg(cfg, name), model_report(_cfg(cfg, name)))
+            for name in ["reference", *OTHER_RIGS]}
 
 
 def test_report_has_the_promised_keys_and_is_strict_json(reports):
@@ -117,11 +113,11 @@ def test_format_model_report_shows_everything(reports):
     assert "nan" not in text.lower()
 
 
-def test_cli_model_json_for_a_non_reference_rig(tmp_path, reports):
+def test_cli_model_json_for_a_non_reference_rig(tmp_path, reports, reference_config_path):
     from balancer_daemon import cli
 
     cfg, rep = reports["big_plate"]
-    data = yaml.safe_load(REFERENCE.read_text())
+    data = yaml.safe_load(reference_config_path.read_text())
     rig, fr, lim = OTHER_RIGS["big_plate"]
     data["rig"], data["friction"], data["limits"] = {**{"g": 9.81}, **rig}, fr, lim
     path = tmp_path / "rig.yaml"
@@ -135,8 +131,8 @@ def test_cli_model_json_for_a_non_reference_rig(tmp_path, reports):
         assert got[k] == pytest.approx(rep[k], rel=1e-12)
 
 
-def test_reference_report_matches_load_config(reports):
-    cfg = load_config(REFERENCE)
-    rep = model_report(cfg)
+def test_reference_report_matches_load_config(reports, reference_config_path):
+    # reports["reference"] is the cfg fixture's (load_config); this one parses the file here
+    rep = model_report(parse_config(yaml.safe_load(reference_config_path.read_text()), "reference"))
     assert rep["alpha"] == reports["reference"][1]["alpha"]
     assert rep["simplification_error"] == reports["reference"][1]["simplification_error"]
