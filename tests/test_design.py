@@ -14,21 +14,22 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
 from balancer_daemon import design as D
-from balancer_daemon.config import load_config
 
 warnings.filterwarnings("ignore", category=UserWarning, module="control")
 
-BASE = load_config()
-#: the recommended settings (issue #4 report): estimator noise and dead time, gains
-RECOMMENDED = BASE.replace(**{"estimator.process_accel_std_m_s2": 0.1,
-                              "estimator.dead_time_s": 0.015, "controller.kp": 40.0,
-                              "controller.ki": 5.0, "controller.kd": 12.0,
-                              "controller.setpoint_weight": 1.0})
+
+@pytest.fixture(scope="module")
+def recommended(cfg):
+    # the recommended settings (issue #4 report): estimator noise and dead time, gains
+    return cfg.replace(**{"estimator.process_accel_std_m_s2": 0.1,
+                          "estimator.dead_time_s": 0.015, "controller.kp": 40.0,
+                          "controller.ki": 5.0, "controller.kd": 12.0,
+                          "controller.setpoint_weight": 1.0})
 
 
 @pytest.mark.parametrize("wn,zeta", [(5.0, 0.7), (7.0, 0.85), (8.0, 0.9)])
-def test_pole_placement_puts_the_dominant_pair_where_asked(wn, zeta):
-    tm = D.loop_timing(BASE)
+def test_pole_placement_puts_the_dominant_pair_where_asked(cfg, wn, zeta):
+    tm = D.loop_timing(cfg)
     tau, kz = tm.servo_tau_s, tm.rolling_k_s2
     kp, ki, kd = D.pole_placement(tau, wn, zeta, kz=kz)
     roots = np.roots([tau - kd * kz, 1.0 - kp * kz, kd, kp])
@@ -47,9 +48,9 @@ def test_pole_placement_reduces_to_the_textbook_without_lag_or_rolling():
         D.pole_placement(0.02, 60.0, 0.8)
 
 
-def test_rolling_zero_constant():
-    tm = D.loop_timing(BASE)
-    r = BASE.rig
+def test_rolling_zero_constant(cfg):
+    tm = D.loop_timing(cfg)
+    r = cfg.rig
     # 1/z^2 = r_ball (r_p/d) alpha = 7 r_ball / (5 g): the zero at sqrt(5 g / (7 r_ball))
     assert tm.rolling_k_s2 == pytest.approx(7 * r.r_ball / (5 * r.g), rel=1e-12)
     assert 1 / math.sqrt(tm.rolling_k_s2) == pytest.approx(26.47, abs=0.01)
@@ -70,13 +71,13 @@ def test_steady_state_kalman_gain_matches_filterpy():
     assert (K0, K1) == pytest.approx((kf.K[0, 0], kf.K[1, 0]), rel=1e-9)
 
 
-def test_loop_model_equals_the_nominal_smith_loop():
+def test_loop_model_equals_the_nominal_smith_loop(recommended):
     """With a perfect model the predictor removes the sensor latency and the PWM wait from
     the loop: the reference-to-position response equals the closed form
     G h kp / (1 + (kd s + kp) G h) e^{-s d_m},  G = lag (1/s^2 - kz),  h = e^{-s T/2}
     (the half-period hold stays inside: the predictor starts from the held command; d_m is
     previewed), at frequencies the Pade forms resolve."""
-    tm = D.loop_timing(RECOMMENDED)
+    tm = D.loop_timing(recommended)
     kp, kd = 40.0, 12.0
     sysd = D.build_loop(tm, kp, 0.0, kd, 1.0)
     cl = sysd["closed"][0, 0]
@@ -90,8 +91,8 @@ def test_loop_model_equals_the_nominal_smith_loop():
         assert abs(full - nominal) < 1e-4 * abs(nominal), w
 
 
-def test_recommended_gains_are_stable_with_margins(capsys):
-    d = D.analyse_gains(RECOMMENDED, 40.0, 5.0, 12.0)
+def test_recommended_gains_are_stable_with_margins(recommended, capsys):
+    d = D.analyse_gains(recommended, 40.0, 5.0, 12.0)
     with capsys.disabled():
         print(f"\n[design] recommended kp 40 ki 5 kd 12: gain margin {d.gain_margin_db:.1f} dB at "
               f"{d.phase_crossover_rad_s:.1f} rad/s, phase margin {d.phase_margin_deg:.1f} deg at "
@@ -106,17 +107,17 @@ def test_recommended_gains_are_stable_with_margins(capsys):
     assert all(p.real < 0 for p in d.closed_loop_poles)
 
 
-def test_config_default_gains_are_stable_too(capsys):
-    d = D.analyse_gains(BASE, BASE.controller.kp, BASE.controller.ki, BASE.controller.kd)
+def test_config_default_gains_are_stable_too(cfg, capsys):
+    d = D.analyse_gains(cfg, cfg.controller.kp, cfg.controller.ki, cfg.controller.kd)
     with capsys.disabled():
-        print(f"\n[design] config defaults kp {BASE.controller.kp:g} ki {BASE.controller.ki:g} "
-              f"kd {BASE.controller.kd:g}: GM {d.gain_margin_db:.1f} dB, PM "
+        print(f"\n[design] config defaults kp {cfg.controller.kp:g} ki {cfg.controller.ki:g} "
+              f"kd {cfg.controller.kd:g}: GM {d.gain_margin_db:.1f} dB, PM "
               f"{d.phase_margin_deg:.1f} deg, crossover {d.crossover_rad_s:.1f} rad/s")
     assert d.stable and d.gain_margin_db > 3.0 and d.phase_margin_deg > 25.0
 
 
-def test_propose_gains_meets_its_own_specification():
-    d = D.propose_gains(RECOMMENDED, 0.6, 3.0)
+def test_propose_gains_meets_its_own_specification(recommended):
+    d = D.propose_gains(recommended, 0.6, 3.0)
     assert d.target_settling_time_s == 0.6 and d.target_overshoot_pct == 3.0
     assert d.settling_time_s <= 0.6 * 1.02
     assert d.overshoot_pct <= 3.05
@@ -131,21 +132,21 @@ def test_propose_gains_meets_its_own_specification():
     json.dumps(d.to_dict())                 # the CLI's --json
 
 
-def test_bad_specifications_are_refused():
+def test_bad_specifications_are_refused(cfg):
     with pytest.raises(ValueError):
-        D.propose_gains(BASE, 0.0, 3.0)
+        D.propose_gains(cfg, 0.0, 3.0)
     with pytest.raises(ValueError):
-        D.propose_gains(BASE, 0.6, 120.0)
+        D.propose_gains(cfg, 0.6, 120.0)
 
 
-def test_the_design_gain_is_the_update_the_estimator_runs():
+def test_the_design_gain_is_the_update_the_estimator_runs(cfg):
     """loop_timing's Kalman gain follows estimator.measurement_model: the Riccati gain for
     'gaussian', the cell update's own mean gain for 'cell' (smaller: a held ball's reading
     tells less), and the observer poles follow the gain."""
     from balancer_daemon.estimator import BallEstimator
     from balancer_daemon.estimator.measurement import steady_state_gain
-    gauss = BASE.replace(**{"estimator.measurement_model": "gaussian"})
-    cell = BASE.replace(**{"estimator.measurement_model": "cell"})
+    gauss = cfg.replace(**{"estimator.measurement_model": "gaussian"})
+    cell = cfg.replace(**{"estimator.measurement_model": "cell"})
     tg, tc = D.loop_timing(gauss), D.loop_timing(cell)
     est = BallEstimator(gauss)
     assert (tg.K0, tg.K1) == pytest.approx(
