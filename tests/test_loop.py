@@ -10,7 +10,6 @@ import time
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from balancer_daemon.config import load_config
 from balancer_daemon.loop import ControlLoop, TelemetryRecord
 from balancer_daemon.sim import metrics as M
 from balancer_daemon.sim.firmware import FirmwareEmulator
@@ -19,14 +18,30 @@ from balancer_daemon.supervisor import State
 from balancer_daemon.trajectories import Circle, Hold, Step
 from firmware_protocol import Ball, FrameDecoder, Hello, Level, Servo, encode
 
-BASE = load_config()
-#: a hand-tuned alternative to the config's gains
-RECOMMENDED = BASE.replace(**{"estimator.process_accel_std_m_s2": 0.1,
-                              "estimator.dead_time_s": 0.015, "controller.kp": 40.0,
-                              "controller.ki": 5.0, "controller.kd": 12.0})
-PERIOD = 1.0 / BASE.controller.rate_hz
-SCAN = 1.0 / BASE.sensor.scan_rate_hz
+#: a hand-tuned alternative to the config's gains (overrides of the reference config)
+RECOMMENDED_KEYS = {"estimator.process_accel_std_m_s2": 0.1, "estimator.dead_time_s": 0.015,
+                    "controller.kp": 40.0, "controller.ki": 5.0, "controller.kd": 12.0}
 TICK_PHASE = 0.0005
+
+
+def period_s(cfg) -> float:
+    """The control period of ``cfg``, s."""
+    return 1.0 / cfg.controller.rate_hz
+
+
+def scan_s(cfg) -> float:
+    """The sensor's scan period of ``cfg``, s."""
+    return 1.0 / cfg.sensor.scan_rate_hz
+
+
+@pytest.fixture(scope="module")
+def recommended(cfg):
+    return cfg.replace(**RECOMMENDED_KEYS)
+
+
+@pytest.fixture(scope="module")
+def period(cfg):
+    return period_s(cfg)
 
 
 # --------------------------------------------------------------------------- the simulated rig
@@ -74,8 +89,9 @@ def run_closed_loop(cfg, trajectory, seconds, x0=(0.0, 0.0), v0=(0.0, 0.0), kick
     loop.link_up(0.0)
     kicks = list(kicks)
     out = []
-    for k in range(int(round(seconds / PERIOD))):
-        now = k * PERIOD + TICK_PHASE
+    period = period_s(cfg)
+    for k in range(int(round(seconds / period))):
+        now = k * period + TICK_PHASE
         while kicks and kicks[0][0] <= now:
             t_kick, dvx, dvy = kicks.pop(0)
             rig.kick(t_kick, dvx, dvy)
@@ -101,13 +117,13 @@ def rms_mm(out, t0, target=(0.0, 0.0)):
 
 # --------------------------------------------------------------------------- closed loop
 
-def test_brings_a_ball_from_30mm_to_the_centre_and_holds_it(capsys):
+def test_brings_a_ball_from_30mm_to_the_centre_and_holds_it(recommended, capsys):
     """The ball placed 30 mm off, reference the centre: it comes in, never leaves the plate,
     ends within 1 mm and stays."""
-    loop, rig, out = run_closed_loop(RECOMMENDED, Hold(0.0, 0.0), 4.0, x0=(0.03, 0.0))
+    loop, rig, out = run_closed_loop(recommended, Hold(0.0, 0.0), 4.0, x0=(0.03, 0.0))
     assert loop.supervisor.state is State.BALANCING
     assert loop.last_error == ""
-    assert rig.max_abs < 0.5 * RECOMMENDED.rig.L - RECOMMENDED.rig.r_ball
+    assert rig.max_abs < 0.5 * recommended.rig.L - recommended.rig.r_ball
     undershoot = max(0.0, -min(x for t, x, *_ in out))          # past the centre, m
     ts = settling(out, 0.0, (0.0, 0.0), 0.001)
     final = max(math.hypot(x, y) for t, x, y, *_ in out if t >= 3.0)
@@ -125,12 +141,12 @@ def test_brings_a_ball_from_30mm_to_the_centre_and_holds_it(capsys):
     "on the simulator's plant a shaped step toward the centre overshoots (about 5 %; the "
     "step away from it, the registry's step scenario, 1.2 %): the test plant this file used "
     "to carry hid it. See /work/coord/notes/struct.md."))
-def test_shaped_step_meets_the_tuning_target(capsys):
+def test_shaped_step_meets_the_tuning_target(recommended, capsys):
     """30 mm to the centre along a 0.5 s minimum-jerk step: settling (max(2 %, 1 mm) band)
     and overshoot within the issue's targets."""
     t_step = 0.5
     traj = Step(t_step, 0.03, 0.0, 0.0, 0.0, shape_s=0.5)
-    loop, rig, out = run_closed_loop(RECOMMENDED, traj, 3.5, x0=(0.03, 0.0))
+    loop, rig, out = run_closed_loop(recommended, traj, 3.5, x0=(0.03, 0.0))
     ts = settling(out, t_step, (0.0, 0.0), max(0.02 * 0.03, 0.001))
     po = 100 * max(0.0, -min(x for t, x, *_ in out if t >= t_step)) / 0.03
     ss = rms_mm(out, 2.5)
@@ -144,8 +160,8 @@ def test_shaped_step_meets_the_tuning_target(capsys):
     assert ss <= 0.4
 
 
-def test_kick_deviation_stays_within_15mm(capsys):
-    loop, rig, out = run_closed_loop(RECOMMENDED, Hold(0.0, 0.0), 3.0, kicks=((1.0, 0.1, 0.0),))
+def test_kick_deviation_stays_within_15mm(recommended, capsys):
+    loop, rig, out = run_closed_loop(recommended, Hold(0.0, 0.0), 3.0, kicks=((1.0, 0.1, 0.0),))
     dev = max(math.hypot(x, y) for t, x, y, *_ in out if t >= 1.0) * 1e3
     back = settling(out, 1.0, (0.0, 0.0), 0.002)
     with capsys.disabled():
@@ -156,15 +172,15 @@ def test_kick_deviation_stays_within_15mm(capsys):
     assert back <= 1.0
 
 
-def test_config_default_gains_also_bring_the_ball_in():
-    loop, rig, out = run_closed_loop(BASE, Hold(0.0, 0.0), 4.0, x0=(0.03, 0.0))
+def test_config_default_gains_also_bring_the_ball_in(cfg):
+    loop, rig, out = run_closed_loop(cfg, Hold(0.0, 0.0), 4.0, x0=(0.03, 0.0))
     assert max(math.hypot(x, y) for t, x, y, *_ in out if t >= 3.0) < 1.5e-3
-    assert rig.max_abs < 0.5 * BASE.rig.L
+    assert rig.max_abs < 0.5 * cfg.rig.L
 
 
-def test_follows_a_circle():
+def test_follows_a_circle(recommended):
     circ = Circle(0.02, 3.0)
-    loop, rig, out = run_closed_loop(RECOMMENDED, circ, 6.0, x0=(0.02, 0.0))
+    loop, rig, out = run_closed_loop(recommended, circ, 6.0, x0=(0.02, 0.0))
     err = [math.hypot(x - circ.at(t).x, y - circ.at(t).y) for t, x, y, *_ in out if t >= 3.0]
     assert math.sqrt(sum(e * e for e in err) / len(err)) < 1.5e-3
 
@@ -182,8 +198,10 @@ good = st.one_of(st.just((5000, 0.01, -0.005, True)),
                  st.tuples(st.just(5000), st.floats(min_value=0.0097, max_value=0.0103),
                            st.floats(min_value=-0.0053, max_value=-0.0047), st.just(True)))
 bad = st.tuples(st.one_of(st.just(5000), st.integers(-2**32, 2**33)), wild, wild, st.booleans())
+#: a tick's dt, s; "period" stands for one control period (the config is the test's fixture)
 tick = st.tuples(st.just("tick"),
-                 st.one_of(st.just(PERIOD), st.just(PERIOD), st.floats(min_value=-0.02, max_value=0.2),
+                 st.one_of(st.just("period"), st.just("period"),
+                           st.floats(min_value=-0.02, max_value=0.2),
                            st.sampled_from([0.0, math.nan, 5.0])),
                  st.one_of(good, good, good, good, good, bad, st.none()))
 event = st.one_of(*([tick] * 20), st.sampled_from([("up",), ("down",), ("handshake",), ("reset",), ("fault",),
@@ -191,11 +209,12 @@ event = st.one_of(*([tick] * 20), st.sampled_from([("up",), ("down",), ("handsha
 
 
 @settings(max_examples=150, derandomize=True, deadline=None)
-@given(st.lists(event, min_size=10, max_size=150), st.sampled_from([BASE, RECOMMENDED]))
-def test_every_command_is_finite_and_within_angle_and_slew_limits(events, cfg):
+@given(st.lists(event, min_size=10, max_size=150), st.sampled_from([{}, RECOMMENDED_KEYS]))
+def test_every_command_is_finite_and_within_angle_and_slew_limits(cfg, period, events, overrides):
     """Whatever arrives (NaN, inf, absent balls, jumps, wrapped or backward timestamps,
     dt <= 0, link events), step() never raises and every SERVO command is finite and within
     phi_max and phidot_max of the previous one."""
+    cfg = cfg.replace(**overrides)
     loop = ControlLoop(cfg, Circle(0.02, 2.0))
     loop.link_handshaking(0.0)
     loop.link_up(0.0)
@@ -204,7 +223,7 @@ def test_every_command_is_finite_and_within_angle_and_slew_limits(events, cfg):
     last_cmd = (0.0, 0.0)          # what the servo was last told (level after events)
     last_t = None
     # start from a balanced ball, so the random part also hits the closed loop
-    warm_up = [("tick", PERIOD, (5000, 0.01, -0.005, True))] * 10
+    warm_up = [("tick", period, (5000, 0.01, -0.005, True))] * 10
     for ev in warm_up + list(events):
         kind = ev[0]
         if kind != "tick":
@@ -216,6 +235,7 @@ def test_every_command_is_finite_and_within_angle_and_slew_limits(events, cfg):
             last_cmd, last_t = (0.0, 0.0), None
             continue
         _, dt, fr = ev
+        dt = period if dt == "period" else dt
         now = now + dt if dt == dt else math.nan
         frame = None
         if fr is not None:
@@ -258,15 +278,16 @@ def test_the_property_test_reached_every_state():
 def feed(loop, t0, n, x=0.01, y=0.0, present=True, us0=None):
     """n ticks with a frame each (one scan apart); returns the commands and records."""
     out = []
+    period, scan = period_s(loop.cfg), scan_s(loop.cfg)
     for k in range(n):
-        now = t0 + k * PERIOD
-        us = int(round((now if us0 is None else us0 + k * SCAN) * 1e6))
+        now = t0 + k * period
+        us = int(round((now if us0 is None else us0 + k * scan) * 1e6))
         out.append(loop.step(now, Ball(us & 0xFFFF_FFFF, x, y, present, 16 if present else 0)))
     return out
 
 
-def test_state_walk_through_the_whole_machine():
-    loop = ControlLoop(BASE)
+def test_state_walk_through_the_whole_machine(cfg):
+    loop = ControlLoop(cfg)
     sup = loop.supervisor
     cmd, rec = loop.step(0.0, Ball(0, 0.01, 0.0, True, 16))
     assert cmd is None and sup.state is State.DISCONNECTED and math.isnan(rec.phi_x)
@@ -280,7 +301,7 @@ def test_state_walk_through_the_whole_machine():
     assert "acquired" in sup.reason
     assert all(isinstance(c, Servo) for c, _ in res)
     # the ball disappears: BALL_LOST after lost_after_missing absent frames
-    res = feed(loop, 0.2, BASE.estimator.lost_after_missing + 2, present=False)
+    res = feed(loop, 0.2, cfg.estimator.lost_after_missing + 2, present=False)
     assert sup.state is State.BALL_LOST and "absent" in sup.reason
     cmds = [c for c, _ in res]
     assert all(isinstance(c, Servo) for c in cmds)
@@ -311,27 +332,27 @@ def test_state_walk_through_the_whole_machine():
     assert all(isinstance(tr[0], float) and isinstance(tr[1], State) for tr in sup.transitions)
 
 
-def test_level_ramps_within_the_slew_limit():
-    loop = ControlLoop(BASE)
+def test_level_ramps_within_the_slew_limit(cfg, period):
+    loop = ControlLoop(cfg)
     loop.link_handshaking(0.0)
     loop.link_up(0.0)
     loop.controller.reset(phi_x=0.2, phi_y=-0.2)         # as if balancing a moment ago
     prev = (0.2, -0.2)
     for k in range(1, 20):
-        cmd, _ = loop.step(k * PERIOD, None)
+        cmd, _ = loop.step(k * period, None)
         assert isinstance(cmd, Servo)
         for v, p in ((cmd.phi_x_rad, prev[0]), (cmd.phi_y_rad, prev[1])):
-            assert abs(v - p) <= BASE.limits.phidot_max * PERIOD + 1e-15
+            assert abs(v - p) <= cfg.limits.phidot_max * period + 1e-15
         prev = (cmd.phi_x_rad, cmd.phi_y_rad)
     assert prev == (0.0, 0.0)
 
 
-def test_telemetry_record_fields_and_nan_semantics():
+def test_telemetry_record_fields_and_nan_semantics(cfg):
     names = [f.name for f in dataclasses.fields(TelemetryRecord)]
     assert names[:23] == ["t", "state", "present", "x_meas", "y_meas", "x_est", "y_est",
                           "vx_est", "vy_est", "x_ref", "y_ref", "phi_x", "phi_y", "p_x", "i_x",
                           "d_x", "ff_x", "p_y", "i_y", "d_y", "ff_y", "outliers", "missing"]
-    loop = ControlLoop(BASE, Step(0.0, 0.0, 0.0, 0.01, 0.0), t0=0.0)
+    loop = ControlLoop(cfg, Step(0.0, 0.0, 0.0, 0.01, 0.0), t0=0.0)
     loop.link_handshaking(0.0)
     loop.link_up(0.0)
     res = feed(loop, 0.005, 10, x=0.004)
@@ -349,9 +370,9 @@ def test_telemetry_record_fields_and_nan_semantics():
     assert rec.outliers == 0 and rec.missing == 0
 
 
-def test_step_is_pure(monkeypatch):
+def test_step_is_pure(cfg, monkeypatch):
     """No clock reads inside step (the runner owns time)."""
-    loop = ControlLoop(BASE)
+    loop = ControlLoop(cfg)
     loop.link_handshaking(0.0)
     loop.link_up(0.0)
 
@@ -366,22 +387,22 @@ def test_step_is_pure(monkeypatch):
     assert loop.last_error == ""
 
 
-def test_bumpless_gain_change_through_the_loop():
-    loop = ControlLoop(BASE.replace(**{"controller.ki": 0.0}))
+def test_bumpless_gain_change_through_the_loop(cfg, period):
+    loop = ControlLoop(cfg.replace(**{"controller.ki": 0.0}))
     loop.link_handshaking(0.0)
     loop.link_up(0.0)
     feed(loop, 0.005, 30, x=0.003)
     c_before = loop.controller.hold()
     loop.set_gains(kp=60.0, kd=8.0)
-    cmd, _ = loop.step(30 * PERIOD + 0.005, Ball(int(round((30 * PERIOD + 0.005) * 1e6)), 0.003,
+    cmd, _ = loop.step(30 * period + 0.005, Ball(int(round((30 * period + 0.005) * 1e6)), 0.003,
                                                   0.0, True, 16))
     # the output moves only by the controller's ordinary update, not by the gain change
     assert abs(cmd.phi_x_rad - c_before[0]) < 0.01
     assert loop.controller.gains[:3] == (60.0, 0.0, 8.0)
 
 
-def test_set_trajectory_restarts_the_reference_clock():
-    loop = ControlLoop(BASE)
+def test_set_trajectory_restarts_the_reference_clock(cfg):
+    loop = ControlLoop(cfg)
     loop.set_trajectory(Step(1.0, 0.0, 0.0, 0.02, 0.0), t0=5.0)
     assert loop.trajectory.at(5.5 - loop.t0).x == 0.0
     assert loop.trajectory.at(6.5 - loop.t0).x == 0.02
