@@ -11,13 +11,8 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as fp_predict
 from filterpy.kalman import update as fp_update
 
-from balancer_daemon.config import load_config
 from balancer_daemon.estimator import AxisKalman, measurement_variance
 from balancer_daemon.estimator.kalman import both_finite
-
-CFG = load_config()
-SCAN = 1.0 / CFG.sensor.scan_rate_hz
-PITCH = CFG.sensor.pitch_m
 
 
 def close(a, b, what="", scale=0.0):
@@ -45,17 +40,18 @@ def _fpmats(dt, var):
     return F, B, Q
 
 
-def test_axis_kalman_matches_filterpy_step_by_step():
+def test_axis_kalman_matches_filterpy_step_by_step(cfg):
     """Random predicts (varying dt, u, Q), updates (varying z, R) and skipped updates:
     every x, P, prior, K, S, y equal filterpy's object and procedural API to 1e-12."""
+    scan = 1.0 / cfg.sensor.scan_rate_hz
     rng = random.Random(1234)
-    R0 = measurement_variance(PITCH)
+    R0 = measurement_variance(cfg.sensor.pitch_m)
     mine = AxisKalman(R0)
     mine.initialize(0.012, -0.03, R0, 0.01)
     kf, (x, P) = _filterpy_pair(0.012, -0.03, R0, 0.01, R0)
     H = np.array([[1.0, 0.0]])
     for k in range(400):
-        dt = rng.choice([SCAN, SCAN, SCAN, 2 * SCAN, 0.0049, 0.0012])
+        dt = rng.choice([scan, scan, scan, 2 * scan, 0.0049, 0.0012])
         u = rng.uniform(-1.5, 1.5)
         var = rng.choice([0.09, 0.25, 1.0])
         mine.predict(dt, u, var)
