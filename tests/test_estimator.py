@@ -14,17 +14,18 @@ from filterpy.kalman import predict as fp_predict
 from filterpy.kalman import update as fp_update
 
 from balancer_daemon import estimator as E
-from balancer_daemon.config import load_config
 from balancer_daemon.estimator import BallEstimator, FrameStatus, measurement_variance
 from balancer_daemon.model import (InverseModel, RigParams, forward_model_exact, tilt_from_servo,
                                    tilt_rate)
 from firmware_protocol import Ball
 from test_estimator_kalman import _filterpy_pair, _fpmats
 
-CFG = load_config()
-SCAN = 1.0 / CFG.sensor.scan_rate_hz
-PITCH = CFG.sensor.pitch_m
 
+
+@pytest.fixture(scope="module")
+def scan(cfg):
+    """The sensor's scan period, s."""
+    return 1.0 / cfg.sensor.scan_rate_hz
 
 def close(a, b, what="", scale=0.0):
     """Agreement to 1e-12 relative.  ``scale`` is the size of the operands a difference was
@@ -36,7 +37,7 @@ def close(a, b, what="", scale=0.0):
     assert np.all(np.abs(a - b) <= tol), f"{what}: {a} vs {b} (diff {np.abs(a - b)})"
 
 
-def grid_reading(c: float, pitch: float = PITCH, r: float = CFG.rig.r_ball) -> float:
+def grid_reading(c: float, pitch: float, r: float) -> float:
     """Centroid of the beams a ball at ``c`` shadows (the IR grid of the simulator)."""
     lo = math.floor((c - r) / pitch) + 1
     hi = math.ceil((c + r) / pitch) - 1
@@ -45,12 +46,12 @@ def grid_reading(c: float, pitch: float = PITCH, r: float = CFG.rig.r_ball) -> f
 
 # --------------------------------------------------------------------------- the 2x2 filter
 
-def test_measurement_noise_is_quantisation_variance():
+def test_measurement_noise_is_quantisation_variance(cfg):
     assert measurement_variance(0.0025) == pytest.approx(0.0025 ** 2 / 12.0, rel=1e-15)
     assert measurement_variance(0.0025, 0.001) == pytest.approx(0.0025 ** 2 / 12 + 1e-6, rel=1e-15)
-    est = BallEstimator(CFG)
-    assert est.R == pytest.approx(CFG.sensor.pitch_m ** 2 / 12.0, rel=1e-15)
-    assert est.accel_var == pytest.approx(CFG.estimator.process_accel_std_m_s2 ** 2)
+    est = BallEstimator(cfg)
+    assert est.R == pytest.approx(cfg.sensor.pitch_m ** 2 / 12.0, rel=1e-15)
+    assert est.accel_var == pytest.approx(cfg.estimator.process_accel_std_m_s2 ** 2)
 
 
 # --------------------------------------------------------------------------- the estimator vs filterpy
@@ -65,6 +66,7 @@ class BallSim:
     def __init__(self, cfg, x0=(0.0, 0.0), v0=(0.0, 0.0), noise_m=0.0, seed=0):
         self.p = RigParams.from_config(cfg)
         self.tau = cfg.servo.time_constant_s
+        self.pitch = cfg.sensor.pitch_m
         self.x, self.v = list(x0), list(v0)
         self.phi, self.cmd = [0.0, 0.0], [0.0, 0.0]
         self.pending = []   # (command, time it takes effect)
@@ -101,7 +103,8 @@ class BallSim:
         return self.x[a] - p.r_ball * th, self.v[a] - p.r_ball * thd
 
     def reading(self):
-        zx, zy = grid_reading(self.rel(0)[0]), grid_reading(self.rel(1)[0])
+        zx = grid_reading(self.rel(0)[0], self.pitch, self.p.r_ball)
+        zy = grid_reading(self.rel(1)[0], self.pitch, self.p.r_ball)
         if self.noise:
             zx += self.rng.gauss(0.0, self.noise)
             zy += self.rng.gauss(0.0, self.noise)
@@ -114,11 +117,12 @@ def drive(cfg, n=600, commands=None, noise_m=0.0, seed=0, spikes=(), drop=(), ab
     est = est or BallEstimator(cfg)
     sim = BallSim(cfg, x0=x0, noise_m=noise_m, seed=seed)
     lat = est.latency_s
+    scan = 1.0 / cfg.sensor.scan_rate_hz
     errs = []
     history = {}
     frames = []
     for k in range(n):
-        t_scan = k * SCAN
+        t_scan = k * scan
         sim.advance(t_scan)
         history[k] = (*sim.rel(0), *sim.rel(1))
         zx, zy = sim.reading()
@@ -139,7 +143,7 @@ def drive(cfg, n=600, commands=None, noise_m=0.0, seed=0, spikes=(), drop=(), ab
         if record is not None:
             record.append((now, status))
         if est.initialized and k > 100 and frame is not None and frame.ball_present:
-            kk = int(round(est.t_filter / SCAN))
+            kk = int(round(est.t_filter / scan))
             tx, tvx, ty, tvy = history[kk]
             ex, evx, ey, evy = est.state
             errs.append((ex - tx, evx - tvx, ey - ty, evy - tvy))
@@ -210,13 +214,13 @@ def replay_through_filterpy(trace):
 
 
 @pytest.mark.parametrize("model", ["cell", "gaussian"])
-def test_estimator_replays_through_filterpy(monkeypatch, model):
+def test_estimator_replays_through_filterpy(cfg, monkeypatch, model):
     """The whole estimator's F, Q, B/u, H, R sequence, with missing frames (predict-only),
     absent-ball frames, gated-out spikes and a re-acquisition, equals filterpy's to 1e-12."""
-    est = BallEstimator(CFG.replace(**{"estimator.measurement_model": model}))
+    est = BallEstimator(cfg.replace(**{"estimator.measurement_model": model}))
     assert est.measurement_model == model
     est.trace = []
-    drive(CFG, n=500, commands=wobble, est=est, spikes={150, 151, 300},
+    drive(cfg, n=500, commands=wobble, est=est, spikes={150, 151, 300},
           drop={200, 201, 202, 260}, absent={320, 321})
     n_pred, n_upd, n_skip = replay_through_filterpy(est.trace)
     assert n_pred > 480 and n_upd > 400
@@ -228,10 +232,10 @@ def test_estimator_replays_through_filterpy(monkeypatch, model):
 # --------------------------------------------------------------------------- behaviour
 
 @pytest.mark.parametrize("model,noise", [("cell", 0.0), ("gaussian", 0.0), ("gaussian", 0.0004)])
-def test_converges_on_seeded_trajectory(monkeypatch, capsys, model, noise):
+def test_converges_on_seeded_trajectory(cfg, monkeypatch, capsys, model, noise):
     """A ball driven by a moving plate, quantised readings (plus seeded noise): the error
     figure after 0.5 s stays well inside a grid cell."""
-    cfg = CFG.replace(**{"estimator.measurement_std_m": noise,
+    cfg = cfg.replace(**{"estimator.measurement_std_m": noise,
                          "estimator.measurement_model": model})
     est, errs = drive(cfg, n=1200, commands=wobble, noise_m=noise, seed=7)
     ex = np.array(errs)
@@ -240,17 +244,17 @@ def test_converges_on_seeded_trajectory(monkeypatch, capsys, model, noise):
     with capsys.disabled():
         print(f"\n[estimator {model}, noise {noise * 1e3:.1f} mm] position RMS error "
               f"{rms_pos * 1e3:.3f} mm, velocity RMS error {rms_vel * 1e3:.1f} mm/s "
-              f"(quantisation alone: {PITCH / math.sqrt(12) * 1e3:.3f} mm)")
+              f"(quantisation alone: {cfg.sensor.pitch_m / math.sqrt(12) * 1e3:.3f} mm)")
     assert est.outliers == 0
-    assert rms_pos < 0.6 * PITCH / math.sqrt(12)      # better than the raw readings
+    assert rms_pos < 0.6 * cfg.sensor.pitch_m / math.sqrt(12)      # better than the raw readings
     assert rms_vel < 0.012
     if model == "cell":
         assert rms_pos < 0.2e-3
 
 
-def test_gate_rejects_injected_spikes():
+def test_gate_rejects_injected_spikes(cfg):
     spikes = {200, 260, 261, 400}
-    est, errs = drive(CFG, n=600, commands=wobble, spikes=spikes)
+    est, errs = drive(cfg, n=600, commands=wobble, spikes=spikes)
     assert est.outliers == len(spikes)
     assert est.reacquisitions == 0
     assert not est.lost
@@ -258,13 +262,13 @@ def test_gate_rejects_injected_spikes():
     assert np.max(np.abs(ex[:, 0])) < 1.5e-3      # the 20 mm spikes never reached the estimate
 
 
-def test_consistent_outliers_reacquire_a_moved_ball():
+def test_consistent_outliers_reacquire_a_moved_ball(cfg, scan):
     """A ball moved by hand (a jump the filter cannot believe) is re-acquired after
     REACQUIRE_FRAMES consistent frames, not declared lost."""
-    est = BallEstimator(CFG)
+    est = BallEstimator(cfg)
     for k in range(50):
-        est.process(k * SCAN + 0.005, Ball(k * 5000, 0.0, 0.0, True, 16))
-    statuses = [est.process(k * SCAN + 0.005, Ball(k * 5000, 0.02, 0.0, True, 16))
+        est.process(k * scan + 0.005, Ball(k * 5000, 0.0, 0.0, True, 16))
+    statuses = [est.process(k * scan + 0.005, Ball(k * 5000, 0.02, 0.0, True, 16))
                 for k in range(50, 50 + E.REACQUIRE_FRAMES)]
     assert statuses[:-1] == [FrameStatus.REJECTED] * (E.REACQUIRE_FRAMES - 1)
     assert statuses[-1] == FrameStatus.REACQUIRED
@@ -272,83 +276,83 @@ def test_consistent_outliers_reacquire_a_moved_ball():
     assert est.reacquisitions == 1 and not est.lost
 
 
-def test_inconsistent_outliers_mean_ball_lost():
-    est = BallEstimator(CFG)
+def test_inconsistent_outliers_mean_ball_lost(cfg, scan):
+    est = BallEstimator(cfg)
     rng = random.Random(3)
     for k in range(50):
-        est.process(k * SCAN + 0.005, Ball(k * 5000, 0.0, 0.0, True, 16))
-    for k in range(50, 50 + CFG.estimator.lost_after_rejected):
-        est.process(k * SCAN + 0.005, Ball(k * 5000, rng.choice([-1, 1]) * rng.uniform(0.015, 0.04),
+        est.process(k * scan + 0.005, Ball(k * 5000, 0.0, 0.0, True, 16))
+    for k in range(50, 50 + cfg.estimator.lost_after_rejected):
+        est.process(k * scan + 0.005, Ball(k * 5000, rng.choice([-1, 1]) * rng.uniform(0.015, 0.04),
                                            rng.uniform(-0.04, 0.04), True, 16))
     assert est.lost and "outlier" in est.lost_reason
-    assert est.outliers == CFG.estimator.lost_after_rejected
+    assert est.outliers == cfg.estimator.lost_after_rejected
 
 
-def test_ball_absent_frames_mean_ball_lost_after_the_configured_count():
-    est = BallEstimator(CFG)
+def test_ball_absent_frames_mean_ball_lost_after_the_configured_count(cfg, scan):
+    est = BallEstimator(cfg)
     for k in range(20):
-        est.process(k * SCAN + 0.005, Ball(k * 5000, 0.001, 0.0, True, 16))
-    n = CFG.estimator.lost_after_missing
+        est.process(k * scan + 0.005, Ball(k * 5000, 0.001, 0.0, True, 16))
+    n = cfg.estimator.lost_after_missing
     for j in range(n):
         k = 20 + j
         assert not est.lost
-        assert est.process(k * SCAN + 0.005, Ball(k * 5000, 0.0, 0.0, False, 0)) == FrameStatus.MISSING
+        assert est.process(k * scan + 0.005, Ball(k * 5000, 0.0, 0.0, False, 0)) == FrameStatus.MISSING
     assert est.lost and "absent" in est.lost_reason
     assert est.missing == n
 
 
-def test_nan_frames_are_missing_and_no_frames_at_all_is_lost():
-    est = BallEstimator(CFG)
+def test_nan_frames_are_missing_and_no_frames_at_all_is_lost(cfg, scan):
+    est = BallEstimator(cfg)
     for k in range(20):
-        est.process(k * SCAN + 0.005, Ball(k * 5000, 0.001, 0.0, True, 16))
-    assert est.process(20 * SCAN + 0.005, Ball(20 * 5000, math.nan, 0.0, True, 16)) == FrameStatus.MISSING
+        est.process(k * scan + 0.005, Ball(k * 5000, 0.001, 0.0, True, 16))
+    assert est.process(20 * scan + 0.005, Ball(20 * 5000, math.nan, 0.0, True, 16)) == FrameStatus.MISSING
     assert est.initialized and not est.lost
     # then silence: host time alone declares the ball lost
-    t = 20 * SCAN + 0.005
+    t = 20 * scan + 0.005
     for j in range(1, 20):
-        est.process(t + j * SCAN, None)
+        est.process(t + j * scan, None)
     assert est.lost and "no ball frame" in est.lost_reason
 
 
-def test_gaps_in_the_sensor_timeline_are_predict_only_steps():
-    est = BallEstimator(CFG)
+def test_gaps_in_the_sensor_timeline_are_predict_only_steps(cfg, scan):
+    est = BallEstimator(cfg)
     est.trace = []
     for k in range(10):
-        est.process(k * SCAN + 0.005, Ball(k * 5000, 0.0, 0.0, True, 16))
+        est.process(k * scan + 0.005, Ball(k * 5000, 0.0, 0.0, True, 16))
     est.trace.clear()
-    est.process(13 * SCAN + 0.005, Ball(13 * 5000, 0.0, 0.0, True, 16))   # 3 scans missing
+    est.process(13 * scan + 0.005, Ball(13 * 5000, 0.0, 0.0, True, 16))   # 3 scans missing
     kinds = [e[0] for e in est.trace]
     assert kinds == ["predict", "skip"] * 3 + ["predict", "update"]
     assert est.missing == 3
-    assert all(e[1] == pytest.approx(SCAN) for e in est.trace if e[0] == "predict")
+    assert all(e[1] == pytest.approx(scan) for e in est.trace if e[0] == "predict")
 
 
-def test_wrapping_timestamps_and_late_frames():
-    est = BallEstimator(CFG)
+def test_wrapping_timestamps_and_late_frames(cfg, scan):
+    est = BallEstimator(cfg)
     start = 0xFFFF_FFFF - 12_000            # wraps after ~2 frames
     for k in range(10):
         us = (start + k * 5000) & 0xFFFF_FFFF
-        st = est.process(k * SCAN + 0.005, Ball(us, 0.0, 0.0, True, 16))
+        st = est.process(k * scan + 0.005, Ball(us, 0.0, 0.0, True, 16))
         assert st in (FrameStatus.INITIALIZED, FrameStatus.ACCEPTED)
-    assert est.t_filter == pytest.approx(9 * SCAN, abs=1e-9)
+    assert est.t_filter == pytest.approx(9 * scan, abs=1e-9)
     # an old frame (before the last one) and a duplicate are late, never used
     old = (start + 3 * 5000) & 0xFFFF_FFFF
-    assert est.process(10 * SCAN, Ball(old, 0.03, 0.0, True, 16)) == FrameStatus.LATE
+    assert est.process(10 * scan, Ball(old, 0.03, 0.0, True, 16)) == FrameStatus.LATE
     dup = (start + 9 * 5000) & 0xFFFF_FFFF
-    assert est.process(10 * SCAN, Ball(dup, 0.03, 0.0, True, 16)) == FrameStatus.LATE
+    assert est.process(10 * scan, Ball(dup, 0.03, 0.0, True, 16)) == FrameStatus.LATE
     assert est.late == 2 and est.kx.pos == pytest.approx(0.0, abs=1e-9)
 
 
-def test_long_gap_restarts_the_filter():
-    est = BallEstimator(CFG)
+def test_long_gap_restarts_the_filter(cfg, scan):
+    est = BallEstimator(cfg)
     for k in range(10):
-        est.process(k * SCAN + 0.005, Ball(k * 5000, 0.0, 0.0, True, 16))
+        est.process(k * scan + 0.005, Ball(k * 5000, 0.0, 0.0, True, 16))
     st = est.process(2.0, Ball(2_000_000, 0.01, 0.0, True, 16))
     assert st == FrameStatus.INITIALIZED and est.kx.pos == 0.01 and est.kx.vel == 0.0
 
 
-def test_garbage_frames_never_raise():
-    est = BallEstimator(CFG)
+def test_garbage_frames_never_raise(cfg):
+    est = BallEstimator(cfg)
 
     class Junk:
         sensor_time_us = "soon"
@@ -362,23 +366,23 @@ def test_garbage_frames_never_raise():
     assert all(math.isfinite(v) for v in est.state)
 
 
-def test_predict_ahead_follows_the_model_through_the_command_pipeline():
+def test_predict_ahead_follows_the_model_through_the_command_pipeline(cfg, scan):
     """With the ball at rest and a step command, the prediction at the moment a new command
     takes effect equals the exact solution of x'' = phi(t)/alpha with the lagged servo."""
-    cfg = CFG.replace(**{"friction.b": 0.0, "friction.mu_r": 0.0, "friction.rho": 0.0})
+    cfg = cfg.replace(**{"friction.b": 0.0, "friction.mu_r": 0.0, "friction.rho": 0.0})
     est = BallEstimator(cfg)
     m = est.model
     tau = est.servo_tau_s
-    # frames at k*SCAN, arriving exactly `latency` later: the clock offset is exact
+    # frames at k*scan, arriving exactly `latency` later: the clock offset is exact
     for k in range(5):
-        est.process(k * SCAN + est.latency_s, Ball(k * 5000, 0.0, 0.0, True, 16))
-        est.command(k * SCAN + est.latency_s, 0.0, 0.0)
-    now = 4 * SCAN + est.latency_s
+        est.process(k * scan + est.latency_s, Ball(k * 5000, 0.0, 0.0, True, 16))
+        est.command(k * scan + est.latency_s, 0.0, 0.0)
+    now = 4 * scan + est.latency_s
     phi = 0.1
     est.command(now, phi, 0.0)            # takes effect at sensor time now + d - ... :
-    t_eff = 4 * SCAN + est.latency_s + est.actuator_delay_s
+    t_eff = 4 * scan + est.latency_s + est.actuator_delay_s
     # predict for a command issued one period later
-    later = now + SCAN
+    later = now + scan
     x, vx, y, vy = est.predict_ahead(later)
     t_target = later - est.latency_s + est.latency_s + est.actuator_delay_s   # sensor time
     T = t_target - t_eff
@@ -399,29 +403,29 @@ def test_predict_ahead_follows_the_model_through_the_command_pipeline():
     assert est.kx.pos == 0.0
 
 
-def test_predict_ahead_extrapolates_a_rolling_ball():
-    cfg = CFG.replace(**{"friction.b": 0.0, "friction.mu_r": 0.0, "friction.rho": 0.0})
+def test_predict_ahead_extrapolates_a_rolling_ball(cfg, scan):
+    cfg = cfg.replace(**{"friction.b": 0.0, "friction.mu_r": 0.0, "friction.rho": 0.0})
     est = BallEstimator(cfg)
     v = 0.1
     for k in range(200):
-        est.process(k * SCAN + est.latency_s, Ball(k * 5000, v * k * SCAN, 0.0, True, 16))
-    now = 199 * SCAN + est.latency_s
+        est.process(k * scan + est.latency_s, Ball(k * 5000, v * k * scan, 0.0, True, 16))
+    now = 199 * scan + est.latency_s
     x, vx, _, _ = est.predict_ahead(now)
     assert vx == pytest.approx(v, abs=2e-3)
     # at the moment the command takes effect: latency + actuator delay after the scan
-    assert x == pytest.approx(v * (199 * SCAN + est.dead_time_s), abs=0.3e-3)
+    assert x == pytest.approx(v * (199 * scan + est.dead_time_s), abs=0.3e-3)
 
 
-def test_dead_time_split():
-    est = BallEstimator(CFG)
-    assert est.latency_s == pytest.approx(CFG.sensor.latency_scans / CFG.sensor.scan_rate_hz)
-    assert est.actuator_delay_s == pytest.approx(max(0.0, CFG.estimator.dead_time_s - est.latency_s))
-    short = BallEstimator(CFG.replace(**{"estimator.dead_time_s": 0.001}))
+def test_dead_time_split(cfg):
+    est = BallEstimator(cfg)
+    assert est.latency_s == pytest.approx(cfg.sensor.latency_scans / cfg.sensor.scan_rate_hz)
+    assert est.actuator_delay_s == pytest.approx(max(0.0, cfg.estimator.dead_time_s - est.latency_s))
+    short = BallEstimator(cfg.replace(**{"estimator.dead_time_s": 0.001}))
     assert short.actuator_delay_s == 0.0
 
 
-def test_model_coefficients_come_from_the_rig():
-    est = BallEstimator(CFG)
-    ref = InverseModel.from_params(RigParams.from_config(CFG))
+def test_model_coefficients_come_from_the_rig(cfg):
+    est = BallEstimator(cfg)
+    ref = InverseModel.from_params(RigParams.from_config(cfg))
     assert est.model == ref
     assert est.model.alpha == pytest.approx(0.1606, abs=5e-4)
