@@ -21,7 +21,6 @@ from firmware_protocol import Ball
 from test_estimator_kalman import _filterpy_pair, _fpmats
 
 
-
 @pytest.fixture(scope="module")
 def scan(cfg):
     """The sensor's scan period, s."""

@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from balancer_daemon.config import load_config
 from balancer_daemon.estimator import AxisKalman, BallEstimator, measurement_variance
 from balancer_daemon.estimator import measurement as M
 from balancer_daemon.estimator.measurement import (CellMeasurement, GaussianMeasurement,
@@ -16,15 +15,23 @@ from balancer_daemon.estimator.measurement import (CellMeasurement, GaussianMeas
                                                    make_measurement_model, steady_state_gain,
                                                    truncated_normal_moments)
 
-CFG = load_config()
-PITCH = CFG.sensor.pitch_m
-SCAN = 1.0 / CFG.sensor.scan_rate_hz
+
+@pytest.fixture(scope="module")
+def pitch(cfg):
+    """The IR grid's beam pitch, m."""
+    return cfg.sensor.pitch_m
 
 
-def test_cell_update_is_the_truncated_prior():
+@pytest.fixture(scope="module")
+def scan(cfg):
+    """The sensor's scan period, s."""
+    return 1.0 / cfg.sensor.scan_rate_hz
+
+
+def test_cell_update_is_the_truncated_prior(pitch):
     """The pseudo-measurement reproduces the truncated-Gaussian moments exactly, and the
     velocity moves by the prior's regression P01/P00."""
-    kf = AxisKalman(measurement_variance(PITCH))
+    kf = AxisKalman(measurement_variance(pitch))
     kf.initialize(0.0101, 0.05, 4e-7, 0.02, P01=2e-5)
     m, v = truncated_normal_moments(kf.pos, kf.P00, 0.01, 0.0125)
     pos0, vel0, P00, P01 = kf.pos, kf.vel, kf.P00, kf.P01
@@ -61,17 +68,17 @@ def test_truncated_normal_moments_against_quadrature(mu, var, a, b):
     assert v == pytest.approx(v_ref, rel=2e-3)
 
 
-def test_the_registry_builds_each_strategy_by_name():
-    R = measurement_variance(PITCH)
+def test_the_registry_builds_each_strategy_by_name(pitch):
+    R = measurement_variance(pitch)
     assert set(M.MEASUREMENT_MODELS) == {"cell", "gaussian"}
     for name, cls in M.MEASUREMENT_MODELS.items():
-        m = make_measurement_model(name, R, 0.5 * PITCH)
-        assert type(m) is cls and m.name == name and m.R == R and m.half_width_m == 0.5 * PITCH
+        m = make_measurement_model(name, R, 0.5 * pitch)
+        assert type(m) is cls and m.name == name and m.R == R and m.half_width_m == 0.5 * pitch
     with pytest.raises(ValueError, match="measurement_model must be one of 'cell', 'gaussian'"):
-        make_measurement_model("kalman2", R, 0.5 * PITCH)
+        make_measurement_model("kalman2", R, 0.5 * pitch)
 
 
-def test_a_third_strategy_is_one_registered_class(monkeypatch):
+def test_a_third_strategy_is_one_registered_class(cfg, pitch, scan, monkeypatch):
     """What the estimator runs comes from the registry: a new class registered under a name
     is what BallEstimator uses for that name (the config's choices are config.py's)."""
     seen = []
@@ -86,44 +93,44 @@ def test_a_third_strategy_is_one_registered_class(monkeypatch):
             return (zx, 4.0 * self.R), (zy, 4.0 * self.R)
 
     monkeypatch.setitem(M.MEASUREMENT_MODELS, "halved", Halved)
-    cfg = CFG.replace(**{"estimator.measurement_model": "gaussian"})
+    cfg = cfg.replace(**{"estimator.measurement_model": "gaussian"})
     est = BallEstimator(cfg)
-    est.measurement = make_measurement_model("halved", est.R, 0.5 * PITCH)
+    est.measurement = make_measurement_model("halved", est.R, 0.5 * pitch)
     from firmware_protocol import Ball
     for k in range(4):
-        est.process(k * SCAN, Ball(k * 5000, 0.001, 0.0, True, 16))
+        est.process(k * scan, Ball(k * 5000, 0.001, 0.0, True, 16))
     assert len(seen) == 3 and est.measurement_model == "halved"
     assert est.kx.R == est.R and est.kx.S == pytest.approx(est.kx.P_prior[0][0] + 4.0 * est.R)
 
 
-def test_gaussian_and_cell_updates_report_what_they_used():
-    R = measurement_variance(PITCH)
+def test_gaussian_and_cell_updates_report_what_they_used(pitch):
+    R = measurement_variance(pitch)
     kx, ky = AxisKalman(R), AxisKalman(R)
     kx.initialize(0.0, 0.0, R, 1.0)
     ky.initialize(0.0, 0.0, R, 1.0)
-    mx, my = GaussianMeasurement(R, 0.5 * PITCH).update(kx, ky, 0.001, -0.001)
+    mx, my = GaussianMeasurement(R, 0.5 * pitch).update(kx, ky, 0.001, -0.001)
     assert mx == (0.001, R) and my == (-0.001, R)
     assert kx.y == 0.001 and ky.y == -0.001
     # the cell update on a prior well inside the cell: no update, the posterior is the prior
     kx.initialize(0.0, 0.0, 1e-10, 1.0)
     ky.initialize(0.0, 0.0, 1e-10, 1.0)
-    mx, my = CellMeasurement(R, 0.5 * PITCH).update(kx, ky, 0.0, 0.0)
+    mx, my = CellMeasurement(R, 0.5 * pitch).update(kx, ky, 0.0, 0.0)
     assert mx is None and my is None and kx.x_post == kx.x_prior
     assert isinstance(CellMeasurement(R, 1.0), MeasurementModel)
 
 
-def test_steady_state_gain_of_each_update():
+def test_steady_state_gain_of_each_update(cfg, pitch, scan):
     """Gaussian: the Riccati fixed point (filterpy agreement is in test_design.py).  Cell: a
     deterministic mean gain, positive and below the Gaussian one (a reading on a held ball
     tells less than white noise of variance pitch^2/12 would), with the same sign pattern."""
-    R, var = measurement_variance(PITCH), CFG.estimator.process_accel_std_m_s2 ** 2
-    g = steady_state_gain(make_measurement_model("gaussian", R, 0.5 * PITCH), SCAN, var)
-    cell = make_measurement_model("cell", R, 0.5 * PITCH)
-    c = steady_state_gain(cell, SCAN, var)
-    assert c == steady_state_gain(cell, SCAN, var)                 # deterministic
+    R, var = measurement_variance(pitch), cfg.estimator.process_accel_std_m_s2 ** 2
+    g = steady_state_gain(make_measurement_model("gaussian", R, 0.5 * pitch), scan, var)
+    cell = make_measurement_model("cell", R, 0.5 * pitch)
+    c = steady_state_gain(cell, scan, var)
+    assert c == steady_state_gain(cell, scan, var)                 # deterministic
     assert 0.0 < c[0] < g[0] and 0.0 < c[1] < g[1]
     # the average does not depend on the window once past the warm-up
-    c2 = steady_state_gain(cell, SCAN, var, warmup=6000, steps=16000)
+    c2 = steady_state_gain(cell, scan, var, warmup=6000, steps=16000)
     assert c2 == pytest.approx(c, rel=0.02)
     assert all(math.isfinite(v) for v in c + g)
     assert np.isfinite(np.asarray(c)).all()
