@@ -7,7 +7,6 @@ import math
 
 import pytest
 
-from balancer_daemon.config import load_config
 from balancer_daemon.estimator import AxisKalman
 from balancer_daemon.estimator.predictor import DeadTimePredictor
 from balancer_daemon.estimator.rolling import RollingGeometry
@@ -15,9 +14,15 @@ from balancer_daemon.estimator.servo_model import ServoCommandModel
 from balancer_daemon.estimator.timing import EstimatorTiming
 from balancer_daemon.model import InverseModel, RigParams, tilt_from_servo, tilt_rate
 
-CFG = load_config()
-P = RigParams.from_config(CFG)
-MODEL = InverseModel.from_params(P)
+
+@pytest.fixture(scope="module")
+def p(cfg):
+    return RigParams.from_config(cfg)
+
+
+@pytest.fixture(scope="module")
+def model(p):
+    return InverseModel.from_params(p)
 
 
 def filters(x, vx, y, vy):
@@ -27,27 +32,27 @@ def filters(x, vx, y, vy):
     return kx, ky
 
 
-def test_rolling_offsets_are_r_theta_and_r_theta_rate():
-    g = RollingGeometry(P.r_ball, P.r_p, P.d, 0.02)
+def test_rolling_offsets_are_r_theta_and_r_theta_rate(p):
+    g = RollingGeometry(p.r_ball, p.r_p, p.d, 0.02)
     ox, oxd, oy, oyd = g.offsets(0.1, -0.2, 0.3, -0.1)
-    assert ox == pytest.approx(P.r_ball * tilt_from_servo(0.1, P), rel=1e-15)
-    assert oxd == pytest.approx(P.r_ball * tilt_rate(0.1, (0.3 - 0.1) / 0.02, P), rel=1e-14)
-    assert oy == pytest.approx(P.r_ball * tilt_from_servo(-0.2, P), rel=1e-15)
-    assert oyd == pytest.approx(P.r_ball * tilt_rate(-0.2, (-0.1 + 0.2) / 0.02, P), rel=1e-14)
-    assert RollingGeometry(0.0, P.r_p, P.d, 0.02).offsets(0.1, 0.1, 0.2, 0.2) == (0.0, 0.0, 0.0, 0.0)
+    assert ox == pytest.approx(p.r_ball * tilt_from_servo(0.1, p), rel=1e-15)
+    assert oxd == pytest.approx(p.r_ball * tilt_rate(0.1, (0.3 - 0.1) / 0.02, p), rel=1e-14)
+    assert oy == pytest.approx(p.r_ball * tilt_from_servo(-0.2, p), rel=1e-15)
+    assert oyd == pytest.approx(p.r_ball * tilt_rate(-0.2, (-0.1 + 0.2) / 0.02, p), rel=1e-14)
+    assert RollingGeometry(0.0, p.r_p, p.d, 0.02).offsets(0.1, 0.1, 0.2, 0.2) == (0.0, 0.0, 0.0, 0.0)
 
 
-def test_constant_angle_is_constant_acceleration():
+def test_constant_angle_is_constant_acceleration(p, model):
     """Servo held at phi, no friction (ball at rest relative to the plate is friction-free
     only at v = 0, so start at rest): xi(T) = xi + a T^2/2 with a = phi / alpha."""
     servo = ServoCommandModel(0.02)
     servo.assume(0.05, -0.05)
-    roll = RollingGeometry(P.r_ball, P.r_p, P.d, 0.02)
-    pr = DeadTimePredictor(servo, MODEL, roll, max_horizon_s=0.25)
+    roll = RollingGeometry(p.r_ball, p.r_p, p.d, 0.02)
+    pr = DeadTimePredictor(servo, model, roll, max_horizon_s=0.25)
     kx, ky = filters(0.01, 0.0, -0.01, 0.0)
     T = 0.015
     x, vx, y, vy = pr.predict(0.0, T, kx, ky, 0.0, 0.0)
-    a = 0.05 / MODEL.alpha
+    a = 0.05 / model.alpha
     assert pr.xi == pytest.approx((0.01 + 0.5 * a * T * T, a * T, -0.01 - 0.5 * a * T * T, -a * T),
                                   rel=1e-12)
     ox, oxd, oy, oyd = roll.offsets(0.05, -0.05, 0.05, -0.05)
@@ -59,21 +64,21 @@ def test_constant_angle_is_constant_acceleration():
     assert pr.xi[1] == pytest.approx(a * 0.25, rel=1e-9)
 
 
-def test_friction_decelerates_a_rolling_ball():
+def test_friction_decelerates_a_rolling_ball(p, model):
     servo = ServoCommandModel(0.02)
-    pr = DeadTimePredictor(servo, MODEL, RollingGeometry(P.r_ball, P.r_p, P.d, 0.02), 0.25)
+    pr = DeadTimePredictor(servo, model, RollingGeometry(p.r_ball, p.r_p, p.d, 0.02), 0.25)
     kx, ky = filters(0.0, 0.1, 0.0, 0.0)
     _x, vx, _y, vy = pr.predict(0.0, 0.015, kx, ky, 0.1, 0.0)
     assert 0.0 < vx < 0.1 and vy == 0.0
     assert math.isfinite(pr.xi[0])
 
 
-def test_timing_from_the_config():
-    tm = EstimatorTiming.from_config(CFG)
-    scan = 1.0 / CFG.sensor.scan_rate_hz
+def test_timing_from_the_config(cfg):
+    tm = EstimatorTiming.from_config(cfg)
+    scan = 1.0 / cfg.sensor.scan_rate_hz
     assert tm.scan_period_s == scan
-    assert tm.latency_s == CFG.sensor.latency_scans * scan
-    assert tm.actuator_delay_s == pytest.approx(max(0.0, CFG.estimator.dead_time_s - tm.latency_s))
-    assert tm.servo_tau_s == CFG.servo.time_constant_s
-    short = EstimatorTiming.from_config(CFG.replace(**{"estimator.dead_time_s": 0.0}))
+    assert tm.latency_s == cfg.sensor.latency_scans * scan
+    assert tm.actuator_delay_s == pytest.approx(max(0.0, cfg.estimator.dead_time_s - tm.latency_s))
+    assert tm.servo_tau_s == cfg.servo.time_constant_s
+    short = EstimatorTiming.from_config(cfg.replace(**{"estimator.dead_time_s": 0.0}))
     assert short.actuator_delay_s == 0.0
