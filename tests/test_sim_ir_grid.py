@@ -7,41 +7,57 @@ import random
 import numpy as np
 import pytest
 
-from balancer_daemon.config import load_config
 from balancer_daemon.sim.ir_grid import IRGrid
 
-CFG = load_config()
-L, PITCH, R = CFG.rig.L, CFG.sensor.pitch_m, CFG.rig.r_ball      # 0.10, 0.0025, 0.01
+
+# the reference rig's plate side, beam pitch and ball radius: 0.10, 0.0025, 0.01 m
+@pytest.fixture(scope="module")
+def L(cfg):
+    return cfg.rig.L
 
 
-def grid(**kw) -> IRGrid:
-    return IRGrid(kw.pop("plate", L), kw.pop("pitch", PITCH), kw.pop("radius", R), **kw)
+@pytest.fixture(scope="module")
+def pitch_m(cfg):
+    return cfg.sensor.pitch_m
 
 
-def test_beams_cover_the_plate_on_the_cell_edges():
+@pytest.fixture(scope="module")
+def r_ball(cfg):
+    return cfg.rig.r_ball
+
+
+@pytest.fixture(scope="module")
+def grid(L, pitch_m, r_ball):
+    """``grid(**kw)``: an IRGrid of the reference sizes unless ``plate``/``pitch``/``radius``."""
+    def make(**kw) -> IRGrid:
+        return IRGrid(kw.pop("plate", L), kw.pop("pitch", pitch_m), kw.pop("radius", r_ball), **kw)
+    return make
+
+
+def test_beams_cover_the_plate_on_the_cell_edges(pitch_m, L, grid):
     g = grid()
     assert g.beams_x == g.beams_y == 41
     pos = g.beam_positions()
     assert pos[0] == pytest.approx(-L / 2) and pos[-1] == pytest.approx(L / 2)
     assert pos[20] == 0.0                 # a beam through the centre
-    assert np.allclose(np.diff(pos), PITCH)
+    assert np.allclose(np.diff(pos), pitch_m)
 
 
-def test_reported_positions_are_quantised_to_half_the_pitch():
+def test_reported_positions_are_quantised_to_half_the_pitch(pitch_m, r_ball, L, grid):
     g = grid()
     rng = random.Random(3)
-    interior = L / 2 - R
+    interior = L / 2 - r_ball
     for _ in range(2000):
         x, y = rng.uniform(-interior, interior), rng.uniform(-interior, interior)
         xm, ym, present, beams = g.scan(x, y, True)
         assert present
         for true, meas in ((x, xm), (y, ym)):
-            q = meas / (PITCH / 2)
+            q = meas / (pitch_m / 2)
             assert q == pytest.approx(round(q), abs=1e-9)       # a multiple of pitch/2
-            assert abs(meas - true) <= PITCH / 2 + 1e-12        # within half a pitch
+            assert abs(meas - true) <= pitch_m / 2 + 1e-12        # within half a pitch
 
 
-def test_centre_and_symmetry():
+def test_centre_and_symmetry(grid):
     g = grid()
     assert g.scan(0.0, 0.0, True)[:3] == (0.0, 0.0, True)
     rng = random.Random(4)
@@ -54,10 +70,10 @@ def test_centre_and_symmetry():
         assert (sx, sy, sn) == (ym, xm, n)
 
 
-def test_beam_count_of_a_20mm_ball():
+def test_beam_count_of_a_20mm_ball(pitch_m, r_ball, grid):
     """A 20 mm ball shadows 8 beams of a 2.5 mm grid per axis (16 in all) away from the edges."""
     g = grid()
-    assert 2 * R / PITCH == pytest.approx(8.0)
+    assert 2 * r_ball / pitch_m == pytest.approx(8.0)
     rng = random.Random(5)
     for _ in range(200):
         x, y = rng.uniform(-0.035, 0.035), rng.uniform(-0.035, 0.035)
@@ -67,7 +83,7 @@ def test_beam_count_of_a_20mm_ball():
     assert g.scan(0.0, 0.0, True)[3] == 14
 
 
-def test_near_the_edge_the_shadow_is_cut_and_the_centroid_biased_inward():
+def test_near_the_edge_the_shadow_is_cut_and_the_centroid_biased_inward(grid):
     g = grid()
     xm, _, present, n = g.scan(0.049, 0.0, True)
     assert present and xm == pytest.approx(0.045)         # beams 40..50 mm: 5 beams
@@ -76,7 +92,7 @@ def test_near_the_edge_the_shadow_is_cut_and_the_centroid_biased_inward():
     assert present and xm == pytest.approx(-0.04625)
 
 
-def test_absent_when_off_the_plate_or_between_beams():
+def test_absent_when_off_the_plate_or_between_beams(grid):
     g = grid()
     assert g.scan(0.01, 0.01, False) == (0.0, 0.0, False, 0)
     assert g.scan(0.0501, 0.0, True) == (0.0, 0.0, False, 0)
@@ -88,7 +104,7 @@ def test_absent_when_off_the_plate_or_between_beams():
 
 @pytest.mark.parametrize("make_rng", [lambda s: random.Random(s), np.random.default_rng],
                          ids=["random.Random", "numpy.Generator"])
-def test_dropouts_are_reproducible_with_a_seed(make_rng):
+def test_dropouts_are_reproducible_with_a_seed(grid, make_rng):
     a = grid(dropout_prob=0.2, rng=make_rng(11))
     b = grid(dropout_prob=0.2, rng=make_rng(11))
     c = grid(dropout_prob=0.2, rng=make_rng(12))
@@ -102,7 +118,7 @@ def test_dropouts_are_reproducible_with_a_seed(make_rng):
 
 @pytest.mark.parametrize("make_rng", [lambda s: random.Random(s), np.random.default_rng],
                          ids=["random.Random", "numpy.Generator"])
-def test_noise_is_gaussian_and_reproducible(make_rng):
+def test_noise_is_gaussian_and_reproducible(grid, make_rng):
     a = grid(noise_m=0.001, rng=make_rng(7))
     b = grid(noise_m=0.001, rng=make_rng(7))
     xs = np.array([a.scan(0.0, 0.0, True)[:2] for _ in range(4000)])
@@ -114,7 +130,7 @@ def test_noise_is_gaussian_and_reproducible(make_rng):
     assert a.scan(0.0, 0.0, False) == (0.0, 0.0, False, 0)
 
 
-def test_no_randomness_drawn_without_noise_or_dropouts():
+def test_no_randomness_drawn_without_noise_or_dropouts(grid):
     rng = random.Random(1)
     g = grid(rng=rng)
     state = rng.getstate()
@@ -122,14 +138,15 @@ def test_no_randomness_drawn_without_noise_or_dropouts():
     assert rng.getstate() == state
 
 
-def test_from_config():
-    cfg = CFG.replace(**{"sensor.noise_m": 0.0005, "sensor.dropout_prob": 0.1})
-    g = IRGrid.from_config(cfg, random.Random(0))
-    assert (g.plate_size, g.pitch, g.radius, g.noise, g.dropout) == (L, PITCH, R, 0.0005, 0.1)
-    assert IRGrid.from_config(CFG).scan(0.0, 0.0, True) == IRGrid.from_config(CFG).scan(0.0, 0.0)
+def test_from_config(cfg, pitch_m, r_ball, L):
+    noisy = cfg.replace(**{"sensor.noise_m": 0.0005, "sensor.dropout_prob": 0.1})
+    g = IRGrid.from_config(noisy, random.Random(0))
+    assert (g.plate_size, g.pitch, g.radius, g.noise, g.dropout) == (L, pitch_m, r_ball,
+                                                                      0.0005, 0.1)
+    assert IRGrid.from_config(cfg).scan(0.0, 0.0, True) == IRGrid.from_config(cfg).scan(0.0, 0.0)
 
 
-def test_bad_arguments():
+def test_bad_arguments(grid):
     with pytest.raises(ValueError):
         grid(pitch=0.0)
     with pytest.raises(ValueError):
