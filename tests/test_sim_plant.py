@@ -8,14 +8,17 @@ import random
 
 import pytest
 
-from balancer_daemon.config import load_config
 from balancer_daemon.model import (RigParams, ball_energy, ball_velocity, forward_model_exact,
                                    plant_derivatives, plant_state, tilt_from_servo)
 from balancer_daemon.sim.plant import Plant
 
-CFG = load_config()
-P = RigParams.from_config(CFG)
 H = 1.0 / 400.0
+
+
+@pytest.fixture(scope="module")
+def p(cfg):
+    """The reference rig's parameters."""
+    return RigParams.from_config(cfg)
 
 
 def model_rk4(state, h, ua, um, ub, p):
@@ -48,10 +51,11 @@ def random_case(rng: random.Random):
 
 # --------------------------------------------------------------------------- == model
 
-@pytest.mark.parametrize("params", [P, P.without_friction(),
-                                    dataclasses.replace(P, b=0.02, mu_r=0.05, C_d=1.0)],
+@pytest.mark.parametrize("variant", [lambda p: p, RigParams.without_friction,
+                                     lambda p: dataclasses.replace(p, b=0.02, mu_r=0.05, C_d=1.0)],
                          ids=["reference-rig", "frictionless", "heavy-friction"])
-def test_step_equals_rk4_of_the_model(params):
+def test_step_equals_rk4_of_the_model(p, variant):
+    params = variant(p)
     rng = random.Random(1)
     plant = Plant(params)
     for _ in range(300):
@@ -62,9 +66,9 @@ def test_step_equals_rk4_of_the_model(params):
         assert plant.state == pytest.approx(want, abs=1e-12, rel=0)
 
 
-def test_step_sampled_equals_rk4_of_the_model():
+def test_step_sampled_equals_rk4_of_the_model(p):
     rng = random.Random(2)
-    plant = Plant(P)
+    plant = Plant(p)
     for _ in range(300):
         state, u0, u1 = random_case(rng)
         ua = (u0[0], u0[1], rng.uniform(-5, 5), rng.uniform(-5, 5))
@@ -73,15 +77,15 @@ def test_step_sampled_equals_rk4_of_the_model():
         ub = (u1[0], u1[1], rng.uniform(-5, 5), rng.uniform(-5, 5))
         set_state(plant, state)
         plant.step_sampled(H, ua, um, ub)
-        assert plant.state == pytest.approx(model_rk4(state, H, ua, um, ub, P), abs=1e-12, rel=0)
+        assert plant.state == pytest.approx(model_rk4(state, H, ua, um, ub, p), abs=1e-12, rel=0)
         # and the velocity read-out is model.ball_velocity at the end input
-        assert plant.velocity == pytest.approx(ball_velocity(plant.state, ub, P), abs=1e-15)
+        assert plant.velocity == pytest.approx(ball_velocity(plant.state, ub, p), abs=1e-15)
 
 
-def test_trajectory_equals_the_reference_plant():
+def test_trajectory_equals_the_reference_plant(p):
     """Many steps (the linkage cache in play) against Plant(reference=True)."""
-    fast = Plant(P, -0.01, 0.01, 0.02, 0.0)
-    ref = Plant(P, -0.01, 0.01, 0.02, 0.0, reference=True)
+    fast = Plant(p, -0.01, 0.01, 0.02, 0.0)
+    ref = Plant(p, -0.01, 0.01, 0.02, 0.0, reference=True)
     u0 = (0.0, 0.0)
     for k in range(1, 401):
         t = k * H
@@ -94,18 +98,18 @@ def test_trajectory_equals_the_reference_plant():
     assert fast.velocity == pytest.approx(ref.velocity, abs=1e-12)
 
 
-def test_zero_velocity_is_handled():
-    plant = Plant(P)                      # ball at rest: |v| = 0 in the rolling resistance
+def test_zero_velocity_is_handled(p):
+    plant = Plant(p)                      # ball at rest: |v| = 0 in the rolling resistance
     plant.step(H, (0.0, 0.0), (0.0, 0.0))
     assert plant.state == (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 # --------------------------------------------------------------------------- physics
 
-def test_energy_is_conserved_at_fixed_tilt_without_friction():
+def test_energy_is_conserved_at_fixed_tilt_without_friction(p):
     """10 s up and down a fixed 2-D tilt, frictionless: energy constant to 1e-6 (relative)."""
     # a plate large enough for 10 s of rolling; the lever r_p/d keeps the tilts moderate
-    big = dataclasses.replace(P, L=10.0, OS=0.1, r_p=8.0).without_friction()
+    big = dataclasses.replace(p, L=10.0, OS=0.1, r_p=8.0).without_friction()
     u = (0.05, -0.03)
     tx, ty = tilt_from_servo(u[0], big), tilt_from_servo(u[1], big)
     ax = 5.0 / 7.0 * big.g * math.sin(tx)
@@ -123,43 +127,43 @@ def test_energy_is_conserved_at_fixed_tilt_without_friction():
     assert worst / abs(e0) < 1e-6
 
 
-def test_positive_phi_x_rolls_the_ball_toward_plus_x():
-    plant = Plant(P.without_friction())
+def test_positive_phi_x_rolls_the_ball_toward_plus_x(p):
+    plant = Plant(p.without_friction())
     u = (0.1, 0.0)
     for _ in range(40):
         plant.step(H, u, u)
-    theta = tilt_from_servo(0.1, P)
-    a = 5.0 / 7.0 * P.g * math.sin(theta)
+    theta = tilt_from_servo(0.1, p)
+    a = 5.0 / 7.0 * p.g * math.sin(theta)
     assert plant.x == pytest.approx(0.5 * a * (40 * H) ** 2, rel=1e-9)
     assert plant.vx == pytest.approx(a * 40 * H, rel=1e-9)
     assert plant.y == 0.0 and plant.vy == 0.0
 
 
-def test_friction_matches_the_forward_model_on_a_still_plate():
-    plant = Plant(P, 0.0, 0.0, 0.2, 0.0)
+def test_friction_matches_the_forward_model_on_a_still_plate(p):
+    plant = Plant(p, 0.0, 0.0, 0.2, 0.0)
     u = (0.05, 0.0)
     vx0 = plant.vx
     plant.step(H, u, u)
     a = (plant.vx - vx0) / H
-    assert a == pytest.approx(forward_model_exact(0.05, vx0, P), rel=1e-3)
+    assert a == pytest.approx(forward_model_exact(0.05, vx0, p), rel=1e-3)
 
 
-def test_moving_plate_state_and_velocity_are_consistent():
+def test_moving_plate_state_and_velocity_are_consistent(p):
     """plant_state/ball_velocity of the model and the plant agree on a moving plate."""
-    plant = Plant(P, 0.0, 0.0, 0.1, -0.1)
+    plant = Plant(p, 0.0, 0.0, 0.1, -0.1)
     ua = (0.0, 0.0, 2.0, -1.0)
     ub = (0.005, -0.0025, 2.0, -1.0)
     um = (0.0025, -0.00125, 2.0, -1.0)
     plant.step_sampled(H, ua, um, ub)
     vx, vy = plant.velocity
-    assert plant_state(plant.x, plant.y, vx, vy, ub, P, plant.state[4]) == pytest.approx(
+    assert plant_state(plant.x, plant.y, vx, vy, ub, p, plant.state[4]) == pytest.approx(
         plant.state, abs=1e-15)
 
 
 # --------------------------------------------------------------------------- edge, kick
 
-def test_ball_falls_off_past_the_edge_and_freezes():
-    plant = Plant(P.without_friction(), 0.045, 0.0, 0.5, 0.0)
+def test_ball_falls_off_past_the_edge_and_freezes(p):
+    plant = Plant(p.without_friction(), 0.045, 0.0, 0.5, 0.0)
     steps = 0
     while plant.on_plate:
         plant.step(H, (0.0, 0.0), (0.0, 0.0))
@@ -176,21 +180,21 @@ def test_ball_falls_off_past_the_edge_and_freezes():
     assert plant.t == pytest.approx((steps + 10) * H)
 
 
-def test_fall_off_time_along_the_diagonal():
-    plant = Plant(P.without_friction(), -0.049, 0.04, -0.2, 0.4)
+def test_fall_off_time_along_the_diagonal(p):
+    plant = Plant(p.without_friction(), -0.049, 0.04, -0.2, 0.4)
     while plant.on_plate:
         plant.step(H, (0.0, 0.0), (0.0, 0.0))
     # x reaches -0.05 after 5 ms, y reaches 0.05 after 25 ms: the first one counts
     assert plant.fell_off_at == pytest.approx(0.005, abs=1e-12)
 
 
-def test_created_off_the_plate():
-    plant = Plant(P, 0.06, 0.0)
+def test_created_off_the_plate(p):
+    plant = Plant(p, 0.06, 0.0)
     assert not plant.on_plate and plant.fell_off_at == 0.0
 
 
-def test_kick_changes_the_velocity_relative_to_the_plate():
-    plant = Plant(P)
+def test_kick_changes_the_velocity_relative_to_the_plate(p):
+    plant = Plant(p)
     plant.kick(0.1, -0.05)
     assert plant.velocity == (0.1, -0.05)
     plant.step(H, (0.0, 0.0), (0.0, 0.0))
