@@ -8,15 +8,22 @@ import random
 
 import pytest
 
-from balancer_daemon.config import load_config
 from balancer_daemon.model import InverseModel, RigParams, forward_model_exact, tilt_from_servo
 from balancer_daemon.sim.rig import SimulatedRig
 
-CFG = load_config()
-FRICTIONLESS = CFG.replace(**{"friction.b": 0.0, "friction.mu_r": 0.0, "friction.rho": 0.0,
-                              "friction.C_d": 0.0})
-P = RigParams.from_config(CFG)
 TICK = 0.005
+
+
+@pytest.fixture(scope="module")
+def frictionless(cfg):
+    return cfg.replace(**{"friction.b": 0.0, "friction.mu_r": 0.0, "friction.rho": 0.0,
+                          "friction.C_d": 0.0})
+
+
+@pytest.fixture(scope="module")
+def p(cfg):
+    """The reference rig's parameters."""
+    return RigParams.from_config(cfg)
 
 
 def at_rate(cfg, hz):
@@ -25,8 +32,8 @@ def at_rate(cfg, hz):
     return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, plant_rate_hz=float(hz)))
 
 
-def test_ball_on_a_level_plate_stays_put():
-    rig = SimulatedRig(CFG, 0.020, -0.015)
+def test_ball_on_a_level_plate_stays_put(cfg):
+    rig = SimulatedRig(cfg, 0.020, -0.015)
     for k in range(1, 401):
         rig.advance_to(k * TICK)
         rig.command_servos(0.0, 0.0)
@@ -38,8 +45,8 @@ def test_ball_on_a_level_plate_stays_put():
     assert abs(xm - 0.020) <= 0.00125 and abs(ym + 0.015) <= 0.00125
 
 
-def test_command_is_held_until_the_pwm_edge():
-    rig = SimulatedRig(CFG)
+def test_command_is_held_until_the_pwm_edge(cfg):
+    rig = SimulatedRig(cfg)
     rig.command_servos(0.05, -0.05)
     rig.advance_to(0.0199)
     assert rig.truth[4:] == (0.0, 0.0)
@@ -48,10 +55,10 @@ def test_command_is_held_until_the_pwm_edge():
     assert phx > 0.0 > phy and phx == pytest.approx(-phy)
 
 
-@pytest.mark.parametrize("cfg,name", [(FRICTIONLESS, "frictionless"), (CFG, "reference")])
-def test_positive_command_tilts_the_plate_and_the_ball_follows(cfg, name):
+@pytest.mark.parametrize("name", ["frictionless", "reference"])
+def test_positive_command_tilts_the_plate_and_the_ball_follows(cfg, frictionless, p, name):
     """Once the servo has settled the ball accelerates at 5/7 g sin(theta) (less friction)."""
-    rig = SimulatedRig(cfg, -0.04, 0.0)
+    rig = SimulatedRig(frictionless if name == "frictionless" else cfg, -0.04, 0.0)
     rig.command_servos(0.02, 0.0)
     rig.advance_to(0.40)                  # edge at 20 ms + 19 time constants
     x0, _, vx0, _, phx, phy = rig.truth
@@ -59,18 +66,18 @@ def test_positive_command_tilts_the_plate_and_the_ball_follows(cfg, name):
     rig.advance_to(0.60)
     x1, y1, vx1, vy1, _, _ = rig.truth
     a = (vx1 - vx0) / 0.20
-    theta = tilt_from_servo(0.02, P)
+    theta = tilt_from_servo(0.02, p)
     assert theta > 0.0 and vx1 > vx0 > 0.0 and x1 > x0
     if name == "frictionless":
-        assert a == pytest.approx(5.0 / 7.0 * P.g * math.sin(theta), rel=1e-6)
+        assert a == pytest.approx(5.0 / 7.0 * p.g * math.sin(theta), rel=1e-6)
     else:
-        assert a == pytest.approx(forward_model_exact(0.02, 0.5 * (vx0 + vx1), P), rel=0.02)
-        assert a < 5.0 / 7.0 * P.g * math.sin(theta)
+        assert a == pytest.approx(forward_model_exact(0.02, 0.5 * (vx0 + vx1), p), rel=0.02)
+        assert a < 5.0 / 7.0 * p.g * math.sin(theta)
     assert y1 == 0.0 and vy1 == 0.0
 
 
-def test_ball_falls_off_and_the_grid_loses_it():
-    rig = SimulatedRig(CFG, 0.04, 0.0, 0.3, 0.0)
+def test_ball_falls_off_and_the_grid_loses_it(cfg):
+    rig = SimulatedRig(cfg, 0.04, 0.0, 0.3, 0.0)
     rig.advance_to(0.1)
     assert not rig.on_plate
     assert 0.03 < rig.fell_off_at < 0.04          # ~(0.05 - 0.04) / 0.3 s, a little slower
@@ -80,21 +87,21 @@ def test_ball_falls_off_and_the_grid_loses_it():
     assert rig.truth[0] == x and rig.truth[2:4] == (0.0, 0.0)
 
 
-def test_kick():
-    rig = SimulatedRig(CFG)
+def test_kick(cfg):
+    rig = SimulatedRig(cfg)
     rig.kick(0.1, 0.0)
     assert rig.truth[2:4] == (0.1, 0.0)
     rig.advance_to(0.05)
     assert 0.0045 < rig.truth[0] < 0.005            # rolled 5 mm, friction takes a little
 
 
-def closed_loop_commands(seconds=1.0):
+def closed_loop_commands(cfg, seconds=1.0):
     """Commands of a PD on the true state (the config's gains through the inverse model,
     clamped to limits.phi_max), tracking a 20 mm circle from a 2 kHz run: replayed open
     loop below, a closed-loop-like input."""
-    alpha = InverseModel.from_params(P).alpha
-    kp, kd, lim = CFG.controller.kp, CFG.controller.kd, CFG.limits.phi_max
-    rig = SimulatedRig(at_rate(CFG, 2000), 0.02, -0.015)
+    alpha = InverseModel.from_params(RigParams.from_config(cfg)).alpha
+    kp, kd, lim = cfg.controller.kp, cfg.controller.kd, cfg.limits.phi_max
+    rig = SimulatedRig(at_rate(cfg, 2000), 0.02, -0.015)
     cmds = []
     for k in range(int(round(seconds / TICK))):
         rig.advance_to(k * TICK)
@@ -117,11 +124,11 @@ def replay(cfg, cmds):
     return out, rig
 
 
-def test_fixed_steps_do_not_depend_on_how_time_is_asked_for():
+def test_fixed_steps_do_not_depend_on_how_time_is_asked_for(cfg):
     """Advancing in odd increments gives the same trajectory at the step times."""
-    cmds = closed_loop_commands(0.5)
-    a, rig_a = replay(at_rate(CFG, 400), cmds)
-    rig = SimulatedRig(at_rate(CFG, 400), 0.02, -0.015)
+    cmds = closed_loop_commands(cfg, 0.5)
+    a, rig_a = replay(at_rate(cfg, 400), cmds)
+    rig = SimulatedRig(at_rate(cfg, 400), 0.02, -0.015)
     for k, c in enumerate(cmds):
         rig.advance_to(k * TICK - 0.0013 if k else 0.0)   # between steps: remainder kept
         rig.advance_to(k * TICK)
@@ -129,10 +136,10 @@ def test_fixed_steps_do_not_depend_on_how_time_is_asked_for():
         rig.command_servos(*c)
 
 
-def test_commands_between_steps_are_latched_at_the_right_edge():
+def test_commands_between_steps_are_latched_at_the_right_edge(cfg):
     """Commanded at 21 ms, when the servo has only been stepped to 20 ms: the edge at 20 ms
     must not take it."""
-    rig = SimulatedRig(at_rate(CFG, 200))        # steps every 5 ms
+    rig = SimulatedRig(at_rate(cfg, 200))        # steps every 5 ms
     rig.advance_to(0.0249)                       # plant and servos at 20 ms
     rig.command_servos(0.1, 0.0)
     rig.advance_to(0.04)
@@ -140,30 +147,30 @@ def test_commands_between_steps_are_latched_at_the_right_edge():
     assert rig.servo_x.target == 0.1             # latched at the 40 ms edge
 
 
-def test_400hz_tracks_a_fine_reference_to_a_micrometre():
+def test_400hz_tracks_a_fine_reference_to_a_micrometre(cfg):
     """The recommended plant rate against 4 kHz, same commands (a 1 s closed-loop run)."""
-    cmds = closed_loop_commands(1.0)
-    ref, _ = replay(at_rate(CFG, 4000), cmds)
-    got, rig = replay(at_rate(CFG, 400), cmds)
+    cmds = closed_loop_commands(cfg, 1.0)
+    ref, _ = replay(at_rate(cfg, 4000), cmds)
+    got, rig = replay(at_rate(cfg, 400), cmds)
     assert rig.on_plate
     err = max(math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(ref, got))
     assert err < 1e-6
 
 
-def test_slew_kinks_inside_a_step_are_integrated_exactly():
+def test_slew_kinks_inside_a_step_are_integrated_exactly(frictionless):
     """A big command: the slew segment ends inside a 5 ms step; splitting there keeps RK4's
     order, so 200 Hz agrees with 4 kHz (frictionless, to isolate the servo input)."""
     cmds = [(0.22, -0.17)] * 4 + [(-0.13, 0.21)] * 8 + [(0.0, 0.0)] * 20
-    ref, _ = replay(at_rate(FRICTIONLESS, 4000), cmds)
-    got, _ = replay(at_rate(FRICTIONLESS, 200), cmds)
+    ref, _ = replay(at_rate(frictionless, 4000), cmds)
+    got, _ = replay(at_rate(frictionless, 200), cmds)
     err = max(math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(ref, got))
     assert err < 1e-7
 
 
 @pytest.mark.parametrize("tau", [0.0, 0.02])
-def test_random_commands_at_odd_rates_keep_the_step_grid(tau):
+def test_random_commands_at_odd_rates_keep_the_step_grid(cfg, tau):
     """PWM edges off the step grid (300 Hz), commands between steps, a pure slew limiter."""
-    cfg = at_rate(CFG.replace(**{"servo.time_constant_s": tau}), 300)
+    cfg = at_rate(cfg.replace(**{"servo.time_constant_s": tau}), 300)
     rig = SimulatedRig(cfg)
     rng = random.Random(9)
     t = 0.0
@@ -177,8 +184,8 @@ def test_random_commands_at_odd_rates_keep_the_step_grid(tau):
     assert rig.plant.t == pytest.approx(rig.servo_x.t, abs=1e-12)
 
 
-def test_noise_follows_the_seed():
-    cfg = CFG.replace(**{"sensor.noise_m": 0.001, "sensor.dropout_prob": 0.1})
+def test_noise_follows_the_seed(cfg):
+    cfg = cfg.replace(**{"sensor.noise_m": 0.001, "sensor.dropout_prob": 0.1})
     r1, r2, r3 = SimulatedRig(cfg, seed=5), SimulatedRig(cfg, seed=5), SimulatedRig(cfg, seed=6)
     s1 = [r1.scan() for _ in range(50)]
     assert s1 == [r2.scan() for _ in range(50)]
@@ -186,8 +193,8 @@ def test_noise_follows_the_seed():
     assert SimulatedRig(cfg).seed == cfg.sim.seed
 
 
-def test_time_cannot_go_back():
-    rig = SimulatedRig(CFG)
+def test_time_cannot_go_back(cfg):
+    rig = SimulatedRig(cfg)
     rig.advance_to(0.1)
     with pytest.raises(ValueError):
         rig.advance_to(0.05)
