@@ -54,10 +54,10 @@ def _ball(seq):
     return Ball(sensor_time_us=seq * 5000, x_m=0.0, y_m=0.0, ball_present=True, beam_count=16, seq=seq)
 
 
-def test_link_states_reach_the_loop_and_servo_goes_out_only_when_ready():
+def test_link_states_reach_the_loop_and_servo_goes_out_only_when_ready(clock):
     link, loop = FakeLink(), FakeLoop()
     records = []
-    r = Runner(loop, link, VirtualClock(), 0.005, on_record=records.append)
+    r = Runner(loop, link, clock, 0.005, on_record=records.append)
     r.tick(0.0)                                   # closed: nothing to tell, nothing sent
     link.state = LinkState.HANDSHAKING
     r.tick(0.005)
@@ -78,9 +78,9 @@ def test_link_states_reach_the_loop_and_servo_goes_out_only_when_ready():
     assert [rec.t for rec in records] == [0.0, 0.005, 0.010, 0.015, 0.020]
 
 
-def test_servo_fault_in_status_faults_the_loop_once():
+def test_servo_fault_in_status_faults_the_loop_once(clock):
     link, loop = FakeLink(), FakeLoop()
-    r = Runner(loop, link, VirtualClock(), 0.005)
+    r = Runner(loop, link, clock, 0.005)
     link.state = LinkState.READY
     st = Status(watchdog_tripped=False, servo_fault=True, level_active=False, bad_frames_rx=0,
                 commands_rejected=0)
@@ -128,9 +128,9 @@ def test_run_stops_when_asked():
     assert stats.ticks == 3 and stats.deadline_misses == 0
 
 
-def test_a_fault_that_persists_across_a_reconnect_is_reported_again():
+def test_a_fault_that_persists_across_a_reconnect_is_reported_again(clock):
     link, loop = FakeLink(), FakeLoop()
-    r = Runner(loop, link, VirtualClock(), 0.005)
+    r = Runner(loop, link, clock, 0.005)
     st = Status(watchdog_tripped=False, servo_fault=True, level_active=False, bad_frames_rx=0,
                 commands_rejected=0)
     link.state = LinkState.READY
