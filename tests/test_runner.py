@@ -128,9 +128,9 @@ def test_run_stops_when_asked():
     assert stats.ticks == 3 and stats.deadline_misses == 0
 
 
-def test_a_fault_that_persists_across_a_reconnect_is_reported_again(clock):
+def test_a_fault_that_persists_across_a_reconnect_is_reported_again():
     link, loop = FakeLink(), FakeLoop()
-    r = Runner(loop, link, clock, 0.005)
+    r = Runner(loop, link, VirtualClock(), 0.005)
     st = Status(watchdog_tripped=False, servo_fault=True, level_active=False, bad_frames_rx=0,
                 commands_rejected=0)
     link.state = LinkState.READY
