@@ -15,6 +15,7 @@ from typing import Callable, Sequence
 
 from .config import DEFAULT_CONFIG_SEARCH, ConfigError, load_config
 from .errors import UsageError
+from .logs import LOG_LEVELS, level_from_args, setup_logging
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -24,13 +25,36 @@ SCENARIOS = ("step", "hold", "circle", "figure8", "square", "disturbance")
 
 
 def _config_help() -> str:
-    where = " then ".join(str(p) for p in DEFAULT_CONFIG_SEARCH)
+    where = " then the packaged reference config ".join(str(p) for p in DEFAULT_CONFIG_SEARCH)
     return ("YAML config file (default: $BALANCER_CONFIG, else the first that exists of "
             f"{where})")
 
 
+def _add_global(p: argparse.ArgumentParser, top: bool) -> None:
+    """The options every command takes, before or after its name (``balancer --config X
+    model`` = ``balancer model --config X``).  On the subcommands they default to
+    SUPPRESS, so an option given before the name is not reset by the subparser."""
+    d = {} if top else {"default": argparse.SUPPRESS}
+    p.add_argument("--config", metavar="FILE", help=_config_help(), **({"default": None} if top else d))
+    p.add_argument("-v", "--verbose", action="count", help="log more (debug); overrides "
+                   "daemon.log_level", **({"default": 0} if top else d))
+    p.add_argument("-q", "--quiet", action="count", help="log less (warnings and errors "
+                   "only; -qq: errors only)", **({"default": 0} if top else d))
+    p.add_argument("--log-level", choices=LOG_LEVELS, help="log level, overriding "
+                   "daemon.log_level, -v and -q", **({"default": None} if top else d))
+
+
 def _add_config(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="FILE", help=_config_help())
+    _add_global(p, top=False)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("balancer")
+    except PackageNotFoundError:  # a source tree nobody installed
+        return "unknown (not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Real-time servo controller for a 2-D ball-balancer rig, and its simulated rig.",
         epilog="Config lookup: " + _config_help() + ".",
     )
+    parser.add_argument("--version", action="version", version=f"balancer {_version()}")
+    _add_global(parser, top=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -107,6 +133,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="seconds per scenario (default: 4 for step, 5 for circle)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("install", help="install the systemd unit, udev rule, user and config",
+                       description="Write what the rig needs to run the daemon under systemd: "
+                                   "the unit (starting this balancer), a udev rule for "
+                                   "/dev/balancer, a sysusers.d and a tmpfiles.d file, and "
+                                   "/etc/balancer/balancer.yaml if there is none.")
+    _add_config(p)
+    p.add_argument("--root", metavar="DIR", help="stage everything under DIR (packagers, tests)")
+    p.add_argument("--user", default="balancer", metavar="NAME",
+                   help="the daemon's system user (default balancer)")
+    p.add_argument("--dry-run", action="store_true", help="write nothing; say what would be written")
+    p.set_defaults(func=cmd_install)
     return parser
 
 
@@ -114,6 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _load(args) -> "object":
     return load_config(args.config)
+
+
+def cmd_install(args) -> int:
+    from .install import run_install_command
+
+    return run_install_command(args)
 
 
 def cmd_model(args) -> int:
@@ -152,12 +196,30 @@ def _jsonable(obj):
         return str(obj)
 
 
+def _check_outputs(args) -> None:
+    """Every output path, before any work (a bad one is a usage error, not a lost run)."""
+    from .outputs import check_link, check_out_dir, check_output, check_stdout_once
+
+    get = lambda name: getattr(args, name, None)  # noqa: E731
+    streams = {"--json": get("json") if isinstance(get("json"), str) else None,
+               "--csv": get("csv")}
+    check_stdout_once(streams)
+    for option, value in streams.items():
+        check_output(option, value)
+    check_output("--plot", get("plot"), stdout_ok=False, image=True)
+    check_output("--truth", get("truth"), stdout_ok=False)
+    check_link("--link", get("link"))
+    if get("out") is not None:
+        check_out_dir("--out", get("out"))
+
+
 def _delegate(module: str, function: str) -> Callable[[argparse.Namespace], int]:
     """A command that loads the config, then imports its implementation (startup stays quick
     and a bad config is reported before anything heavy is imported)."""
 
     def command(args) -> int:
         cfg = _load(args)
+        _check_outputs(args)
         impl = getattr(importlib.import_module(module, __package__), function)
         return impl(cfg, args)
 
@@ -177,6 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
+    setup_logging(level_from_args(args.verbose, args.quiet, args.log_level))
     try:
         return func(args)
     except ConfigError as exc:

@@ -19,6 +19,8 @@ import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
+from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -40,7 +42,11 @@ __all__ = [
     "load_config",
     "parse_config",
     "default_config_path",
+    "locate_config",
+    "ConfigLocation",
+    "packaged_config",
     "DEFAULT_CONFIG_SEARCH",
+    "ETC_CONFIG",
 ]
 
 
@@ -178,8 +184,8 @@ class ControllerConfig:
 class SerialConfig:
     """How the daemon reaches the rig's microcontroller."""
 
-    url: str = _key("", "pyserial URL: /dev/ttyACM0, a pty path, loop://, spy://...",
-                    default="/dev/ttyACM0")
+    url: str = _key("", "pyserial URL: /dev/balancer (the udev rule's name), /dev/ttyACM0, a pty "
+                    "path, loop://, spy://...", default="/dev/balancer")
     baudrate: int = _key("baud", "UART rate (ignored by USB-CDC)", default=115200, above=0)
     link_lost_after_s: float = _key("s", "silence after which the link counts as lost", default=0.2,
                                     above=0)
@@ -209,7 +215,8 @@ class DaemonConfig:
 
 @dataclass(frozen=True)
 class Config:
-    """The whole configuration. ``source`` is where it came from (for messages)."""
+    """The whole configuration. ``source`` is where it came from (for messages), ``origin``
+    why that file was read."""
 
     rig: RigConfig
     friction: FrictionConfig
@@ -222,6 +229,7 @@ class Config:
     sim: SimConfig = field(default_factory=SimConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
     source: str = "<defaults>"
+    origin: str = ""  # why ``source`` was the file read (see locate_config)
 
     def replace(self, **sections: Any) -> "Config":
         """Copy with whole sections or dotted overrides: ``cfg.replace(**{"controller.kp": 50})``."""
@@ -247,38 +255,69 @@ REQUIRED_SECTIONS = ("rig", "friction", "limits")
 
 # --------------------------------------------------------------------------- finding the file
 
-_PACKAGE_DIR = Path(__file__).resolve().parent
-DEFAULT_CONFIG_SEARCH: tuple[Path, ...] = (
-    Path("/etc/balancer/balancer.yaml"),
-    _PACKAGE_DIR.parent / "config" / "balancer.yaml",
-)
+#: The installed rig's config (``balancer install`` puts the reference one there).
+ETC_CONFIG = Path("/etc/balancer/balancer.yaml")
+#: The reference rig's config inside the package (``balancer_daemon/data``), read with
+#: importlib.resources: a wheel installed anywhere has it.
+PACKAGED_CONFIG = ("balancer_daemon", "data/balancer.yaml")
 
 
-def default_config_path() -> Path:
-    """Where a command looks when no ``--config`` is given.
+def packaged_config() -> Traversable:
+    """The packaged reference config (a path-like resource)."""
+    package, name = PACKAGED_CONFIG
+    return resources.files(package).joinpath(name)
 
-    ``$BALANCER_CONFIG`` if set, else the first that exists of
-    ``/etc/balancer/balancer.yaml`` (an installed rig) and ``config/balancer.yaml`` of the
-    source tree (the reference rig).
+
+DEFAULT_CONFIG_SEARCH: tuple[Path | Traversable, ...] = (ETC_CONFIG, packaged_config())
+
+
+@dataclass(frozen=True)
+class ConfigLocation:
+    """Which config file a command reads, and why that one.
+
+    ``path`` names the file in messages; ``why`` says which rule chose it: ``--config``,
+    ``$BALANCER_CONFIG``, ``/etc/balancer/balancer.yaml``, or the packaged reference.
     """
+
+    path: Path | Traversable
+    why: str
+
+    def __str__(self) -> str:
+        return f"{self.path} ({self.why})"
+
+
+def locate_config(path: str | os.PathLike | None = None) -> ConfigLocation:
+    """The lookup every command uses: ``path`` (``--config``), else ``$BALANCER_CONFIG``,
+    else ``/etc/balancer/balancer.yaml`` if it exists, else the packaged reference config."""
+    if path is not None:
+        return ConfigLocation(Path(path), "--config")
     env = os.environ.get("BALANCER_CONFIG")
     if env:
-        return Path(env)
-    for candidate in DEFAULT_CONFIG_SEARCH:
-        if candidate.is_file():
-            return candidate
-    return DEFAULT_CONFIG_SEARCH[-1]
+        return ConfigLocation(Path(env), "$BALANCER_CONFIG")
+    if ETC_CONFIG.is_file():
+        return ConfigLocation(ETC_CONFIG, str(ETC_CONFIG))
+    return ConfigLocation(packaged_config(),
+                          f"the packaged reference rig: no --config, no $BALANCER_CONFIG, "
+                          f"no {ETC_CONFIG}")
 
 
-def load_config(path: str | os.PathLike | None = None) -> Config:
-    """Read and validate a YAML config file.
+def default_config_path() -> Path | Traversable:
+    """Where a command looks when no ``--config`` is given (see :func:`locate_config`)."""
+    return locate_config(None).path
+
+
+def load_config(path: str | os.PathLike | ConfigLocation | None = None) -> Config:
+    """Find (:func:`locate_config`), read and validate a YAML config file.
+
+    The result's ``source`` names the file and ``origin`` says why it was chosen.
 
     Raises
     ------
     ConfigError
         One line naming the file, the key path and what is wrong.
     """
-    p = Path(path) if path is not None else default_config_path()
+    where = path if isinstance(path, ConfigLocation) else locate_config(path)
+    p = where.path
     source = str(p)
     try:
         text = p.read_text(encoding="utf-8")
@@ -292,10 +331,10 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        where_ = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(source, "", f"malformed YAML: {where}{problem}") from None
-    return parse_config(data, source)
+        raise ConfigError(source, "", f"malformed YAML: {where_}{problem}") from None
+    return dataclasses.replace(parse_config(data, source), origin=where.why)
 
 
 def parse_config(data: Any, source: str = "<dict>") -> Config:

@@ -249,6 +249,7 @@ class Controller:
         self.model = model if model is not None else InverseModel.from_params(RigParams.from_config(cfg))
         self.phi_max = float(lim.phi_max)
         self.phidot_max = float(lim.phidot_max)
+        self._phi_max_cfg, self._phi_max_fw = self.phi_max, math.inf  # phi_max = the smaller
         self.max_dt = 2.0 / c.rate_hz
         self.feedforward = bool(c.feedforward)
         zone = float(getattr(c, "integral_zone_m", INTEGRAL_ZONE_M))
@@ -296,6 +297,23 @@ class Controller:
                 pid.i += pid.ff
             pid.ff = 0.0
         self.feedforward = on
+
+    def set_angle_limit(self, firmware_max_rad: float | None) -> float:
+        """Never command beyond the firmware's ``servo_angle_max_rad`` (IDENTIFY); None
+        forgets it.  Returns the limit in use: ``min(limits.phi_max, firmware_max_rad)``."""
+        fw = math.inf if firmware_max_rad is None else float(firmware_max_rad)
+        self._phi_max_fw = fw if fw >= 0.0 else 0.0  # negative or NaN: level only
+        self.phi_max = min(self._phi_max_cfg, self._phi_max_fw)
+        return self.phi_max
+
+    def set_limits(self, phi_max: float | None = None, phidot_max: float | None = None) -> None:
+        """New ``limits.phi_max`` / ``phidot_max`` (a config reload): they bound the very
+        next command; the angle stays within the firmware's limit."""
+        if phi_max is not None:
+            self._phi_max_cfg = float(phi_max)
+            self.phi_max = min(self._phi_max_cfg, self._phi_max_fw)
+        if phidot_max is not None:
+            self.phidot_max = float(phidot_max)
 
     # ------------------------------------------------------------------ outputs
     def _bounds(self, dt: float) -> float:

@@ -1,75 +1,382 @@
-"""Composition root of the service: the real clock, the real serial link, the loop, signals.
+"""Composition root of the service: the real clock, the serial link, the loop, systemd, signals.
 
-``balancer run --port URL`` lands here.  On the rig the URL is the microcontroller's device
-(``/dev/ttyACM0``); against the simulated rig it is the pty path ``balancer simrig``
-printed.  Nothing below knows which.
+``balancer run --port URL`` lands here.  On the rig the URL is ``/dev/balancer`` (the udev
+rule's name for the microcontroller); against the simulated rig it is the pty path
+``balancer simrig`` printed.  Nothing below knows which.
 
-Safety on the way out: on SIGTERM/SIGINT (systemd stop, Ctrl-C) the daemon sends LEVEL
-before closing the port, and the firmware's own watchdog levels the plate if the daemon
-dies without a word.
+What :class:`Service` adds around the :class:`~.runner.Runner`:
+
+* before the loop starts, the port is probed (:mod:`.ports`): each fault is said once at
+  WARNING; a missing device or a permission problem is waited for (said again every 10 s),
+  anything a retry cannot fix exits with status 2;
+* sd_notify (:mod:`.notify`): ``READY=1`` at the first handshake, ``STATUS=`` on every
+  supervisor transition and link event, ``WATCHDOG=1`` from the loop's ticks while they run
+  on time, ``STOPPING=1`` on the way out;
+* the firmware's ``servo_angle_max_rad`` (IDENTIFY) caps every command;
+* SIGTERM/SIGINT: LEVEL, flush, exit 0.  SIGHUP: reload the config between two ticks (see
+  :mod:`.reload`);
+* at stop: the loop's timing and the link's counters.
+
+Times in messages are seconds since the daemon started (its clock starts at 0).
+
+Safety on the way out: the daemon sends LEVEL before closing the port, and the firmware's
+own watchdog levels the plate if the daemon dies without a word.
 """
 
 from __future__ import annotations
 
+import ctypes
 import logging
+import math
+import os
 import signal
 import sys
+import time
+from collections.abc import Callable
 
-from .clock import MonotonicClock
-from .link import Link, ProtocolMismatch
+from .config import ConfigError, ConfigLocation, load_config
+from .link import Link, LinkState, ProtocolMismatch, open_serial
+from .logs import apply_config_level
 from .loop import ControlLoop
+from .notify import Notifier, WatchdogFeeder, watchdog_period_s
+from .ports import PortFault, probe
+from .reload import apply_reload
 from .runner import Runner
-from .telemetry import TelemetryBuffer, write_csv
+from .telemetry import TelemetryBuffer
 
-__all__ = ["build_runner", "run_daemon_command"]
+__all__ = ["build_runner", "run_daemon_command", "Service", "SinceStartClock", "EXIT_USAGE",
+           "EXIT_NEVER_REACHED", "REMIND_EVERY_S"]
 
 log = logging.getLogger("balancer.daemon")
 
+EXIT_USAGE = 2
+#: A timed run that never completed a handshake with the rig.
+EXIT_NEVER_REACHED = 1
+#: A port fault that is waited for is said again this often, s.
+REMIND_EVERY_S = 10.0
+#: How often a missing or forbidden port is tried again, s.
+PROBE_EVERY_S = 0.25
 
-def build_runner(cfg, url: str, trajectory=None, clock=None):
-    """The production wiring: MonotonicClock + serial Link(url) + ControlLoop + Runner."""
-    clock = clock or MonotonicClock()
+
+class SinceStartClock:
+    """The monotonic clock, counted from when the daemon started: every time in the log,
+    the telemetry and the link's events reads as seconds since start."""
+
+    __slots__ = ("_t0",)
+
+    def __init__(self) -> None:
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def sleep_until(self, t: float) -> None:
+        while True:  # time.sleep may return early: loop until the deadline
+            remaining = t - self.now()
+            if remaining <= 0.0:
+                return
+            time.sleep(remaining)
+
+
+def build_runner(cfg, url: str, trajectory=None, clock=None, opener=None, on_tick=None):
+    """The production wiring: clock + serial Link(url) + ControlLoop + Runner.
+
+    ``on_tick(record)``, if given, runs after every tick (the watchdog, the control socket).
+    """
+    clock = clock or SinceStartClock()
     s = cfg.serial
+    kwargs = {"opener": opener} if opener is not None else {}
     link = Link(url=url, baudrate=s.baudrate, link_lost_after_s=s.link_lost_after_s,
                 handshake_timeout_s=s.handshake_timeout_s, reconnect_min_s=s.reconnect_min_s,
-                reconnect_max_s=s.reconnect_max_s, clock=clock)
+                reconnect_max_s=s.reconnect_max_s, clock=clock, **kwargs)
     loop = ControlLoop(cfg, trajectory, t0=clock.now())
     buffer = TelemetryBuffer(int(cfg.daemon.telemetry_buffer_s * cfg.controller.rate_hz))
-    runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=buffer.append)
+    if on_tick is None:
+        on_record = buffer.append
+    else:
+        def on_record(record, _append=buffer.append, _hook=on_tick):
+            _append(record)
+            _hook(record)
+    runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=on_record)
     return runner, buffer
+
+
+class _ReportingLink:
+    """The link as the runner sees it, reporting every event it drains (composition only)."""
+
+    def __init__(self, link: Link, on_event: Callable[[object], None]):
+        self._link = link
+        self._on_event = on_event
+
+    def __getattr__(self, name: str):
+        return getattr(self._link, name)
+
+    def drain_events(self):
+        events = self._link.drain_events()
+        for event in events:
+            self._on_event(event)
+        return events
+
+
+class _HandOver:
+    """An opener that hands the link the port the probe already opened, then opens anew
+    (a second open of a USB-CDC board would reset it once more)."""
+
+    def __init__(self, first, opener: Callable[[str, int], object]):
+        self._first = first
+        self._opener = opener
+
+    def __call__(self, url: str, baudrate: int):
+        port, self._first = self._first, None
+        return port if port is not None else self._opener(url, baudrate)
+
+
+class Service:
+    """``balancer run``: one daemon, from port probe to the summary at stop.
+
+    Parameters
+    ----------
+    cfg : Config
+    url : str
+    trajectory : Trajectory, optional
+    clock : clock, optional
+        Default :class:`SinceStartClock`.
+    notifier : Notifier, optional
+        Default: from ``$NOTIFY_SOCKET`` (does nothing without it).
+    opener : callable(url, baudrate), optional
+        Opens the port; default :func:`~.link.open_serial`.
+    env : mapping, optional
+        For ``$WATCHDOG_USEC``; default ``os.environ``.
+    """
+
+    def __init__(self, cfg, url: str, trajectory=None, clock=None, notifier: Notifier | None = None,
+                 opener=None, env=None):
+        self.cfg = cfg
+        self.url = url
+        self.trajectory = trajectory
+        self.clock = clock or SinceStartClock()
+        self.notifier = notifier if notifier is not None else Notifier(env=env)
+        self.opener = opener or open_serial
+        self.env = os.environ if env is None else env
+        self.stop_requested = False
+        self.reload_requested = False
+        self.reached_rig = False
+        self.angle_limit_rad: float | None = None
+        self.runner: Runner | None = None
+        self.buffer: TelemetryBuffer | None = None
+        self.watchdog: WatchdogFeeder | None = None
+
+    # ------------------------------------------------------------------ signals
+    def install_signals(self) -> None:
+        signal.signal(signal.SIGTERM, self._on_stop)
+        signal.signal(signal.SIGINT, self._on_stop)
+        signal.signal(signal.SIGHUP, self._on_hup)
+
+    def _on_stop(self, _signo, _frame) -> None:
+        self.stop_requested = True
+
+    def _on_hup(self, _signo, _frame) -> None:
+        self.reload_requested = True  # applied between two ticks, never inside one
+
+    # ------------------------------------------------------------------ before the loop
+    def wait_for_port(self, deadline_s: float | None):
+        """Probe the port until it opens; None if stopped or ``deadline_s`` passed first.
+
+        Raises
+        ------
+        PortFault
+            A fault no retry can fix (exit status 2).
+        """
+        said_kind, said_at, first_at = None, -math.inf, self.clock.now()
+        while True:
+            try:
+                return probe(self.url, self.cfg.serial.baudrate, self.opener)
+            except PortFault as fault:
+                if not fault.retry:
+                    raise
+                now = self.clock.now()
+                if fault.kind != said_kind:
+                    log.warning("%s", fault)
+                    said_kind, said_at, first_at = fault.kind, now, now
+                elif now - said_at >= REMIND_EVERY_S:
+                    log.warning("still: %s (%.0f s)", fault, now - first_at)
+                    said_at = now
+                self.notifier.status(f"waiting for {self.url}: {fault}")
+            if self.stop_requested or (deadline_s is not None and self.clock.now() >= deadline_s):
+                return None
+            self.clock.sleep_until(self.clock.now() + PROBE_EVERY_S)
+
+    # ------------------------------------------------------------------ the loop
+    def build(self, port) -> Runner:
+        period = 1.0 / self.cfg.controller.rate_hz
+        timeout = watchdog_period_s(self.env)
+        if timeout is not None and self.notifier.enabled:
+            self.watchdog = WatchdogFeeder(self.notifier, timeout, max_gap_s=2.0 * period)
+        feeder = self.watchdog
+        on_tick = None if feeder is None else (lambda record, _tick=feeder.tick: _tick(record.t))
+        runner, buffer = build_runner(self.cfg, self.url, self.trajectory, self.clock,
+                                      opener=_HandOver(port, self.opener), on_tick=on_tick)
+        runner.link = _ReportingLink(runner.link, self._on_link_event)
+        sup = runner.loop.supervisor
+        log_transition = sup.on_transition
+
+        def on_transition(t, frm, to, reason):
+            if log_transition is not None:
+                log_transition(t, frm, to, reason)
+            self.notifier.status(f"{to.name}: {reason}")
+
+        sup.on_transition = on_transition
+        self.runner, self.buffer = runner, buffer
+        return runner
+
+    def _on_link_event(self, event) -> None:
+        runner = self.runner
+        kind = str(getattr(event, "kind", ""))
+        if kind == "ready":
+            self._honour_identify(runner.link.identify)
+        state = runner.loop.supervisor.state.name
+        self.notifier.status(f"{state}; link {event}")
+        if kind == "ready" and not self.reached_rig:
+            self.reached_rig = True
+            self.notifier.ready(f"{state}; link {event}")
+
+    def _honour_identify(self, identify) -> None:
+        fw = getattr(identify, "servo_angle_max_rad", None)
+        limit = self.runner.loop.controller.set_angle_limit(fw)
+        if limit == self.angle_limit_rad:
+            return
+        self.angle_limit_rad = limit
+        cfg_max = self.cfg.limits.phi_max
+        if fw is not None and limit < cfg_max:
+            log.warning("servo angle limit %.4f rad: the firmware's servo_angle_max_rad (IDENTIFY), "
+                        "below limits.phi_max %.4f rad", limit, cfg_max)
+        else:
+            log.info("servo angle limit %.4f rad: limits.phi_max (the firmware allows %s rad)",
+                     limit, "?" if fw is None else f"{fw:.4f}")
+
+    def _poll_signals(self) -> bool:
+        """Called by the runner before every tick: apply a reload, say whether to stop."""
+        if self.reload_requested:
+            self.reload_requested = False
+            self.reload()
+        return self.stop_requested
+
+    def reload(self) -> None:
+        """SIGHUP: read the config file again; apply what can change while balancing."""
+        where = ConfigLocation(_path_of(self.cfg.source), self.cfg.origin or "reload")
+        try:
+            new = load_config(where)
+        except ConfigError as exc:
+            log.error("config reload refused, the running config stays: %s", exc)
+            return
+        self.cfg = apply_reload(self.runner.loop.controller, self.cfg, new, log)
+
+    def run(self, duration_s: float | None) -> int:
+        """Probe, then run the loop until stopped or ``duration_s`` (from now) passed."""
+        start = self.clock.now()
+        deadline = None if duration_s is None else start + duration_s
+        self.notifier.status(f"starting: opening {self.url}")
+        try:
+            port = self.wait_for_port(deadline)
+        except PortFault as fault:
+            log.error("%s", fault)
+            self.notifier.stopping(f"refusing to run: {fault}")
+            return EXIT_USAGE
+        if port is None:
+            self.notifier.stopping("stopped before the rig was reached")
+            return self._never_reached(duration_s)
+        runner = self.build(port)
+        remaining = None if deadline is None else max(0.0, deadline - self.clock.now())
+        code = 0
+        try:
+            runner.run(remaining, should_stop=self._poll_signals)
+        except ProtocolMismatch as exc:
+            log.error("refusing to run: %s", exc)
+            code = EXIT_USAGE
+        finally:
+            self.notifier.stopping(f"stopping: {runner.loop.supervisor.state.name}")
+            runner.link.level_and_close()  # LEVEL first: never leave the plate tilted
+        self._summary()
+        if code == 0 and not self.reached_rig and not self.stop_requested:
+            return self._never_reached(duration_s)
+        return code
+
+    def _never_reached(self, duration_s: float | None) -> int:
+        if duration_s is not None and not self.stop_requested:
+            log.error("never reached the rig at %s in %.1f s", self.url, duration_s)
+            return EXIT_NEVER_REACHED
+        return 0
+
+    def _summary(self) -> None:
+        runner = self.runner
+        stats, sup, c = runner.stats, runner.loop.supervisor, runner.link.counters
+        log.info("stopped after %d ticks in state %s: %d deadline misses, late by %.3f ms on "
+                 "average, %.3f ms at most, %d resyncs", stats.ticks, sup.state.name,
+                 stats.deadline_misses, stats.mean_late_s * 1e3, stats.max_late_s * 1e3,
+                 stats.resyncs)
+        log.info("link: %d frames received, %d sent, %d CRC errors, %d sequence gaps, "
+                 "%d reconnects, %d link losses, %d firmware resets", c.frames_rx, c.frames_tx,
+                 c.crc_errors, c.seq_gaps, max(0, c.opens - 1), c.link_losses, c.firmware_resets)
+        if self.watchdog is not None:
+            log.info("watchdog: %d pings, %d late ticks", self.watchdog.pings,
+                     self.watchdog.late_ticks)
+
+
+def _path_of(source: str):
+    from pathlib import Path
+
+    return Path(source)
+
+
+def realtime_report() -> tuple[str, str]:
+    """(scheduling, memory) of this process, one phrase each, for the start-up log."""
+    try:
+        policy = os.sched_getscheduler(0)
+        prio = os.sched_getparam(0).sched_priority
+    except OSError as exc:
+        sched = f"scheduling unknown ({exc.strerror})"
+    else:
+        names = {os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
+        if policy in names:
+            sched = f"real-time scheduling {names[policy]} priority {prio}"
+        else:
+            sched = "no real-time scheduling (SCHED_OTHER; the unit's CPUSchedulingPolicy=fifo gives it)"
+    return sched, _lock_memory()
+
+
+def _lock_memory() -> str:
+    """mlockall(MCL_CURRENT | MCL_FUTURE): no page fault stalls the loop."""
+    MCL_CURRENT, MCL_FUTURE = 1, 2
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            return "memory locked (mlockall)"
+        err = ctypes.get_errno()
+    except (OSError, AttributeError) as exc:
+        return f"memory not locked ({exc})"
+    return f"memory not locked (mlockall: {os.strerror(err)}; the unit's LimitMEMLOCK=infinity allows it)"
 
 
 def run_daemon_command(cfg, args) -> int:
     """``balancer run``: control the rig at ``--port`` until stopped."""
     from .errors import UsageError
+    from .outputs import check_output, write_csv_output
     from .simulation import SCENARIOS
 
-    logging.basicConfig(level=cfg.daemon.log_level.upper(), stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    apply_config_level(cfg.daemon.log_level)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
+    check_output("--csv", args.csv)
     url = args.port or cfg.serial.url
-    trajectory = SCENARIOS[args.scenario].trajectory()
-    runner, buffer = build_runner(cfg, url, trajectory)
-    stopping = {"flag": False}
-
-    def _stop(signo, _frame):
-        stopping["flag"] = True
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    print(f"balancer: controlling the rig at {url} at {cfg.controller.rate_hz:g} Hz "
-          "(Ctrl-C to stop)", file=sys.stderr, flush=True)
-    try:
-        stats = runner.run(args.duration, should_stop=lambda: stopping["flag"])
-    except ProtocolMismatch as exc:
-        print(f"balancer: refusing to run: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        runner.link.level_and_close()  # LEVEL first: never leave the plate tilted
-    sup = runner.loop.supervisor
-    print(f"balancer: stopped after {stats.ticks} ticks, {stats.deadline_misses} deadline misses, "
-          f"state {sup.state.name}", file=sys.stderr)
-    if args.csv:
-        write_csv(args.csv, buffer.records())
-    return 0
+    service = Service(cfg, url, SCENARIOS[args.scenario].trajectory())
+    service.install_signals()
+    sched, memory = realtime_report()
+    log.info("config %s (%s)", cfg.source, cfg.origin or "given")
+    log.info("controlling the rig at %s at %g Hz; %s; %s", url, cfg.controller.rate_hz, sched,
+             memory)
+    if sys.stderr.isatty():
+        print("balancer: Ctrl-C to stop", file=sys.stderr, flush=True)
+    code = service.run(args.duration)
+    if args.csv and service.buffer is not None:
+        write_csv_output(args.csv, service.buffer.records(), log.error)
+    return code

@@ -91,6 +91,7 @@ def model_report(cfg, fast: bool = True) -> dict:
         units.setdefault(k, docs.get(k, ("", ""))[0] or _PARAM_UNITS.get(k, ""))
     report = {
         "config_source": str(getattr(cfg, "source", "")),
+        "config_origin": str(getattr(cfg, "origin", "")),
         "params": params,
         "param_docs": {k: docs.get(k, ("", ""))[1] for k in params},
         "d": p.d,
@@ -143,7 +144,9 @@ def format_model_report(report: dict) -> str:
     lines: list[str] = []
     add = lines.append
     src = report.get("config_source")
-    add(f"Rig model{f'  (config: {src})' if src else ''}")
+    why = report.get("config_origin")
+    add(f"Rig model{f'  (config: {src}' if src else ''}{f'; {why}' if src and why else ''}"
+        f"{')' if src else ''}")
     add("")
     add("Parameters")
     pdoc = report.get("param_docs", {})

@@ -71,7 +71,7 @@ controller:
   settle_radius_m: 0.001    # m      "on target" radius for telemetry (default 0.001)
 
 serial:
-  url: /dev/ttyACM0         #        pyserial URL or device path (default /dev/ttyACM0)
+  url: /dev/balancer        #        device path (the udev rule's name) or pyserial URL (default /dev/balancer)
   baudrate: 115200          # baud   (default 115200)
   link_lost_after_s: 0.2    # s      silence before the link counts as lost (default 0.2)
   handshake_timeout_s: 0.5  # s      HELLO resend interval (default 0.5)
