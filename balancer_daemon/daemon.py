@@ -167,10 +167,11 @@ class Service:
         self.watchdog: WatchdogFeeder | None = None
 
     # ------------------------------------------------------------------ signals
-    def install_signals(self) -> None:
-        signal.signal(signal.SIGTERM, self._on_stop)
-        signal.signal(signal.SIGINT, self._on_stop)
-        signal.signal(signal.SIGHUP, self._on_hup)
+    def install_signals(self) -> dict:
+        """SIGTERM/SIGINT stop, SIGHUP reloads; returns the previous handlers."""
+        handlers = {signal.SIGTERM: self._on_stop, signal.SIGINT: self._on_stop,
+                    signal.SIGHUP: self._on_hup}
+        return {signo: signal.signal(signo, h) for signo, h in handlers.items()}
 
     def _on_stop(self, _signo, _frame) -> None:
         self.stop_requested = True
@@ -357,10 +358,17 @@ def _lock_memory() -> str:
     return f"memory not locked (mlockall: {os.strerror(err)}; the unit's LimitMEMLOCK=infinity allows it)"
 
 
+def _unlock_memory() -> None:
+    try:
+        ctypes.CDLL(None).munlockall()
+    except (OSError, AttributeError):
+        pass
+
+
 def run_daemon_command(cfg, args) -> int:
     """``balancer run``: control the rig at ``--port`` until stopped."""
     from .errors import UsageError
-    from .outputs import check_output, write_csv_output
+    from .outputs import check_output
     from .simulation import SCENARIOS
 
     apply_config_level(cfg.daemon.log_level)
@@ -369,7 +377,18 @@ def run_daemon_command(cfg, args) -> int:
     check_output("--csv", args.csv)
     url = args.port or cfg.serial.url
     service = Service(cfg, url, SCENARIOS[args.scenario].trajectory())
-    service.install_signals()
+    previous = service.install_signals()
+    try:
+        return _run_service(service, cfg, url, args)
+    finally:
+        _unlock_memory()  # the process goes on (tests, callers): leave it as it was
+        for signo, handler in previous.items():
+            signal.signal(signo, handler)
+
+
+def _run_service(service: Service, cfg, url: str, args) -> int:
+    from .outputs import write_csv_output
+
     sched, memory = realtime_report()
     log.info("config %s (%s)", cfg.source, cfg.origin or "given")
     log.info("controlling the rig at %s at %g Hz; %s; %s", url, cfg.controller.rate_hz, sched,

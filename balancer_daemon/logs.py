@@ -50,12 +50,13 @@ class JournalFormatter(logging.Formatter):
 class _StderrHandler(logging.StreamHandler):
     """Writes to whatever ``sys.stderr`` is at the time (tests swap it)."""
 
-    def __init__(self) -> None:
-        super().__init__(sys.stderr)
+    @property  # type: ignore[override]
+    def stream(self):
+        return sys.stderr
 
-    def emit(self, record: logging.LogRecord) -> None:
-        self.setStream(sys.stderr)
-        super().emit(record)
+    @stream.setter
+    def stream(self, _value) -> None:
+        pass  # always the current sys.stderr
 
 
 def level_from_args(verbose: int = 0, quiet: int = 0, log_level: str | None = None) -> int | None:

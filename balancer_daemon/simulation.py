@@ -352,20 +352,24 @@ def _run(cfg, name: str, mode: str, duration, seed):
 
 
 def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):
-    from .telemetry import plot_run, write_csv
+    """Write what was asked for ('-': stdout); a path that fails now rescues its data into
+    the temporary directory and says where (the paths were checked before the run)."""
+    from .outputs import write_csv_output, write_json_output, write_or_rescue
+    from .telemetry import plot_run
 
-    if json_path == "-":
-        print(json.dumps(metrics, indent=2))
-    elif json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(metrics, indent=2) + "\n")
+    def say(line: str) -> None:
+        print(f"balancer: {line}", file=sys.stderr)
+
+    if json_path:
+        write_json_output(str(json_path), metrics, say)
     if csv_path:
         extra = [{"x_true": s[1], "y_true": s[2]} for s in result.truth]
-        write_csv(csv_path, result.records, extra)
+        write_csv_output(str(csv_path), result.records, say, extra)
     if plot_path:
-        plot_run(plot_path, result.records, result.truth,
-                 title=f"{result.scenario}: " + format_summary(metrics).splitlines()[0].split(": ", 1)[1],
-                 plate_half_m=cfg.rig.L / 2)
+        title = f"{result.scenario}: " + format_summary(metrics).splitlines()[0].split(": ", 1)[1]
+        write_or_rescue(str(plot_path), "plot" + Path(plot_path).suffix,
+                        lambda p: plot_run(p, result.records, result.truth, title=title,
+                                           plate_half_m=cfg.rig.L / 2), say)
 
 
 def run_scenario_command(cfg, args) -> int:
@@ -376,12 +380,12 @@ def run_scenario_command(cfg, args) -> int:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     result = _run(cfg, args.scenario, args.mode, args.duration, args.seed)
     metrics = score(cfg, args.scenario, result)
-    if args.json != "-":
-        print(format_summary(metrics))
+    text = sys.stderr if "-" in (args.json, args.csv) else sys.stdout  # stdout carries data
+    print(format_summary(metrics), file=text)
     _outputs(cfg, result, metrics, args.json, args.csv, args.plot)
     for what, path in (("metrics", args.json), ("telemetry", args.csv), ("plot", args.plot)):
         if path and path != "-":
-            print(f"  {what}: {path}")
+            print(f"  {what}: {path}", file=text)
     return 0
 
 

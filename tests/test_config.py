@@ -47,7 +47,7 @@ def test_optional_sections_default_when_absent(reference_data):
     cfg = parse_config(data, "mini.yaml")
     assert cfg.servo.time_constant_s == 0.02
     assert cfg.sensor.pitch_m == 0.0025
-    assert cfg.serial.url == "/dev/ttyACM0"
+    assert cfg.serial.url == "/dev/balancer"  # the udev rule's name
 
 
 def test_g_defaults_to_9_81(reference_data):

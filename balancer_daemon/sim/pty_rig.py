@@ -162,8 +162,8 @@ def run_simrig_command(cfg, args) -> int:
     finally:
         if args.truth:
             rig.write_truth(args.truth)
-        if link is not None and link.is_symlink():
-            try:
+        if link is not None and link.is_symlink() and os.readlink(link) == rig.path:
+            try:  # only our own link: the command line refused to replace anything else
                 link.unlink()
             except OSError:
                 pass
