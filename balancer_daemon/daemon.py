@@ -35,7 +35,7 @@ import time
 from collections.abc import Callable
 
 from .config import ConfigError, ConfigLocation, load_config
-from .link import Link, LinkState, ProtocolMismatch, open_serial
+from .link import Link, ProtocolMismatch, open_serial
 from .logs import apply_config_level
 from .loop import ControlLoop
 from .notify import Notifier, WatchdogFeeder, watchdog_period_s

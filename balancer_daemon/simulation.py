@@ -17,7 +17,6 @@ Two ways to connect, both through the link code the rig uses:
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import signal
