@@ -412,6 +412,9 @@ def test_under_systemd_notify_journal_format_sighup_and_sigterm(tmp_path):
     assert len(refused) == 1 and refused[0].startswith("<3>")
     assert "controller.kp: must be >= 0" in refused[0]
     assert any("stopped after" in ln for ln in lines) and any("CRC errors" in ln for ln in lines)
+    assert any(f"config {cfg_path} (--config)" in ln for ln in lines)       # which file, and why
+    start = [ln for ln in lines if "controlling the rig at" in ln]
+    assert len(start) == 1 and "scheduling" in start[0] and "memory" in start[0]
     assert any(m.startswith("STATUS=") for m in got)
     rows = list(csv.DictReader(out.open()))
     assert rows[-1]["state"] == "BALANCING"
