@@ -15,7 +15,7 @@ from typing import Callable, Sequence
 
 from .config import DEFAULT_CONFIG_SEARCH, ConfigError, load_config
 from .errors import UsageError
-from .logs import LOG_LEVELS, level_from_args, setup_logging
+from .logs import LOG_LEVELS, level_from_args, setup_logging, under_systemd
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -235,6 +235,12 @@ cmd_demo = _delegate(".simulation", "run_demo_command")
 
 # --------------------------------------------------------------------------- entry point
 
+def _say_error(text: str) -> None:
+    """One line on stderr; under systemd with the journal's error priority (<3>)."""
+    prefix = "<3>" if under_systemd() else ""
+    print(f"{prefix}balancer: {text}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -243,10 +249,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return func(args)
     except ConfigError as exc:
-        print(f"balancer: config error: {exc}", file=sys.stderr)
+        _say_error(f"config error: {exc}")
         return EXIT_USAGE
     except UsageError as exc:
-        print(f"balancer: {exc}", file=sys.stderr)
+        _say_error(str(exc))
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("balancer: interrupted", file=sys.stderr)

@@ -1,10 +1,14 @@
-"""`balancer run`: the production wiring against a pty rig; refusal on a protocol mismatch."""
+"""`balancer run`: the production wiring against a pty rig; refusal on a protocol mismatch;
+the service in virtual time; port faults; the daemon as systemd runs it."""
 
 from __future__ import annotations
 
 import csv
+import logging
 import os
 import select
+import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -12,10 +16,28 @@ import time
 import tty
 from pathlib import Path
 
+import pytest
+import yaml
+
 from balancer_daemon import cli
+from balancer_daemon.clock import VirtualClock
+from balancer_daemon.config import load_config
+from balancer_daemon.daemon import REMIND_EVERY_S, Service
+from balancer_daemon.notify import Notifier
+from balancer_daemon.sim.firmware import FirmwareEmulator
+from balancer_daemon.sim.loopback import loopback_pair
+from balancer_daemon.sim.rig import SimulatedRig
+from balancer_daemon.sim.scenarios import WORLDS
 from firmware_protocol import PROTOCOL_VERSION, FrameDecoder, Hello, Identify, Servo, encode
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _not_under_systemd(monkeypatch):
+    """These tests set the systemd environment themselves where they need it."""
+    for name in ("INVOCATION_ID", "JOURNAL_STREAM", "NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID"):
+        monkeypatch.delenv(name, raising=False)
 
 
 def _fake_firmware(master: int, stop: threading.Event, seen: list, schema_hash: int) -> None:
@@ -91,21 +113,6 @@ def test_run_balances_the_simulated_rig_over_a_pty(tmp_path):
 
 # --------------------------------------------------------------------------- the service in virtual time
 
-import logging  # noqa: E402
-import signal  # noqa: E402
-import socket  # noqa: E402
-
-import pytest  # noqa: E402
-import yaml  # noqa: E402
-
-from balancer_daemon.clock import VirtualClock  # noqa: E402
-from balancer_daemon.config import load_config  # noqa: E402
-from balancer_daemon.daemon import REMIND_EVERY_S, Service  # noqa: E402
-from balancer_daemon.notify import Notifier  # noqa: E402
-from balancer_daemon.sim.firmware import FirmwareEmulator  # noqa: E402
-from balancer_daemon.sim.loopback import loopback_pair  # noqa: E402
-from balancer_daemon.sim.rig import SimulatedRig  # noqa: E402
-from balancer_daemon.sim.scenarios import WORLDS  # noqa: E402
 
 REFERENCE = REPO / "config" / "balancer.yaml"
 

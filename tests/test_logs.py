@@ -5,9 +5,18 @@ from __future__ import annotations
 import logging
 import re
 
+import pytest
+
 from balancer_daemon import cli
 from balancer_daemon.logs import (JournalFormatter, apply_config_level, level_from_args,
                                   setup_logging, under_systemd)
+
+
+@pytest.fixture(autouse=True)
+def _not_under_systemd(monkeypatch):
+    """These tests set the systemd environment themselves where they need it."""
+    for name in ("INVOCATION_ID", "JOURNAL_STREAM", "NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID"):
+        monkeypatch.delenv(name, raising=False)
 
 
 def test_under_systemd_from_the_environment():
@@ -71,4 +80,11 @@ def test_global_options_before_or_after_the_command(capsys, tmp_path):
     assert "none.yaml: no such file" in capsys.readouterr().err
     assert cli.main(["-q", "--log-level", "debug", "model", "--config", ref]) == 0
     assert logging.getLogger("balancer").level == logging.DEBUG
+    setup_logging(None, env={})
+
+
+def test_a_usage_error_under_systemd_carries_the_error_priority(capsys, monkeypatch, tmp_path):
+    monkeypatch.setenv("INVOCATION_ID", "x")
+    assert cli.main(["model", "--config", str(tmp_path / "none.yaml")]) == 2
+    assert capsys.readouterr().err.startswith("<3>balancer: config error: ")
     setup_logging(None, env={})

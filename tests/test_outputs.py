@@ -19,6 +19,13 @@ from balancer_daemon.outputs import (check_link, check_output, write_csv_output,
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(autouse=True)
+def _not_under_systemd(monkeypatch):
+    """These tests set the systemd environment themselves where they need it."""
+    for name in ("INVOCATION_ID", "JOURNAL_STREAM", "NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID"):
+        monkeypatch.delenv(name, raising=False)
+
+
 def _refused(argv, capsys, needle):
     code = cli.main(argv)
     err = capsys.readouterr().err
