@@ -200,3 +200,19 @@ def test_the_wheel_in_a_fresh_venv_runs_model_from_any_directory(wheel, tmp_path
     version = subprocess.run([str(py), "-m", "balancer_daemon", "--version"], cwd=anywhere,
                              env=env, capture_output=True, text=True)
     assert version.stdout.strip().startswith("balancer ")
+
+
+def test_a_venv_the_daemon_user_cannot_reach_is_warned_about(tmp_path):
+    private = tmp_path / "private"
+    (private / "bin").mkdir(parents=True)
+    private.chmod(0o700)
+    out = []
+    run_install(root=str(tmp_path / "root"), exec_cmd=str(private / "bin" / "balancer"),
+                out=out.append)
+    warn = [line for line in out if line.startswith("warning:")]
+    assert len(warn) == 1 and str(private) in warn[0] and "/opt" in warn[0]
+    from balancer_daemon.install import _unreadable_dirs
+
+    assert str(private) in _unreadable_dirs(str(private / "bin" / "balancer"))
+    private.chmod(0o755)
+    assert str(private) not in _unreadable_dirs(str(private / "bin" / "balancer"))
