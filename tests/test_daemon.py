@@ -425,3 +425,33 @@ def test_under_systemd_notify_journal_format_sighup_and_sigterm(tmp_path):
     assert any(m.startswith("STATUS=") for m in got)
     rows = list(csv.DictReader(out.open()))
     assert rows[-1]["state"] == "BALANCING"
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to become another user for a moment")
+def test_run_waits_on_permission_denied_and_says_so_once(capsys):
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    os.chmod(path, 0o620)
+    os.chown(path, 0, 5)                                   # group tty
+    import email.parser  # noqa: F401  (what the run imports lazily: root's python is 0700)
+    import importlib.metadata  # noqa: F401
+
+    import balancer_daemon.daemon  # noqa: F401
+    import balancer_daemon.outputs  # noqa: F401
+    import balancer_daemon.simulation  # noqa: F401
+
+    cli.build_parser()
+    try:
+        os.seteuid(65534)
+        try:
+            code = cli.main(["run", "--port", path, "--duration", "0.3"])
+        finally:
+            os.seteuid(0)
+    finally:
+        os.close(master)
+        os.close(slave)
+    err = capsys.readouterr().err
+    assert code == 1                                        # waited, never reached the rig
+    warn = [ln for ln in err.splitlines() if "WARNING" in ln]
+    assert len(warn) == 1 and f"permission denied on {path}" in warn[0]
+    assert "group 'tty'" in warn[0] and "/etc/udev/rules.d/70-balancer.rules" in warn[0]
