@@ -1,8 +1,10 @@
 """Clocks: the only place in the daemon that reads time.
 
-Everything else takes time as an argument (``ControlLoop.step(now, frame)``), so the same
-loop runs from the real monotonic clock on the rig and from a :class:`VirtualClock` in
-lock-step simulations and tests, where "sleeping" just moves the clock forward.
+Everything else takes time as an argument (``ControlLoop.step(now, frame)``) or a clock
+(the runner, the link, the simulation harness), so the same loop runs from the real
+monotonic clock on the rig and from a :class:`VirtualClock` in lock-step simulations and
+tests, where "sleeping" just moves the clock forward.  The simulated rig (``sim/``) is the
+hardware's stand-in and keeps its own time, as a microcontroller would.
 
 Both clocks count seconds as floats.
 """
@@ -11,7 +13,7 @@ from __future__ import annotations
 
 import time
 
-__all__ = ["MonotonicClock", "VirtualClock"]
+__all__ = ["MonotonicClock", "SinceStartClock", "VirtualClock"]
 
 
 class MonotonicClock:
@@ -31,6 +33,29 @@ class MonotonicClock:
         # time.sleep may return early on some platforms/signals: loop until the deadline.
         while True:
             remaining = t - time.monotonic()
+            if remaining <= 0.0:
+                return
+            time.sleep(remaining)
+
+
+class SinceStartClock:
+    """The monotonic clock counted from this object's creation, seconds: the service makes
+    one at start, so every time in its log, telemetry and link events reads as seconds since
+    the daemon started."""
+
+    __slots__ = ("_t0",)
+
+    def __init__(self) -> None:
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        """Seconds since the clock was made."""
+        return time.monotonic() - self._t0
+
+    def sleep_until(self, t: float) -> None:
+        """Block until :meth:`now` >= ``t``."""
+        while True:
+            remaining = t - self.now()
             if remaining <= 0.0:
                 return
             time.sleep(remaining)

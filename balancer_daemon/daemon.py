@@ -31,9 +31,9 @@ import math
 import os
 import signal
 import sys
-import time
 from collections.abc import Callable
 
+from .clock import SinceStartClock
 from .config import ConfigError, ConfigLocation, load_config
 from .link import Link, ProtocolMismatch, open_serial
 from .logs import apply_config_level
@@ -58,25 +58,6 @@ REMIND_EVERY_S = 10.0
 PROBE_EVERY_S = 0.25
 
 
-class SinceStartClock:
-    """The monotonic clock, counted from when the daemon started: every time in the log,
-    the telemetry and the link's events reads as seconds since start."""
-
-    __slots__ = ("_t0",)
-
-    def __init__(self) -> None:
-        self._t0 = time.monotonic()
-
-    def now(self) -> float:
-        return time.monotonic() - self._t0
-
-    def sleep_until(self, t: float) -> None:
-        while True:  # time.sleep may return early: loop until the deadline
-            remaining = t - self.now()
-            if remaining <= 0.0:
-                return
-            time.sleep(remaining)
-
 
 def build_runner(cfg, url: str, trajectory=None, clock=None, opener=None, on_tick=None):
     """The production wiring: clock + serial Link(url) + ControlLoop + Runner.
@@ -84,11 +65,7 @@ def build_runner(cfg, url: str, trajectory=None, clock=None, opener=None, on_tic
     ``on_tick(record)``, if given, runs after every tick (the watchdog, the control socket).
     """
     clock = clock or SinceStartClock()
-    s = cfg.serial
-    kwargs = {"opener": opener} if opener is not None else {}
-    link = Link(url=url, baudrate=s.baudrate, link_lost_after_s=s.link_lost_after_s,
-                handshake_timeout_s=s.handshake_timeout_s, reconnect_min_s=s.reconnect_min_s,
-                reconnect_max_s=s.reconnect_max_s, clock=clock, **kwargs)
+    link = Link.from_config(cfg.serial, url, clock=clock, opener=opener)
     loop = ControlLoop(cfg, trajectory, t0=clock.now())
     buffer = TelemetryBuffer(int(cfg.daemon.telemetry_buffer_s * cfg.controller.rate_hz))
     if on_tick is None:
@@ -369,14 +346,16 @@ def run_daemon_command(cfg, args) -> int:
     """``balancer run``: control the rig at ``--port`` until stopped."""
     from .errors import UsageError
     from .outputs import check_output
-    from .simulation import SCENARIOS
+    from .sim.scenarios import SCENARIOS
+    from .trajectories import build
 
     apply_config_level(cfg.daemon.log_level)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     check_output("--csv", args.csv)
     url = args.port or cfg.serial.url
-    service = Service(cfg, url, SCENARIOS[args.scenario].trajectory())
+    spec = SCENARIOS[args.scenario].trajectory  # the scenario's reference, without its world
+    service = Service(cfg, url, build(spec.kind, spec.args))
     previous = service.install_signals()
     try:
         return _run_service(service, cfg, url, args)

@@ -18,7 +18,6 @@ import os
 import stat
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
@@ -166,9 +165,11 @@ def check_link(option: str, value: str | None) -> None:
 
 
 def _rescue_path(what: str) -> Path:
+    """A new file in the temporary directory, named after what it holds."""
     name = Path(what)
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path(tempfile.gettempdir()) / f"balancer-{name.stem}-{stamp}-{os.getpid()}{name.suffix}"
+    fd, path = tempfile.mkstemp(prefix=f"balancer-{name.stem}-", suffix=name.suffix)
+    os.close(fd)
+    return Path(path)
 
 
 def write_or_rescue(value: str, what: str, write: Callable[[Path], object],

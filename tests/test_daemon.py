@@ -27,7 +27,7 @@ from balancer_daemon.notify import Notifier
 from balancer_daemon.sim.firmware import FirmwareEmulator
 from balancer_daemon.sim.loopback import loopback_pair
 from balancer_daemon.sim.rig import SimulatedRig
-from balancer_daemon.sim.scenarios import WORLDS
+from balancer_daemon.sim.scenarios import SCENARIOS
 from firmware_protocol import PROTOCOL_VERSION, FrameDecoder, Hello, Identify, Servo, encode
 
 REPO = Path(__file__).resolve().parents[1]
@@ -125,7 +125,7 @@ class RigClock(VirtualClock):
     def __init__(self, cfg, notify_sock=None):
         super().__init__(0.0)
         self.host, self.device = loopback_pair()
-        self.rig = SimulatedRig(cfg, *WORLDS["hold"].initial, seed=0)
+        self.rig = SimulatedRig(cfg, *SCENARIOS["hold"].world.initial, seed=0)
         self.firmware = FirmwareEmulator(cfg, self.rig, send=self.device.write)
         self.firmware.boot(0.0)
         self.notify_sock = notify_sock
