@@ -35,3 +35,15 @@ def test_monotonic_clock_is_monotonic_and_past_deadlines_return_at_once():
     c.sleep_until(a - 1.0)        # already past: must not block
     b = c.now()
     assert b >= a
+
+
+def test_since_start_clock_counts_from_its_creation():
+    from balancer_daemon.clock import MonotonicClock, SinceStartClock
+
+    mono = MonotonicClock()
+    before = mono.now()
+    c = SinceStartClock()
+    t0 = c.now()
+    assert 0.0 <= t0 < 1.0 and t0 <= mono.now() - before + 1e-9
+    c.sleep_until(t0)                       # already past: returns at once
+    assert c.now() >= t0
