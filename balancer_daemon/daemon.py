@@ -32,10 +32,11 @@ import os
 import signal
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 from .clock import SinceStartClock
 from .config import ConfigError, ConfigLocation, load_config
-from .link import Link, ProtocolMismatch, open_serial
+from .link import Link, LinkEventKind, ProtocolMismatch, open_serial
 from .logs import apply_config_level
 from .loop import ControlLoop
 from .notify import Notifier, WatchdogFeeder, watchdog_period_s
@@ -209,12 +210,12 @@ class Service:
 
     def _on_link_event(self, event) -> None:
         runner = self.runner
-        kind = str(getattr(event, "kind", ""))
-        if kind == "ready":
+        kind = getattr(event, "kind", None)
+        if kind == LinkEventKind.READY:
             self._honour_identify(runner.link.identify)
         state = runner.loop.supervisor.state.name
         self.notifier.status(f"{state}; link {event}")
-        if kind == "ready" and not self.reached_rig:
+        if kind == LinkEventKind.READY and not self.reached_rig:
             self.reached_rig = True
             self.notifier.ready(f"{state}; link {event}")
 
@@ -241,7 +242,7 @@ class Service:
 
     def reload(self) -> None:
         """SIGHUP: read the config file again; apply what can change while balancing."""
-        where = ConfigLocation(_path_of(self.cfg.source), self.cfg.origin or "reload")
+        where = ConfigLocation(Path(self.cfg.source), self.cfg.origin or "reload")
         try:
             new = load_config(where)
         except ConfigError as exc:
@@ -298,12 +299,6 @@ class Service:
         if self.watchdog is not None:
             log.info("watchdog: %d pings, %d late ticks", self.watchdog.pings,
                      self.watchdog.late_ticks)
-
-
-def _path_of(source: str):
-    from pathlib import Path
-
-    return Path(source)
 
 
 def realtime_report() -> tuple[str, str]:
