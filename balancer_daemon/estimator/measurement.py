@@ -1,0 +1,215 @@
+r"""Measurement updates: how one grid reading updates one axis' filter.
+
+A strategy turns a reading ``z`` (the filter's coordinate, m) into an ordinary update of an
+:class:`~.kalman.AxisKalman`, or none when the reading tells nothing.  It is chosen by name
+from ``estimator.measurement_model`` through :data:`MEASUREMENT_MODELS`; a new one is one
+class with ``name``, :meth:`~MeasurementModel.update` and registered in that dict.
+
+* ``"cell"`` (:class:`CellMeasurement`): the IR grid reports which ``pitch``-wide cell the
+  ball is in, so a reading truncates the prior to that cell (moment-matched, expressed as an
+  ordinary update with a pseudo-measurement): a beam crossing pins the position, an
+  unchanged reading does not drag the estimate to the cell centre.
+* ``"gaussian"`` (:class:`GaussianMeasurement`): the textbook update with white noise of
+  variance ``R = pitch^2/12 + measurement_std^2``.
+
+``R`` gates and starts the filter with either (see :mod:`.track`).
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["MeasurementModel", "CellMeasurement", "GaussianMeasurement", "MEASUREMENT_MODELS",
+           "MEASUREMENT_MODEL", "make_measurement_model", "cell_pseudo_measurement",
+           "truncated_normal_moments", "steady_state_gain"]
+
+#: The measurement model used when the config does not name one.
+MEASUREMENT_MODEL = "cell"
+
+_SQRT2 = math.sqrt(2.0)
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+
+def _mills(a: float) -> float:
+    """Mills ratio ``Q(a) / phi(a)`` for ``a >= 4`` (continued fraction, 12 terms)."""
+    f = a
+    for k in range(12, 0, -1):
+        f = a + k / f
+    return 1.0 / f
+
+
+def truncated_normal_moments(mu: float, var: float, a: float, b: float) -> tuple[float, float]:
+    """Mean and variance of ``N(mu, var)`` restricted to ``[a, b]`` (``a < b``).
+
+    Accurate in the tails (a cell many standard deviations away from the prior): there the
+    one-sided limit with the Mills ratio is used.
+    """
+    s = math.sqrt(var)
+    al, be = (a - mu) / s, (b - mu) / s
+    if al >= 4.0 and be - al > 6.0:
+        lam = 1.0 / _mills(al)                 # phi(al) / Q(al)
+        return mu + s * lam, var * max(1.0 + al * lam - lam * lam, 1e-12)
+    if be <= -4.0 and be - al > 6.0:
+        lam = 1.0 / _mills(-be)
+        return mu - s * lam, var * max(1.0 - be * lam - lam * lam, 1e-12)
+    pa = math.exp(-0.5 * al * al) * _INV_SQRT_2PI
+    pb = math.exp(-0.5 * be * be) * _INV_SQRT_2PI
+    if al >= 0.0:
+        Z = 0.5 * (math.erfc(al / _SQRT2) - math.erfc(be / _SQRT2))
+    elif be <= 0.0:
+        Z = 0.5 * (math.erfc(-be / _SQRT2) - math.erfc(-al / _SQRT2))
+    else:
+        Z = 1.0 - 0.5 * math.erfc(-al / _SQRT2) - 0.5 * math.erfc(be / _SQRT2)
+    if not Z > 1e-300:                          # both far in one tail: a point at the edge
+        edge = a if al > 0.0 else b
+        return edge, var * 1e-12
+    r = (pa - pb) / Z
+    v = var * (1.0 + (al * pa - be * pb) / Z - r * r)
+    return mu + s * r, max(v, var * 1e-12)
+
+
+def cell_pseudo_measurement(mu: float, P00: float, z: float, half_width: float
+                            ) -> tuple[float, float] | None:
+    r"""The Gaussian pseudo-measurement ``(z_eff, R_eff)`` equivalent to "the ball is in the
+    cell ``[z - half_width, z + half_width]``" for a prior ``N(mu, P00)`` of the position
+    (m, m^2), or None if that tells nothing.
+
+    The exact posterior of the position is the prior truncated to the cell; its mean ``m``
+    and variance ``v`` (closed form) are matched by a linear update with ``K0 = 1 - v/P00``:
+    ``R_eff = P00 v / (P00 - v)``, ``z_eff = mu + (m - mu) / K0``.  The velocity then moves
+    by ``P01/P00 (m - mu)``, which is the exact conditional of the joint Gaussian prior.
+    """
+    # deep inside the cell (both edges beyond 5 sigma, 6e-7 of the mass outside): the
+    # truncation changes nothing worth the arithmetic
+    e = 5.0 * math.sqrt(P00)
+    if z - half_width < mu - e and mu + e < z + half_width:
+        return None
+    m, v = truncated_normal_moments(mu, P00, z - half_width, z + half_width)
+    k0 = 1.0 - v / P00
+    if not k0 > 1e-9:
+        return None
+    return mu + (m - mu) / k0, P00 * v / (P00 - v)
+
+
+class MeasurementModel:
+    """A measurement update strategy (base class; subclasses set :attr:`name`).
+
+    Parameters
+    ----------
+    R : float
+        Measurement variance of one coordinate, m^2.
+    half_width_m : float
+        Half the width of the cell a reading stands for, m.
+    """
+
+    name = ""
+
+    def __init__(self, R: float, half_width_m: float):
+        self.R = float(R)
+        self.half_width_m = float(half_width_m)
+
+    def update(self, kx, ky, zx: float, zy: float) -> tuple:
+        """Update the filters ``kx``, ``ky`` with the readings ``zx``, ``zy`` (m); return per
+        axis the ``(z, R)`` the filter's update used, or None when that axis was not updated
+        (its posterior is the prior).  Both axes in one call: this is on the per-tick path."""
+        raise NotImplementedError
+
+
+class GaussianMeasurement(MeasurementModel):
+    """The textbook update: ``z`` with white noise of variance :attr:`R`."""
+
+    name = "gaussian"
+
+    def update(self, kx, ky, zx: float, zy: float) -> tuple:
+        kx.update(zx)
+        ky.update(zy)
+        return (zx, self.R), (zy, self.R)
+
+
+class CellMeasurement(MeasurementModel):
+    """The prior truncated to the reading's cell (see :func:`cell_pseudo_measurement`)."""
+
+    name = "cell"
+
+    def update(self, kx, ky, zx: float, zy: float) -> tuple:
+        w = self.half_width_m
+        mx = cell_pseudo_measurement(kx.pos, kx.P00, zx, w)
+        my = cell_pseudo_measurement(ky.pos, ky.P00, zy, w)
+        if mx is None:
+            kx.skip_update()
+        else:
+            kx.update(mx[0], mx[1])
+        if my is None:
+            ky.skip_update()
+        else:
+            ky.update(my[0], my[1])
+        return mx, my
+
+
+#: name (``estimator.measurement_model``) -> strategy class.
+MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
+    cls.name: cls for cls in (CellMeasurement, GaussianMeasurement)}
+
+
+def make_measurement_model(name: str, R: float, half_width_m: float) -> MeasurementModel:
+    """The strategy registered under ``name``; ValueError (one line) for an unknown name."""
+    try:
+        cls = MEASUREMENT_MODELS[name]
+    except KeyError:
+        known = ", ".join(repr(k) for k in MEASUREMENT_MODELS)
+        raise ValueError(f"estimator.measurement_model must be one of {known}, got {name!r}") from None
+    return cls(R, half_width_m)
+
+
+# --------------------------------------------------------------------------- steady state
+# The gain design (offline, :mod:`balancer_daemon.design`) needs the filter's steady-state
+# gain ``(K0, K1)`` at the scan period.  It is computed by running the filter's own predict
+# and the strategy's own update, so it models the update the estimator really runs.
+
+def _gaussian_steady_state(kf, dt: float, accel_var: float, iterations: int = 20000
+                           ) -> tuple[float, float]:
+    """The Riccati fixed point, by iterating predict + update until the gain settles."""
+    prev = (math.nan, math.nan)
+    for _ in range(iterations):
+        kf.predict(dt, 0.0, accel_var)
+        kf.update(0.0)
+        if abs(kf.K0 - prev[0]) < 1e-15 and abs(kf.K1 - prev[1]) < 1e-13:
+            break
+        prev = (kf.K0, kf.K1)
+    return kf.K0, kf.K1
+
+
+def steady_state_gain(strategy: MeasurementModel, dt: float, accel_var: float,
+                      warmup: int = 4000, steps: int = 8000) -> tuple[float, float]:
+    r"""Effective steady-state gain ``(K0, K1)`` (1, 1/s) of one axis' filter with this update.
+
+    ``"gaussian"``: the Riccati fixed point (the gain is the same at every step).
+
+    Any other strategy (``"cell"``): the gain depends on where the prior sits in its cell (a
+    prior far from the cell edges learns nothing, ``K = 0``; one reaching an edge gets a
+    large gain), so there is no fixed point.  The design linearises around the ball held
+    at its setpoint: there the reading stays on one cell, the filter runs its own predict
+    (at ``dt``, process noise ``accel_var``) and the strategy's own update on that reading,
+    its covariance grows until the cell edges bite and shrinks again, a cycle.  The gain (0
+    on steps the update skipped) is averaged over ``steps`` scans after ``warmup``: the
+    linear observer of the design with this mean gain takes in the same information per
+    scan on average.  Deterministic (no random numbers).
+    """
+    from .kalman import AxisKalman          # local: the filter knows nothing of the strategies
+    R = strategy.R
+    kx, ky = AxisKalman(R), AxisKalman(R)
+    kx.initialize(0.0, 0.0, R, 1.0)
+    if isinstance(strategy, GaussianMeasurement):
+        return _gaussian_steady_state(kx, dt, accel_var)
+    ky.initialize(0.0, 0.0, R, 1.0)
+    s0 = s1 = 0.0
+    for k in range(warmup + steps):
+        kx.predict(dt, 0.0, accel_var)
+        ky.predict(dt, 0.0, accel_var)
+        # both axes are the same filter on the same reading: one is enough, the strategy's
+        # update takes two
+        mx, _my = strategy.update(kx, ky, 0.0, 0.0)
+        if k >= warmup and mx is not None:
+            s0 += kx.K0
+            s1 += kx.K1
+    return s0 / steps, s1 / steps
