@@ -9,7 +9,6 @@ import random
 
 import numpy as np
 import pytest
-from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as fp_predict
 from filterpy.kalman import update as fp_update
 

@@ -140,6 +140,13 @@ def run_simrig_command(cfg, args) -> int:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     rig = PtyRig(cfg, get_scenario(args.scenario).world, epoch, seed=args.seed)
     link = Path(args.link) if args.link else None
+
+    def _stop(_signo, _frame):
+        rig.stop = True
+
+    # before the link exists: a SIGTERM the moment it appears still removes it at exit
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
     try:
         if link is not None:
             tmp = link.with_name(link.name + ".tmp")
@@ -152,12 +159,6 @@ def run_simrig_command(cfg, args) -> int:
                 raise UsageError(f"cannot create --link {link}: {exc.strerror or exc}") from None
         print(f"simulated rig on {rig.path}" + (f" (linked as {link})" if link else ""), flush=True)
         print("connect with: balancer run --port " + str(link or rig.path), flush=True)
-
-        def _stop(_signo, _frame):
-            rig.stop = True
-
-        signal.signal(signal.SIGTERM, _stop)
-        signal.signal(signal.SIGINT, _stop)
         rig.run(args.duration)
     finally:
         if args.truth:
