@@ -124,6 +124,10 @@ def test_the_installed_unit_scores_at_most_1_0_and_verifies(tmp_path, capsys):
     root, _ = _stage(tmp_path, capsys)
     unit = root / FILES[0]
     assert _exposure(unit) <= MAX_EXPOSURE
+    home = tmp_path / "home" / "balancer.service"           # a venv in a home: ProtectHome=read-only
+    home.parent.mkdir()
+    home.write_text(plan("balancer", exec_cmd="/home/u/venv/bin/balancer")[0].text)
+    assert _exposure(home) <= MAX_EXPOSURE
     text = unit.read_text()
     # the hardening must not silently drop the real-time policy
     assert "RestrictRealtime=no" in text and "LimitRTPRIO=" in text
