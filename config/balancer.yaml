@@ -70,7 +70,7 @@ controller:
   feedforward: true         #        inverse-model feedforward on/off (default true)
 
 serial:
-  url: /dev/ttyACM0         #        pyserial URL or device path (default /dev/ttyACM0)
+  url: /dev/balancer        #        device path (the udev rule's name) or pyserial URL (default /dev/balancer)
   baudrate: 115200          # baud   (default 115200)
   link_lost_after_s: 0.2    # s      silence before the link counts as lost (default 0.2)
   handshake_timeout_s: 0.5  # s      HELLO resend interval (default 0.5)
