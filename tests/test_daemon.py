@@ -169,9 +169,8 @@ def _service(cfg, clock, address, watchdog_s=2.0):
                    opener=lambda url, baud: clock.host, env=env)
 
 
-def test_ready_status_watchdog_and_stopping_arrive_and_the_watchdog_stops_in_a_stall(notify_socket):
+def test_ready_status_watchdog_and_stopping_arrive_and_the_watchdog_stops_in_a_stall(cfg, notify_socket):
     sock, address = notify_socket
-    cfg = load_config(REFERENCE)
     clock = RigClock(cfg, sock)
     clock.at(3.0, lambda: clock.advance(2.5))     # the host does not wake the loop for 2.5 s
     service = _service(cfg, clock, address, watchdog_s=2.0)
@@ -195,8 +194,7 @@ def test_ready_status_watchdog_and_stopping_arrive_and_the_watchdog_stops_in_a_s
     assert service.watchdog.late_ticks == 1
 
 
-def test_without_notify_socket_the_service_sends_nothing(tmp_path):
-    cfg = load_config(REFERENCE)
+def test_without_notify_socket_the_service_sends_nothing(cfg, tmp_path):
     clock = RigClock(cfg)
     service = Service(cfg, "loop://simulated-rig", clock=clock, notifier=Notifier(env={}),
                       opener=lambda url, baud: clock.host, env={"WATCHDOG_USEC": "2000000"})
@@ -256,8 +254,8 @@ def test_reload_applies_new_gains_refuses_a_broken_file_and_names_restart_keys(t
     assert max(phis) <= 0.2 + 1e-12
 
 
-def test_the_firmware_angle_limit_caps_every_command(tmp_path, caplog):
-    cfg = load_config(REFERENCE).replace(**{"servo.angle_max_rad": 0.05})  # firmware says 0.05
+def test_the_firmware_angle_limit_caps_every_command(cfg, tmp_path, caplog):
+    cfg = cfg.replace(**{"servo.angle_max_rad": 0.05})  # firmware says 0.05
     clock = RigClock(cfg)
     service = _service(cfg, clock, str(tmp_path / "nobody-listens"))
     with caplog.at_level(logging.INFO, logger="balancer"):
@@ -269,9 +267,7 @@ def test_the_firmware_angle_limit_caps_every_command(tmp_path, caplog):
     assert len(said) == 1 and "0.0500 rad: the firmware's servo_angle_max_rad" in said[0].getMessage()
 
 
-def test_a_missing_device_is_said_once_then_every_10_s(tmp_path, caplog):
-    cfg = load_config(REFERENCE)
-    clock = VirtualClock(0.0)
+def test_a_missing_device_is_said_once_then_every_10_s(cfg, clock, tmp_path, caplog):
     service = Service(cfg, str(tmp_path / "balancer"), clock=clock, notifier=Notifier(env={}))
     with caplog.at_level(logging.INFO, logger="balancer"):
         assert service.wait_for_port(deadline_s=35.0) is None

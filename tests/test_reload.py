@@ -3,24 +3,20 @@
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
-from balancer_daemon.config import load_config
 from balancer_daemon.controller import Controller
 from balancer_daemon.reload import HOT_KEYS, apply_reload, config_changes
 
-REFERENCE = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 
-
-def test_changes_are_listed_per_key():
-    a = load_config(REFERENCE)
+def test_changes_are_listed_per_key(cfg):
+    a = cfg
     b = a.replace(**{"controller.kp": 50.0, "serial.baudrate": 9600})
     assert config_changes(a, b) == [("controller.kp", 40.0, 50.0), ("serial.baudrate", 115200, 9600)]
     assert config_changes(a, a) == []
 
 
-def test_hot_keys_apply_and_cold_ones_keep_their_running_values(caplog):
-    running = load_config(REFERENCE)
+def test_hot_keys_apply_and_cold_ones_keep_their_running_values(cfg, caplog):
+    running = cfg
     c = Controller(running)
     c.set_angle_limit(0.22)                            # the firmware's limit stays in force
     new = running.replace(**{"controller.kd": 10.0, "controller.feedforward": False,
@@ -38,8 +34,7 @@ def test_hot_keys_apply_and_cold_ones_keep_their_running_values(caplog):
     assert "limits.phi_max" in HOT_KEYS and "serial.url" not in HOT_KEYS
 
 
-def test_unchanged_file_says_so(caplog):
-    cfg = load_config(REFERENCE)
+def test_unchanged_file_says_so(cfg, caplog):
     with caplog.at_level(logging.INFO, logger="t"):
         assert apply_reload(Controller(cfg), cfg, cfg, logging.getLogger("t")) is cfg
     assert "unchanged" in caplog.records[-1].getMessage()
