@@ -7,7 +7,6 @@ import os
 import shutil
 import socket
 import stat
-from pathlib import Path
 
 import pytest
 
@@ -25,8 +24,6 @@ from balancer_daemon.sim.rig import SimulatedRig
 from balancer_daemon.telemetry import read_csv
 from balancer_daemon.tuning import Tuning, YamlSaver
 
-REPO = Path(__file__).resolve().parents[1]
-CONFIG = REPO / "config" / "balancer.yaml"
 #: Ticks fall this long after the firmware's scans (as in the lock-step simulator).
 TICK_PHASE_S = 0.0005
 
@@ -46,9 +43,9 @@ class FakeTimer:
 class Bench:
     """Firmware emulator + simulated rig + link + runner + control server, lock-step."""
 
-    def __init__(self, cfg=None, trajectory=None, initial=(0.0, 0.0, 0.0, 0.0), saver=None,
+    def __init__(self, cfg, trajectory=None, initial=(0.0, 0.0, 0.0, 0.0), saver=None,
                  timer=None):
-        self.cfg = cfg or load_config(CONFIG)
+        self.cfg = cfg
         self.period = 1.0 / self.cfg.controller.rate_hz
         self.clock = VirtualClock(0.0)
         host, self.device = loopback_pair()
@@ -123,9 +120,10 @@ def one(bench, sock, request) -> dict:
 
 # --------------------------------------------------------------------------- set / get
 
-def test_set_kp_reads_back_and_the_command_does_not_jump():
-    step = lambda: tr.Step(0.8, 0.0, 0.0, 0.03, 0.0)            # a hard step: a large error
-    a, b = Bench(trajectory=step()), Bench(trajectory=step())   # twins, deterministic
+def test_set_kp_reads_back_and_the_command_does_not_jump(cfg):
+    # twins, deterministic; a hard step: a large error
+    a = Bench(cfg, trajectory=tr.Step(0.8, 0.0, 0.0, 0.03, 0.0))
+    b = Bench(cfg, trajectory=tr.Step(0.8, 0.0, 0.0, 0.03, 0.0))
     sock = a.client()
     a.tick(int(0.9 / a.period))
     b.tick(int(0.9 / b.period))
@@ -146,8 +144,8 @@ def test_set_kp_reads_back_and_the_command_does_not_jump():
     assert abs(first) < 0.05 * bump
 
 
-def test_set_is_all_or_nothing_and_setpoint_moves_smoothly():
-    bench = Bench()
+def test_set_is_all_or_nothing_and_setpoint_moves_smoothly(cfg):
+    bench = Bench(cfg)
     sock = bench.client()
     bench.balance()
     before = one(bench, sock, {"cmd": "get"})["values"]
@@ -167,8 +165,8 @@ def test_set_is_all_or_nothing_and_setpoint_moves_smoothly():
         pytest.approx([0.02, -0.01])
 
 
-def test_feedforward_limits_and_trajectory_apply():
-    bench = Bench()
+def test_feedforward_limits_and_trajectory_apply(cfg):
+    bench = Bench(cfg)
     sock = bench.client()
     bench.balance()
     reply = one(bench, sock, {"cmd": "set", "values": {"feedforward": False, "phi_max": 0.2,
@@ -216,8 +214,8 @@ BAD = [
 
 
 @pytest.mark.parametrize("line,words", BAD, ids=[w for _, w in BAD])
-def test_every_bad_request_gets_an_error_and_changes_nothing(line, words):
-    bench = Bench()
+def test_every_bad_request_gets_an_error_and_changes_nothing(cfg, line, words):
+    bench = Bench(cfg)
     sock = bench.client()
     bench.balance()
     before = one(bench, sock, {"cmd": "get"})["values"]
@@ -232,8 +230,8 @@ def test_every_bad_request_gets_an_error_and_changes_nothing(line, words):
     assert bench.k == t_before + 2 and bench.server.errors == 1
 
 
-def test_an_over_long_line_in_pieces_is_refused_and_the_next_line_served():
-    bench = Bench()
+def test_an_over_long_line_in_pieces_is_refused_and_the_next_line_served(cfg):
+    bench = Bench(cfg)
     sock = bench.client()
     chunk = b"y" * 4096
     for _ in range(MAX_LINE_BYTES // len(chunk) + 3):     # arrives over several ticks
@@ -246,8 +244,8 @@ def test_an_over_long_line_in_pieces_is_refused_and_the_next_line_served():
     assert "longer than" in replies[0]["error"] and replies[1]["id"] == 2
 
 
-def test_requests_are_bounded_per_tick_and_answered_in_order():
-    bench = Bench(timer=FakeTimer(0.0001))               # every timer read costs 0.1 ms
+def test_requests_are_bounded_per_tick_and_answered_in_order(cfg):
+    bench = Bench(cfg, timer=FakeTimer(0.0001))               # every timer read costs 0.1 ms
     sock = bench.client()
     sock.sendall(b"".join(json.dumps({"cmd": "get", "keys": ["kp"], "id": i}).encode() + b"\n"
                           for i in range(40)))
@@ -265,8 +263,8 @@ def test_requests_are_bounded_per_tick_and_answered_in_order():
     assert bench.server.over_budget > 0
 
 
-def test_a_flooding_client_is_held_back_by_its_socket_not_our_memory():
-    bench = Bench()
+def test_a_flooding_client_is_held_back_by_its_socket_not_our_memory(cfg):
+    bench = Bench(cfg)
     sock = bench.client()
     line = b'{"cmd": "set", "values": {"kp": -1}}\n'
     sent = 0
@@ -283,8 +281,8 @@ def test_a_flooding_client_is_held_back_by_its_socket_not_our_memory():
     assert bench.server.requests == 60 * REQUESTS_PER_TICK   # served at the per-tick rate
 
 
-def test_a_client_gone_mid_line_is_forgotten():
-    bench = Bench()
+def test_a_client_gone_mid_line_is_forgotten(cfg):
+    bench = Bench(cfg)
     gone = bench.client()
     stays = bench.client()
     gone.sendall(b'{"cmd": "set", "values": {"kp": 9')
@@ -296,8 +294,8 @@ def test_a_client_gone_mid_line_is_forgotten():
     assert one(bench, stays, {"cmd": "status"})["ok"]
 
 
-def test_a_slow_subscriber_loses_records_and_is_told_how_many():
-    bench = Bench()
+def test_a_slow_subscriber_loses_records_and_is_told_how_many(cfg):
+    bench = Bench(cfg)
     sock = bench.client()
     srv_end = bench.server.clients[0].sock
     srv_end.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
@@ -322,8 +320,8 @@ def test_a_slow_subscriber_loses_records_and_is_told_how_many():
     assert [e["n"] for e in events] == list(range(1, len(events) + 1))
 
 
-def test_subscribe_at_a_rate():
-    bench = Bench()
+def test_subscribe_at_a_rate(cfg):
+    bench = Bench(cfg)
     sock = bench.client()
     assert one(bench, sock, {"cmd": "subscribe", "rate_hz": 20, "fields": ["t", "x_est"]})["ok"]
     bench.tick(200)
@@ -336,8 +334,8 @@ def test_subscribe_at_a_rate():
     assert reply["sent"] >= len(events)
 
 
-def test_status_reports_state_link_timing_reference_firmware():
-    bench = Bench()
+def test_status_reports_state_link_timing_reference_firmware(cfg):
+    bench = Bench(cfg)
     sock = bench.client()
     bench.balance()
     st = one(bench, sock, {"cmd": "status"})
@@ -349,8 +347,8 @@ def test_status_reports_state_link_timing_reference_firmware():
     assert st["ball"]["x_est"] is not None
 
 
-def test_level_then_resume():
-    bench = Bench()
+def test_level_then_resume(cfg):
+    bench = Bench(cfg)
     sock = bench.client()
     bench.balance()
     assert one(bench, sock, {"cmd": "level"})["state"] == "FAULT"
@@ -361,10 +359,10 @@ def test_level_then_resume():
     bench.balance()
 
 
-def test_resume_waits_for_the_link():
+def test_resume_waits_for_the_link(cfg):
     from types import SimpleNamespace
 
-    bench = Bench()
+    bench = Bench(cfg)
     sock = bench.client()
     bench.balance()
     assert one(bench, sock, {"cmd": "level"})["ok"]
@@ -379,11 +377,11 @@ def test_resume_waits_for_the_link():
 
 # --------------------------------------------------------------------------- save
 
-def test_save_round_trips_the_file_with_its_comments(tmp_path):
+def test_save_round_trips_the_file_with_its_comments(tmp_path, reference_config_path):
     path = tmp_path / "balancer.yaml"
-    shutil.copy(CONFIG, path)
+    shutil.copy(reference_config_path, path)
     original = path.read_text().splitlines()
-    bench = Bench(cfg=load_config(path), saver=YamlSaver(path))
+    bench = Bench(load_config(path), saver=YamlSaver(path))
     sock = bench.client()
     assert one(bench, sock, {"cmd": "set", "values": {"kp": 45, "ki": 4.5}})["ok"]
     reply = one(bench, sock, {"cmd": "save"})
@@ -400,10 +398,10 @@ def test_save_round_trips_the_file_with_its_comments(tmp_path):
     assert not list(tmp_path.glob(".*tmp"))
 
 
-def test_save_refuses_a_file_changed_on_disk(tmp_path):
+def test_save_refuses_a_file_changed_on_disk(tmp_path, reference_config_path):
     path = tmp_path / "balancer.yaml"
-    shutil.copy(CONFIG, path)
-    bench = Bench(cfg=load_config(path), saver=YamlSaver(path))
+    shutil.copy(reference_config_path, path)
+    bench = Bench(load_config(path), saver=YamlSaver(path))
     sock = bench.client()
     path.write_text(path.read_text() + "# edited by hand\n")
     assert one(bench, sock, {"cmd": "set", "values": {"kd": 10}})["ok"]
@@ -413,10 +411,10 @@ def test_save_refuses_a_file_changed_on_disk(tmp_path):
     assert load_config(path).controller.kd == 12.0
 
 
-def test_after_a_reload_save_compares_with_the_file_as_it_is_now(tmp_path):
+def test_after_a_reload_save_compares_with_the_file_as_it_is_now(tmp_path, reference_config_path):
     path = tmp_path / "balancer.yaml"
-    shutil.copy(CONFIG, path)
-    bench = Bench(cfg=load_config(path), saver=YamlSaver(path))
+    shutil.copy(reference_config_path, path)
+    bench = Bench(load_config(path), saver=YamlSaver(path))
     sock = bench.client()
     path.write_text(path.read_text().replace("kd: 12.0 ", "kd: 11.0 "))
     bench.server.reloaded(load_config(path))                 # what SIGHUP does
@@ -429,8 +427,8 @@ def test_after_a_reload_save_compares_with_the_file_as_it_is_now(tmp_path):
 
 # --------------------------------------------------------------------------- record
 
-def test_record_start_stop_writes_every_tick(tmp_path):
-    bench = Bench()
+def test_record_start_stop_writes_every_tick(cfg, tmp_path):
+    bench = Bench(cfg)
     sock = bench.client()
     out = tmp_path / "rec.csv"
     reply = one(bench, sock, {"cmd": "record", "action": "start", "path": str(out)})
@@ -470,8 +468,8 @@ def test_bind_makes_a_0660_socket_replaces_a_stale_one_and_refuses_a_live_one(tm
         bind_control_socket(str(tmp_path / "g.sock"), group="no-such-group-here")
 
 
-def test_open_control_server_warns_and_goes_on_without_a_socket(tmp_path, caplog):
-    bench = Bench()
+def test_open_control_server_warns_and_goes_on_without_a_socket(cfg, tmp_path, caplog):
+    bench = Bench(cfg)
     cfg = bench.cfg.replace(**{"daemon.control_socket": str(tmp_path / "missing" / "c.sock")})
     assert open_control_server(cfg, bench.runner) is None
     assert "no control socket" in caplog.text
@@ -479,8 +477,8 @@ def test_open_control_server_warns_and_goes_on_without_a_socket(tmp_path, caplog
     assert open_control_server(cfg, bench.runner) is None
 
 
-def test_a_real_listener_serves_clients(tmp_path):
-    bench = Bench()
+def test_a_real_listener_serves_clients(cfg, tmp_path):
+    bench = Bench(cfg)
     cfg = bench.cfg.replace(**{"daemon.control_socket": str(tmp_path / "c.sock")})
     server = open_control_server(cfg, bench.runner)
     server.spawn = _inline

@@ -25,7 +25,6 @@ from balancer_daemon.control import MAX_LINE_BYTES
 from balancer_daemon.tune import ControlClient, parse_assignment, step_metrics
 
 REPO = Path(__file__).resolve().parents[1]
-CONFIG = REPO / "config" / "balancer.yaml"
 DEFAULT_GAINS = ["kp=40", "ki=5", "kd=12", "setpoint_weight=1", "feedforward=true"]
 
 
@@ -51,12 +50,12 @@ def _status(sock: str) -> dict | None:
 
 
 @pytest.fixture(scope="module")
-def daemon(tmp_path_factory):
+def daemon(tmp_path_factory, reference_config_path):
     """(config path, socket path): the daemon balancing the simulated rig over a pty."""
     tmp = tmp_path_factory.mktemp("tune")
     sock = str(tmp / "control.sock")
     cfg_path = tmp / "balancer.yaml"
-    text = CONFIG.read_text().replace("control_socket: /run/balancer/control.sock",
+    text = Path(reference_config_path).read_text().replace("control_socket: /run/balancer/control.sock",
                                       f"control_socket: {sock}")
     cfg_path.write_text(text)
     link = tmp / "rig"

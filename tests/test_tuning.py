@@ -11,13 +11,11 @@ from balancer_daemon.config import load_config
 from balancer_daemon.loop import ControlLoop
 from balancer_daemon.tuning import RequestError, Tuning, YamlSaver, setpoint
 
-CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
-
 
 @pytest.fixture
-def copy(tmp_path) -> Path:
+def copy(tmp_path, reference_config_path) -> Path:
     path = tmp_path / "balancer.yaml"
-    shutil.copy(CONFIG, path)
+    shutil.copy(reference_config_path, path)
     return path
 
 
