@@ -422,6 +422,7 @@ class ControlServer:
         out = {
             "ok": True,
             "t": now,
+            "pid": os.getpid(),           # whom to send SIGHUP (reload) or SIGTERM
             "state": sup.state.name,
             "reason": sup.reason,
             "since_s": now - sup.since,

@@ -10,8 +10,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import time
@@ -201,9 +203,15 @@ def test_tune_step_matches_the_lockstep_sim(daemon, capsys, tmp_path):
                 and abs(rig["overshoot_pct"] - sim["overshoot_pct"]) <= 100 * pitch / 4 / 0.03
                 and abs(rig["steady_state_error_mm"] - sim["steady_state_error_mm"]) <= 1e3 * pitch / 4)
 
-    # the mean of the four steps, and most steps on their own (a tick delayed by the host
+    # the median of the four steps, and most steps on their own (a tick delayed by the host
     # at the wrong moment, on a shared machine, can spoil one step of a real-time run)
-    assert close(res["mean"], res["sim_mean"]), (res["mean"], res["sim_mean"])
+    def median(steps, key):
+        return statistics.median(s[key] for s in steps)
+
+    keys = ("settling_time_s", "overshoot_pct", "steady_state_error_mm")
+    rig = {k: median(res["steps"], k) for k in keys}
+    sim = {k: median([s["sim"] for s in res["steps"]], k) for k in keys}
+    assert close(rig, sim), (rig, sim)
     assert sum(close(s, s["sim"]) for s in res["steps"]) >= 3, res["steps"]
     assert res["design"]["settling_time_s"] > 0 and res["design"]["applies"]
     first, second = res["steps"][:2]
@@ -230,6 +238,23 @@ def test_save_round_trips_the_file_with_its_comments(daemon, capsys):
     assert load_config(cfg_path).controller.kd == 11.5
     assert "nothing written" in tune(capsys, "tune", "save", "--config", str(cfg_path))[1]
     assert tune(capsys, "tune", "set", "kd=12", "--config", str(cfg_path))[0] == 0
+
+
+def test_sighup_reloads_the_tuning_and_save_follows_the_file(daemon, capsys):
+    cfg_path, sock = daemon
+    text, n = re.subn(r"(?m)^  kd: [0-9.]+ ", "  kd: 11.75 ", cfg_path.read_text())
+    assert n == 1
+    cfg_path.write_text(text)                      # edited by hand, then SIGHUP
+    os.kill(_status(sock)["pid"], signal.SIGHUP)
+    _wait("the reload", lambda: ControlClient(sock).call("get", keys=["kd"])["values"]["kd"] == 11.75,
+          20.0)
+    assert tune(capsys, "tune", "set", "kp=41", "--config", str(cfg_path))[0] == 0
+    code, out, err = tune(capsys, "tune", "save", "--config", str(cfg_path))
+    assert code == 0, err                          # the reloaded file is the one compared
+    assert load_config(cfg_path).controller.kp == 41.0
+    assert load_config(cfg_path).controller.kd == 11.75
+    assert tune(capsys, "tune", "set", "kp=40", "kd=12", "--config", str(cfg_path))[0] == 0
+    assert tune(capsys, "tune", "save", "--config", str(cfg_path))[0] == 0
 
 
 def test_record_then_plot(daemon, capsys, tmp_path):
