@@ -633,7 +633,7 @@ def _step(cfg, args) -> int:
            "sim_mean": None if args.no_sim else _summarise(sims),
            "design": {k: v for k, v in design.items() if k != "step_response"}}
     if args.plot:
-        _plot_steps(args.plot, results, sims[0], design, amp, args.axis, live)
+        _plot_steps(args.plot, results, sims, design, amp, args.axis, live)
         out["plot"] = args.plot
     if args.json:
         _print_json(out)
@@ -684,7 +684,7 @@ def _summarise(results: list[StepResult]) -> dict:
             "steady_state_error_mm": mean([r.steady_state_error_mm for r in results])}
 
 
-def _plot_steps(path, results, sim, design, amp, axis, cfg) -> None:
+def _plot_steps(path, results, sims, design, amp, axis, cfg) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -701,9 +701,14 @@ def _plot_steps(path, results, sim, design, amp, axis, cfg) -> None:
         tt = [rec["t"] - r.records[0]["t"] for rec in r.records]
         lead = tt[-1] - r.t[-1] if tt and r.t else 0.0
         ax2.plot([v - lead for v in tt], [(1 if s1 > s0 else -1) * p for p in phi], lw=0.9)
-    if sim is not None:
-        ax.plot(sim.t, [(v - sim.start_m[i]) * 1e3 for v in (sim.x if axis == "x" else sim.y)],
-                "k--", lw=1.2, label="lock-step sim")
+    distinct = []                  # one lock-step run per direction (out, back)
+    for sim in sims:
+        if sim is not None and not any(sim is d for d in distinct):
+            distinct.append(sim)
+    for sim, style in zip(distinct, ("k--", "k-.")):
+        s0, s1 = sim.start_m[i], sim.target_m[i]
+        ax.plot(sim.t, [(v - s0) / (s1 - s0) * amp * 1e3 for v in (sim.x if axis == "x" else sim.y)],
+                style, lw=1.2, label=f"lock-step sim ({(s1 - s0) * 1e3:+.0f} mm)")
     td, yd = design["step_response"]
     ax.plot(td, [v * amp * 1e3 for v in yd], ":", color="tab:red", lw=1.2,
             label="design (linear, hard step)")
