@@ -750,8 +750,8 @@ def _watch(cfg, args) -> int:
         try:
             for ev in cl.events(timeout_s=5.0):
                 r = ev["record"]
-                if shown % max(1, int(args.rate)) == 0 or tty:
-                    st = cl.call("status") if shown % max(1, int(args.rate)) == 0 else st
+                if shown and shown % max(1, round(args.rate)) == 0:
+                    st = cl.call("status")          # the timing figures, once a second
                 if args.json:
                     print(json.dumps({**ev, "late_ms": st["loop"].get("mean_late_ms")}), flush=True)
                 else:

@@ -12,6 +12,7 @@ user; nothing here does socket I/O.
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import os
@@ -336,8 +337,15 @@ class YamlSaver:
             finally:
                 os.close(dfd)
         except OSError as exc:
-            raise RequestError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+            hint = ""
+            if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+                # the temporary file goes beside the config: its directory must be writable
+                hint = (f" (the daemon must be able to create files in {d}: under the systemd "
+                        f"unit add ReadWritePaths={d} and give the directory to its group)")
+            raise RequestError(f"cannot write {self.path}: {exc.strerror or exc}{hint}") from None
         finally:
-            if tmp.exists():
+            try:
                 tmp.unlink()
+            except OSError:
+                pass
         self.fingerprint = self._fingerprint()

@@ -65,3 +65,19 @@ def test_saver_never_writes_a_file_that_would_not_load(copy):
     with pytest.raises(RequestError, match="would not load"):
         saver.save({"limits.x_max": 0.2})                        # beyond rig.L / 2
     assert copy.read_text() == before and not list(copy.parent.glob(".*tmp"))
+
+
+def test_saver_says_what_to_do_when_the_directory_is_read_only(copy, monkeypatch):
+    import errno
+    import os
+
+    saver = YamlSaver(copy)
+    before = copy.read_text()
+
+    def read_only(*_args):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(os, "replace", read_only)     # what ProtectSystem=strict does
+    with pytest.raises(RequestError, match="Read-only file system .*ReadWritePaths="):
+        saver.save({"controller.kp": 41.0})
+    assert copy.read_text() == before and not list(copy.parent.glob(".*tmp"))
