@@ -202,7 +202,8 @@ def test_override_validates_like_a_file_and_keeps_the_source(reference_data):
     cfg = parse_config(reference_data, "rig.yaml")
     new = override(cfg, {"controller.kp": 45, "limits.phi_max": 0.2})
     assert new.controller.kp == 45.0 and isinstance(new.controller.kp, float)
-    assert new.limits.phi_max == 0.2 and new.source == "rig.yaml" and cfg.controller.kp == 40.0
+    assert new.limits.phi_max == 0.2 and new.source == "rig.yaml"
+    assert cfg.controller.kp == reference_data["controller"]["kp"]      # the original stays
     for changes, words in (({"controller.kpp": 1}, "did you mean 'kp'"),
                            ({"control.kp": 1}, "unknown section"),
                            ({"controller.kp": True}, "must be a number"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import socket
 import stat
@@ -136,9 +137,10 @@ def test_set_kp_reads_back_and_the_command_does_not_jump(cfg):
     assert reply["ok"] and reply["id"] == 7 and reply["values"]["kp"] == 60.0
     assert one(a, sock, {"cmd": "get", "keys": ["kp"]})["values"] == {"kp": 60.0}
     b.tick()
-    assert a.loop.controller.gains[0] == 60.0 and b.loop.controller.gains[0] == 40.0
-    # the first tick with the new gain: a bump would be alpha * (60 - 40) * error
-    bump = a.loop.controller.model.alpha * 20.0 * abs(error)
+    kp0 = cfg.controller.kp
+    assert a.loop.controller.gains[0] == 60.0 and b.loop.controller.gains[0] == kp0
+    # the first tick with the new gain: a bump would be alpha * (60 - kp0) * error
+    bump = a.loop.controller.model.alpha * (60.0 - kp0) * abs(error)
     assert bump > 0.03
     first = a.records[-2].phi_x - b.records[-2].phi_x
     assert abs(first) < 0.05 * bump
@@ -152,7 +154,7 @@ def test_set_is_all_or_nothing_and_setpoint_moves_smoothly(cfg):
     reply = one(bench, sock, {"cmd": "set", "values": {"kp": 50, "kd": -1}})
     assert not reply["ok"] and "controller.kd" in reply["error"] and ">= 0" in reply["error"]
     assert one(bench, sock, {"cmd": "get"})["values"] == before
-    assert bench.loop.controller.gains[0] == 40.0
+    assert bench.loop.controller.gains[0] == cfg.controller.kp
     reply = one(bench, sock, {"cmd": "set", "values": {"setpoint": [0.02, -0.01], "ki": 4}})
     assert reply["ok"] and reply["values"]["ki"] == 4.0
     assert reply["values"]["setpoint"] == [0.02, -0.01]          # where it is going
@@ -290,7 +292,7 @@ def test_a_client_gone_mid_line_is_forgotten(cfg):
     gone.close()
     bench.tick(2)
     assert len(bench.server.clients) == 1
-    assert bench.loop.controller.gains[0] == 40.0
+    assert bench.loop.controller.gains[0] == cfg.controller.kp
     assert one(bench, stays, {"cmd": "status"})["ok"]
 
 
@@ -408,7 +410,7 @@ def test_save_refuses_a_file_changed_on_disk(tmp_path, reference_config_path):
     reply = one(bench, sock, {"cmd": "save"})
     assert not reply["ok"] and "changed on disk" in reply["error"]
     assert path.read_text().endswith("# edited by hand\n")
-    assert load_config(path).controller.kd == 12.0
+    assert load_config(path).controller.kd == load_config(reference_config_path).controller.kd
 
 
 def test_after_a_reload_save_compares_with_the_file_as_it_is_now(tmp_path, reference_config_path):
@@ -416,7 +418,7 @@ def test_after_a_reload_save_compares_with_the_file_as_it_is_now(tmp_path, refer
     shutil.copy(reference_config_path, path)
     bench = Bench(load_config(path), saver=YamlSaver(path))
     sock = bench.client()
-    path.write_text(path.read_text().replace("kd: 12.0 ", "kd: 11.0 "))
+    path.write_text(re.sub(r"(?m)^  kd: [0-9.]+ ", "  kd: 11.0 ", path.read_text()))
     bench.server.reloaded(load_config(path))                 # what SIGHUP does
     assert one(bench, sock, {"cmd": "get", "keys": ["kd"]})["values"] == {"kd": 11.0}
     assert bench.loop.controller.gains[2] == 11.0
@@ -489,7 +491,7 @@ def test_a_real_listener_serves_clients(cfg, tmp_path):
         cl.setblocking(False)
         bench.tick()                                   # accepted
         reply = one(bench, cl, {"cmd": "get", "keys": ["kd"]})
-        assert reply["values"] == {"kd": 12.0}
+        assert reply["values"] == {"kd": cfg.controller.kd}
         cl.close()
     finally:
         server.close()

@@ -155,6 +155,7 @@ def test_bad_requests_get_errors_and_the_loop_keeps_its_timing(daemon, capsys):
            b'{"cmd": "set", "values": {"kp": "x"}}\n', b'{"cmd": "set", "values": {"kp": -3}}\n',
            b'{"cmd": "set", "values": {"kp": 50, "ki": -1}}\n',
            b"z" * (MAX_LINE_BYTES + 1) + b"\n"]
+    gains = {"kp": load_config(cfg_path).controller.kp, "ki": load_config(cfg_path).controller.ki}
     before = _status(sock)
     t0 = time.monotonic()
     slow = ControlClient(sock)                              # subscribes and never reads
@@ -177,7 +178,7 @@ def test_bad_requests_get_errors_and_the_loop_keeps_its_timing(daemon, capsys):
         assert {r["error"].split(":")[0].split(" ")[0] for r in rs} >= {"malformed", "unknown",
                                                                        "controller.kp", "request"}
     with ControlClient(sock) as cl:
-        assert cl.call("get", keys=["kp", "ki"])["values"] == {"kp": 40.0, "ki": 5.0}
+        assert cl.call("get", keys=["kp", "ki"])["values"] == gains     # unchanged
     assert after["state"] == "BALANCING"
     ticks = after["loop"]["ticks"] - before["loop"]["ticks"]
     # the loop kept ticking at its rate meanwhile (status itself is answered between ticks)
@@ -317,11 +318,12 @@ def test_level_then_resume(daemon, capsys):
 def test_tune_set_changes_the_gain_without_a_jump(daemon, capsys):
     cfg_path, sock = daemon
     balanced(sock)
+    assert tune(capsys, "tune", "set", *DEFAULT_GAINS, "--config", str(cfg_path))[0] == 0
     code, out, err = tune(capsys, "tune", "set", "kp=45", "--config", str(cfg_path))
     assert code == 0, err
     assert out.strip() == "kp = 45.0"
     code, out, _ = tune(capsys, "tune", "get", "kp", "ki", "--config", str(cfg_path), "--json")
-    assert json.loads(out) == {"kp": 45.0, "ki": 5.0}
+    assert json.loads(out) == {"kp": 45.0, "ki": 5.0}            # DEFAULT_GAINS' ki
     # last of the module: kp 40 -> 100 -> 40 mid-transient leaves part of the transferred
     # P difference in the integral, which the integral zone then freezes (found here; the
     # controller's business)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -28,9 +29,10 @@ def test_prepare_validates_everything_before_applying(cfg):
         tuning.prepare({"setpoint": [0, 0], "trajectory": {"kind": "Hold"}}, loop, 0.0)
     with pytest.raises(RequestError, match="start_in_s"):
         tuning.prepare({"trajectory": {"kind": "Hold", "start_in_s": -1}}, loop, 0.0)
-    assert tuning.values()["kp"] == 40.0 and loop.controller.gains[0] == 40.0
+    kp0 = cfg.controller.kp
+    assert tuning.values()["kp"] == kp0 and loop.controller.gains[0] == kp0
     apply = tuning.prepare({"kp": 45, "setpoint": [0.01, 0.0]}, loop, 2.0)
-    assert loop.controller.gains[0] == 40.0                  # nothing until applied
+    assert loop.controller.gains[0] == kp0                   # nothing until applied
     assert apply() == {"t0": 2.0}
     assert loop.controller.gains[0] == 45.0 and tuning.cfg.controller.kp == 45.0
     assert setpoint(loop, 2.0) == [0.01, 0.0]
@@ -38,11 +40,12 @@ def test_prepare_validates_everything_before_applying(cfg):
 
 
 def test_saver_adds_a_key_the_file_lacked_into_its_section(copy):
-    text = copy.read_text().replace("  integral_zone_m: 0.005    # m      integrate only this close "
-                                    "to the target (default 0.005)\n", "")
+    text, n = re.subn(r"(?m)^  integral_zone_m: .*\n", "", copy.read_text())
+    assert n == 1
     copy.write_text(text)
     saver = YamlSaver(copy)
-    out = saver.save({"controller.integral_zone_m": 0.004, "controller.kp": 40.0})
+    kp = load_config(copy).controller.kp
+    out = saver.save({"controller.integral_zone_m": 0.004, "controller.kp": kp})
     assert out["changed"] == ["controller.integral_zone_m"]
     assert load_config(copy).controller.integral_zone_m == 0.004
     lines = copy.read_text().splitlines()
@@ -53,10 +56,11 @@ def test_saver_adds_a_key_the_file_lacked_into_its_section(copy):
 
 def test_saver_refuses_a_changed_file_and_leaves_it(copy):
     saver = YamlSaver(copy)
-    copy.write_text(copy.read_text().replace("kd: 12.0 ", "kd: 13.0 "))
+    kp = load_config(copy).controller.kp
+    copy.write_text(re.sub(r"(?m)^  kd: [0-9.]+ ", "  kd: 13.0 ", copy.read_text()))
     with pytest.raises(RequestError, match="changed on disk"):
-        saver.save({"controller.kp": 41.0})
-    assert load_config(copy).controller.kp == 40.0 and load_config(copy).controller.kd == 13.0
+        saver.save({"controller.kp": kp + 1})
+    assert load_config(copy).controller.kp == kp and load_config(copy).controller.kd == 13.0
 
 
 def test_saver_never_writes_a_file_that_would_not_load(copy):
