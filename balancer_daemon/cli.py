@@ -46,6 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Print the physics model of the configured rig.")
     _add_config(p)
     p.add_argument("--json", action="store_true", help="print one JSON object (SI floats)")
+    p.add_argument("--move-mm", type=float, default=30.0, metavar="MM",
+                   help="length of the rest-to-rest move whose least time is shown (default 30)")
     p.set_defaults(func=cmd_model)
 
     p = sub.add_parser("design", help="propose PID gains from a settling time and overshoot",
@@ -120,7 +122,9 @@ def cmd_model(args) -> int:
     cfg = _load(args)
     from .report import format_model_report, model_report
 
-    report = model_report(cfg)
+    if not (args.move_mm > 0 and args.move_mm < 1e6):
+        raise UsageError(f"--move-mm must be a length > 0 mm, got {args.move_mm}")
+    report = model_report(cfg, move_m=args.move_mm * 1e-3)
     if args.json:
         print(json.dumps(report, indent=2, sort_keys=True))
     else:

@@ -51,6 +51,7 @@ __all__ = [
     "ball_height",
     "ball_energy",
     "plate_orientation",
+    "RigLimits",
 ]
 
 #: Rolling solid sphere: m x'' (1 + I/(m r^2)) with I = 2/5 m r^2  ->  7/5.
@@ -450,3 +451,98 @@ def ball_energy(state: Sequence[float], u: Sequence[float], p: RigParams) -> flo
     kin = 0.5 * p.m_ball * (vx * vx + vy * vy + vz * vz) + 0.5 * p.I_ball * (wx * wx + wy * wy
                                                                              + wz * wz)
     return kin + p.m_ball * p.g * ball_height(x, y, u, p)
+
+
+# --------------------------------------------------------------------------- motion limits
+
+@dataclass(frozen=True)
+class RigLimits:
+    r"""How fast the ball can be moved: the rig's limits, from the config (docs/MOTION.md).
+
+    * Acceleration: the tilt limit ``theta_max = atan(r_p phi_max / d)`` through the
+      still-plate model, ``a_max = 5/7 g sin(theta_max)``.
+    * Jerk: ``a = 5/7 g sin(theta)`` and ``theta' = (r_p / d) cos^2(theta) phi'`` give
+      ``j = 5/7 g (r_p / d) cos^3(theta) phi'``; with the servo at its slew
+      ``phidot = min(limits.phidot_max, servo.slew_max_rad_s)`` the jerk reachable at every
+      tilt up to ``theta_max`` is ``jerk_max = 5/7 g (r_p/d) cos^3(theta_max) phidot``.
+    * Rate the servo can *follow*: the servo latches a command every ``T = 1/pwm_rate``
+      and lags it by ``tau``; a command ramp of rate ``w`` becomes a staircase of steps
+      ``w T``, after which the lag moves at ``e0 / tau`` with the periodic error
+      ``e0 = w T / (1 - exp(-T/tau))``.  That stays within the slew (so the servo is the
+      first-order lag the estimator models) while ``w <= follow_rate``:
+
+          follow_rate = slew tau (1 - exp(-T/tau)) / T        (slew for tau = 0)
+
+      and the commanded rate of the inverse-model feedforward is ``alpha j``, so the jerk a
+      followable reference may ask for is ``jerk_follow = follow_rate / alpha``.
+    * Delays: sensor latency, mean PWM wait ``T/2``, the control period's hold (half a
+      period) and the servo lag ``tau``; an unannounced target starts moving the ball
+      about ``reaction_s = hold + PWM wait + tau`` after it is given.
+
+    Attributes
+    ----------
+    theta_max_rad, accel_max_m_s2, slew_rad_s, jerk_max_m_s3, jerk_level_m_s3 : float
+        Tilt limit (rad), acceleration (m/s^2), servo slew (rad/s), jerk at every tilt and
+        at level (m/s^3).
+    follow_rate_rad_s, jerk_follow_m_s3 : float
+        Followable servo rate (rad/s) and the jerk it gives through ``alpha`` (m/s^3).
+    alpha : float
+        Inverse-model gain, rad per m/s^2.
+    servo_lag_s, sensor_latency_s, pwm_wait_s, control_hold_s, dead_time_s, reaction_s : float
+        Servo lag (the slower axis); sensor latency; mean PWM wait (plus any
+        ``servo.dead_time_s``); half the control period; dead time of the
+        loop (latency + PWM wait + hold); reaction of an unannounced move (hold + PWM wait +
+        lag), all s.
+    friction_rate_per_accel : float
+        ``gamma + 2 eta v_ref`` (rad/s of servo rate per m/s^2 of ball acceleration): what
+        the smooth friction feedforward adds to the servo rate at speeds up to
+        ``v_ref = sqrt(4 a_max x_max)`` (``d/dt (gamma v + eta |v| v) = (gamma + 2 eta |v|) a``).
+    """
+
+    theta_max_rad: float
+    accel_max_m_s2: float
+    slew_rad_s: float
+    jerk_max_m_s3: float
+    jerk_level_m_s3: float
+    follow_rate_rad_s: float
+    jerk_follow_m_s3: float
+    alpha: float
+    servo_lag_s: float
+    sensor_latency_s: float
+    pwm_wait_s: float
+    control_hold_s: float
+    dead_time_s: float
+    reaction_s: float
+    friction_rate_per_accel: float
+
+    @classmethod
+    def from_config(cls, cfg) -> "RigLimits":
+        """From ``rig``, ``friction``, ``limits``, ``servo``, ``sensor``, ``controller``."""
+        p = RigParams.from_config(cfg)
+        im = InverseModel.from_params(p)
+        lim, sv = cfg.limits, cfg.servo
+        th = tilt_from_servo(lim.phi_max, p)
+        k = p.g / ROLLING_FACTOR
+        slew = min(float(lim.phidot_max), float(sv.slew_max_rad_s))
+        # j = 5/7 g (r_p/d) cos^3(theta) phi'
+        j_level = k * p.r_p / p.d * slew
+        # the slower servo sets the limits (a lag may be given per axis as [x, y])
+        tc = sv.time_constant_s
+        tau = float(max(tc) if isinstance(tc, (tuple, list)) else tc)
+        T = 1.0 / sv.pwm_rate_hz
+        servo_dead = float(getattr(sv, "dead_time_s", 0.0) or 0.0)
+        # follow_rate = slew tau (1 - exp(-T/tau)) / T
+        follow = slew * tau * -math.expm1(-T / tau) / T if tau > 0.0 else slew
+        follow = min(follow, float(lim.phidot_max))
+        latency = cfg.sensor.latency_scans / cfg.sensor.scan_rate_hz
+        hold = 0.5 / cfg.controller.rate_hz
+        accel = k * math.sin(th)
+        # the fastest ball on the plate: edge to edge at full acceleration, sqrt(4 a x_max)
+        v_ref = math.sqrt(4.0 * accel * lim.x_max)
+        return cls(theta_max_rad=th, accel_max_m_s2=accel, slew_rad_s=slew,
+                   jerk_max_m_s3=j_level * math.cos(th) ** 3, jerk_level_m_s3=j_level,
+                   follow_rate_rad_s=follow, jerk_follow_m_s3=follow / im.alpha, alpha=im.alpha,
+                   servo_lag_s=tau, sensor_latency_s=latency, pwm_wait_s=0.5 * T + servo_dead,
+                   control_hold_s=hold, dead_time_s=latency + 0.5 * T + servo_dead + hold,
+                   reaction_s=hold + 0.5 * T + servo_dead + tau,
+                   friction_rate_per_accel=im.gamma + 2.0 * im.eta * v_ref)

@@ -12,8 +12,13 @@ import math
 
 from . import analysis as AN
 from . import model as M
+from . import planner as PL
+from . import trajectories as TR
 
-__all__ = ["model_report", "format_model_report"]
+__all__ = ["model_report", "format_model_report", "motion_report", "DEFAULT_MOVE_M"]
+
+#: Length of the move whose least time the report shows unless told otherwise, m.
+DEFAULT_MOVE_M = 0.030
 
 _PARAM_UNITS = {
     "L": "m", "OS": "m", "r_p": "m", "r_ball": "m", "m_ball": "kg", "m_platform": "kg",
@@ -59,7 +64,44 @@ def _config_docs(cfg) -> dict[str, tuple[str, str]]:
     return out
 
 
-def model_report(cfg, fast: bool = True) -> dict:
+def motion_report(cfg, move_m: float = DEFAULT_MOVE_M) -> dict:
+    r"""The rig's motion limits and the least time of a rest-to-rest move of ``move_m`` (m).
+
+    Keys: the fields of :class:`~.model.RigLimits`; ``planned_accel_m_s2`` and
+    ``planned_jerk_m_s3`` (what planned moves use, with the margins
+    ``accel_margin``/``rate_margin``); and ``move``: ``distance_m``, ``band_m`` (the step's
+    settling band ``max(2 %, 1 mm)``), then for three sets of limits (``at_slew``:
+    ``a_max`` and ``jerk_max``, the servo's own slew; ``followable``: ``a_max`` and
+    ``jerk_follow``, the rate the servo follows through its PWM hold and lag; ``planned``:
+    the margins) the move's least duration ``*_s`` and the least settling time a perfect
+    tracker could show, ``*_settle_s`` (when the move comes within the band for good), and
+    ``reaction_s`` (what an unannounced target adds).
+    """
+    D = float(move_m)
+    if not (math.isfinite(D) and D > 0.0):
+        raise ValueError(f"the move must be a finite length > 0 m, got {move_m!r}")
+    rl = M.RigLimits.from_config(cfg)
+    plan = TR.planning_limits(cfg)
+    sets = {
+        "at_slew": PL.MoveLimits(rl.accel_max_m_s2, rl.jerk_max_m_s3),
+        "followable": PL.MoveLimits(rl.accel_max_m_s2, min(rl.jerk_follow_m_s3, rl.jerk_max_m_s3)),
+        "planned": plan,
+    }
+    band = max(0.02 * D, 0.001)
+    move: dict = {"distance_m": D, "band_m": band, "reaction_s": rl.reaction_s}
+    for name, lim in sets.items():
+        prof = PL.rest_to_rest(0.0, D, lim)
+        move[f"{name}_s"] = prof.duration_s
+        move[f"{name}_settle_s"] = PL.time_to_band_s(prof, band)
+        move[f"{name}_accel_m_s2"] = lim.accel_m_s2
+        move[f"{name}_jerk_m_s3"] = lim.jerk_m_s3
+    out = {k: float(v) for k, v in dataclasses.asdict(rl).items()}
+    out.update(planned_accel_m_s2=plan.accel_m_s2, planned_jerk_m_s3=plan.jerk_m_s3,
+               accel_margin=TR.ACCEL_MARGIN, rate_margin=TR.RATE_MARGIN, move=move)
+    return out
+
+
+def model_report(cfg, fast: bool = True, move_m: float = DEFAULT_MOVE_M) -> dict:
     r"""Everything ``balancer model`` prints, for the rig of ``cfg`` (a loaded Config).
 
     Keys (SI floats unless stated): ``alpha, beta, gamma, eta, epsilon`` (inverse-model
@@ -119,6 +161,7 @@ def model_report(cfg, fast: bool = True) -> dict:
         "scale_table": AN.seed_scale_table(p, env),
         "scale_table_corrected": AN.corrected_scale_table(p, env),
         "simplification_error": err,
+        "motion": motion_report(cfg, move_m),
     }
     return report
 
@@ -135,6 +178,36 @@ def _g(v, digits: int = 4) -> str:
             return "0"
         return f"{v:.{digits}g}"
     return str(v)
+
+
+def _format_motion(m: dict) -> list[str]:
+    mv = m["move"]
+    ms = lambda v: f"{v * 1e3:.1f} ms"  # noqa: E731
+    lines = [
+        "Motion limits (per axis; docs/MOTION.md)",
+        f"  accel_max    {_g(m['accel_max_m_s2'], 4):>10}  m/s^2  = 5/7 g sin(theta_max)",
+        f"  jerk_max     {_g(m['jerk_max_m_s3'], 4):>10}  m/s^3  = 5/7 g (r_p/d) cos^3(theta_max) "
+        f"* {_g(m['slew_rad_s'])} rad/s slew ({_g(m['jerk_level_m_s3'], 4)} at level)",
+        f"  follow_rate  {_g(m['follow_rate_rad_s'], 4):>10}  rad/s  = slew tau (1 - exp(-T/tau)) / T: "
+        "the rate the servo follows through its PWM hold and lag",
+        f"  jerk_follow  {_g(m['jerk_follow_m_s3'], 4):>10}  m/s^3  = follow_rate / alpha",
+        f"  servo lag {ms(m['servo_lag_s'])}; dead time {ms(m['dead_time_s'])} = sensor latency "
+        f"{ms(m['sensor_latency_s'])} + mean PWM wait {ms(m['pwm_wait_s'])} + control hold "
+        f"{ms(m['control_hold_s'])}",
+        f"  planned moves use {_g(m['planned_accel_m_s2'], 4)} m/s^2 ({m['accel_margin']:.0%} of "
+        f"accel_max) and {_g(m['planned_jerk_m_s3'], 4)} m/s^3 ({m['rate_margin']:.0%} of "
+        "follow_rate, friction feedforward included)",
+        f"Rest-to-rest move of {mv['distance_m'] * 1e3:g} mm (settling band "
+        f"{mv['band_m'] * 1e3:g} mm)",
+        f"  {'limits':<12} {'accel':>8} {'jerk':>8} {'move':>9} {'in band':>9}",
+    ]
+    for name in ("at_slew", "followable", "planned"):
+        lines.append(f"  {name:<12} {_g(mv[name + '_accel_m_s2'], 4):>8} "
+                     f"{_g(mv[name + '_jerk_m_s3'], 4):>8} {mv[name + '_s']:>8.3f}s "
+                     f"{mv[name + '_settle_s']:>8.3f}s")
+    lines.append(f"  (a target given without notice starts moving the ball ~{ms(mv['reaction_s'])} "
+                 "later: control hold + PWM wait + servo lag)")
+    return lines
 
 
 def format_model_report(report: dict) -> str:
@@ -172,6 +245,9 @@ def format_model_report(report: dict) -> str:
     add(f"  (A = 7/5 m_ball = {_g(report['A'])} kg, B = m_ball g r_p / d = {_g(report['B'])} N/rad, "
         f"alpha = A/B)")
     add("")
+    if "motion" in report:
+        lines.extend(_format_motion(report["motion"]))
+        add("")
     sc = report["scale_reference"]
     pr = report["params"]
     add("Scale table: the seed's Table 1 as written (its constants, B = g m_rack r_p, "

@@ -31,16 +31,39 @@ Shapes
     ``(-side/2, -side/2)`` and going counter-clockwise; each edge takes ``period/4`` as a
     minimum-jerk rest-to-rest move, so ``r''`` stays bounded (the ball stops at each corner).
 
+``Move(t_start_s, x0, y0, x1, y1, limits, ...)``
+    A planned move (:mod:`.planner`): the fastest within ``limits`` (per-axis acceleration
+    and jerk), or a given duration.  From rest it is a straight line; from a moving state
+    (re-targeting, :func:`retarget`) each axis is planned on its own.
+``Waypoints(points, limits, ...)``
+    Planned rest-to-rest moves through a list of points, with an optional dwell at each
+    and an optional loop.
+
+:func:`planning_limits` turns the rig's limits (:class:`~.model.RigLimits`) into the
+limits planned moves use, keeping a margin for the feedback; :func:`min_move_time_s` is the
+least time of a rest-to-rest move on the configured rig.
+
 Units: m, m/s, m/s^2, s.  Pure floats, no numpy: ``at`` is called every control tick.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
+from . import planner as P
+
 __all__ = ["Reference", "Trajectory", "Hold", "Step", "Circle", "Figure8", "Square",
-           "min_jerk", "MIN_JERK_PEAK_ACCEL"]
+           "min_jerk", "MIN_JERK_PEAK_ACCEL", "Move", "Waypoints", "retarget",
+           "planning_limits", "min_move_time_s", "ACCEL_MARGIN", "RATE_MARGIN"]
+
+#: Fraction of the rig's acceleration limit a planned move may use: the rest is the
+#: feedback's authority (docs/MOTION.md, "Margins").
+ACCEL_MARGIN = 0.80
+#: Fraction of the servo rate the servo can follow (PWM hold and lag) that a planned move's
+#: feedforward may ask for, friction feedforward included.
+RATE_MARGIN = 0.80
 
 #: Peak of ``s''(u)`` of the minimum-jerk profile: ``10/sqrt(3)`` (at ``u = 1/2 -+ sqrt(3)/6``).
 MIN_JERK_PEAK_ACCEL = 10.0 / math.sqrt(3.0)
@@ -271,19 +294,30 @@ class Figure8(Trajectory):
 class Square(Trajectory):
     """Square of side ``side_m`` (m) around the origin, one lap per ``period_s`` (s).
 
-    Each edge is a minimum-jerk move of ``period_s / 4``: the ball stops at every corner,
-    so velocity is continuous and acceleration bounded (``5.77 side / (period/4)^2``).
+    Each edge is a rest-to-rest move of ``period_s / 4``: the ball stops at every corner,
+    so velocity is continuous and acceleration bounded.  Without ``limits`` the edge is the
+    minimum-jerk profile (peak acceleration ``5.77 side / (period/4)^2``); with ``limits``
+    (:class:`~.planner.MoveLimits`) it is the planned time-optimal profile stretched to
+    ``period_s / 4`` (:func:`~.planner.rest_to_rest`), which stays within the limits, and a
+    period too short for them raises :class:`~.planner.PlanError`.
     """
 
-    __slots__ = ("side_m", "period_s", "_corners", "_edge_s")
+    __slots__ = ("side_m", "period_s", "_corners", "_edge_s", "_edge")
 
-    def __init__(self, side_m: float, period_s: float):
+    def __init__(self, side_m: float, period_s: float, limits: P.MoveLimits | None = None):
         self.side_m = _check_finite("side_m", side_m)
         self.period_s = _check_positive("period_s", period_s)
         h = 0.5 * self.side_m
         # counter-clockwise from the lower-left corner
         self._corners = ((-h, -h), (h, -h), (h, h), (-h, h))
         self._edge_s = self.period_s / 4.0
+        # the planned edge as a normalised profile 0 -> 1 (times in s, s(t) in [0, 1])
+        self._edge = None
+        if limits is not None and self.side_m != 0.0:
+            prof = P.rest_to_rest(0.0, abs(self.side_m), limits, duration_s=self._edge_s)
+            k = 1.0 / abs(self.side_m)
+            self._edge = P.AxisProfile(0.0, 0.0, 0.0, tuple(j * k for j in prof.jerks),
+                                       prof.durations, 1.0)
 
     def at(self, t: float) -> Reference:
         return Reference(*self.sample(t))
@@ -296,10 +330,201 @@ class Square(Trajectory):
         k = int(n % 4)
         u = t / T - n
         (xa, ya), (xb, yb) = self._corners[k], self._corners[(k + 1) % 4]
-        s, ds, dds = min_jerk(u)
         dx, dy = xb - xa, yb - ya
+        if self._edge is not None:
+            s, k1, k2 = self._edge.at(u * T)
+            return (xa + dx * s, ya + dy * s, dx * k1, dy * k1, dx * k2, dy * k2)
+        s, ds, dds = min_jerk(u)
         k1, k2 = ds / T, dds / (T * T)
         return (xa + dx * s, ya + dy * s, dx * k1, dy * k1, dx * k2, dy * k2)
 
     def __repr__(self) -> str:
-        return f"Square({self.side_m!r}, {self.period_s!r})"
+        return f"Square({self.side_m!r}, {self.period_s!r}, planned={self._edge is not None})"
+
+
+# --------------------------------------------------------------------------- planned moves
+
+def planning_limits(cfg, accel_margin: float = ACCEL_MARGIN, rate_margin: float = RATE_MARGIN
+                    ) -> P.MoveLimits:
+    r"""The per-axis limits planned moves use on the rig of ``cfg``.
+
+    ``A = accel_margin a_max`` and ``J`` such that the feedforward's servo rate
+    ``alpha J + f A`` (``f`` = :attr:`~.model.RigLimits.friction_rate_per_accel`) is
+    ``rate_margin`` of the followable rate, and never beyond ``rate_margin`` of the
+    slew-limited jerk ``jerk_max``.
+    """
+    from .model import RigLimits
+
+    rl = RigLimits.from_config(cfg)
+    A = accel_margin * rl.accel_max_m_s2
+    # alpha J + f A = rate_margin * follow_rate
+    J = (rate_margin * rl.follow_rate_rad_s - rl.friction_rate_per_accel * A) / rl.alpha
+    J = min(J, rate_margin * rl.jerk_max_m_s3)
+    if not J > 0.0:
+        raise P.PlanError("the servo rate left after the friction feedforward is not positive: "
+                          "no move can be planned")
+    return P.MoveLimits(A, J)
+
+
+def min_move_time_s(cfg, distance_m: float, accel_margin: float = ACCEL_MARGIN,
+                    rate_margin: float = RATE_MARGIN) -> float:
+    """Least duration (s) of a rest-to-rest move of ``distance_m`` (m, along one axis) on
+    the rig of ``cfg`` with the given margins (1.0, 1.0: at the limits themselves)."""
+    return P.min_move_time_s(distance_m, planning_limits(cfg, accel_margin, rate_margin))
+
+
+class Move(Trajectory):
+    """A planned move from ``(x0, y0)`` to rest at ``(x1, y1)`` (m), starting at ``t_start_s``.
+
+    Parameters
+    ----------
+    t_start_s : float
+        When the move starts, s from the trajectory's start.
+    x0, y0, x1, y1 : float
+        Start and end, m.
+    limits : planner.MoveLimits
+        Per-axis acceleration and jerk bounds.
+    v0, a0 : tuple of 2 floats
+        Initial velocity (m/s) and acceleration (m/s^2); a move from rest is a straight
+        line (the longer axis at its limits, the other scaled), from a moving state each
+        axis is planned on its own (:func:`~.planner.plan_axis`); before ``t_start_s``
+        the trajectory reports the initial state, so start such a move at 0.
+    duration_s : float, optional
+        From rest only: take exactly this long (>= the fastest; PlanError otherwise).
+
+    Attributes
+    ----------
+    px, py : planner.AxisProfile
+    duration_s : float
+        Length of the move (the slower axis), s.
+    """
+
+    __slots__ = ("t_start_s", "x0", "y0", "x1", "y1", "limits", "px", "py", "duration_s",
+                 "_after_s")
+
+    def __init__(self, t_start_s: float, x0: float, y0: float, x1: float, y1: float,
+                 limits: P.MoveLimits, v0=(0.0, 0.0), a0=(0.0, 0.0),
+                 duration_s: float | None = None):
+        self.t_start_s = _check_finite("t_start_s", t_start_s)
+        self.x0, self.y0 = _check_finite("x0", x0), _check_finite("y0", y0)
+        self.x1, self.y1 = _check_finite("x1", x1), _check_finite("y1", y1)
+        self.limits = limits
+        vx, vy = (_check_finite("v0", v) for v in v0)
+        ax, ay = (_check_finite("a0", a) for a in a0)
+        if vx == vy == ax == ay == 0.0:
+            self.px, self.py = _straight(self.x0, self.y0, self.x1, self.y1, limits, duration_s)
+        else:
+            if duration_s is not None:
+                raise P.PlanError("a move from a moving state takes the fastest time only")
+            self.px = P.plan_axis(self.x0, vx, ax, self.x1, limits)
+            self.py = P.plan_axis(self.y0, vy, ay, self.y1, limits)
+        self.duration_s = max(self.px.duration_s, self.py.duration_s)
+        self._after_s = (self.x1, self.y1, 0.0, 0.0, 0.0, 0.0)
+
+    def at(self, t: float) -> Reference:
+        return Reference(*self.sample(t))
+
+    def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
+        tau = _clean_time(t) - self.t_start_s
+        if tau >= self.duration_s:
+            return self._after_s
+        x, vx, ax = self.px.at(tau)
+        y, vy, ay = self.py.at(tau)
+        return (x, y, vx, vy, ax, ay)
+
+    def __repr__(self) -> str:
+        return (f"Move({self.t_start_s!r}, {self.x0!r}, {self.y0!r}, {self.x1!r}, {self.y1!r}, "
+                f"duration_s={self.duration_s:.4f})")
+
+
+def _straight(x0: float, y0: float, x1: float, y1: float, limits: P.MoveLimits,
+              duration_s: float | None) -> tuple[P.AxisProfile, P.AxisProfile]:
+    """Rest-to-rest along the line: the longer axis planned, the other its scaled copy
+    (same durations, jerks times ``D_short / D_long``: within the limits too)."""
+    dx, dy = x1 - x0, y1 - y0
+    if abs(dx) >= abs(dy):
+        lead = P.rest_to_rest(x0, x1, limits, duration_s)
+        k = dy / dx if dx != 0.0 else 0.0
+        other = P.AxisProfile(y0, 0.0, 0.0, tuple(j * k for j in lead.jerks), lead.durations, y1)
+        return lead, other
+    lead = P.rest_to_rest(y0, y1, limits, duration_s)
+    k = dx / dy
+    other = P.AxisProfile(x0, 0.0, 0.0, tuple(j * k for j in lead.jerks), lead.durations, x1)
+    return other, lead
+
+
+def retarget(trajectory, t: float, x1: float, y1: float, limits: P.MoveLimits) -> Move:
+    """A :class:`Move` from where ``trajectory`` is at ``t`` (its position, velocity and
+    acceleration) to rest at ``(x1, y1)``; the new move's time 0 is ``t``."""
+    r = trajectory.at(t)
+    return Move(0.0, r.x, r.y, x1, y1, limits, v0=(r.vx, r.vy), a0=(r.ax, r.ay))
+
+
+class Waypoints(Trajectory):
+    """Planned rest-to-rest moves through ``points`` (m), each followed by ``dwell_s`` at rest.
+
+    Parameters
+    ----------
+    points : sequence of (x, y)
+        Where to go, in order; the trajectory starts at ``start`` (default the first point).
+    limits : planner.MoveLimits
+    t_start_s : float
+        When the first move starts, s.
+    dwell_s : float
+        Rest at each point before the next move, s (>= 0).
+    start : (x, y), optional
+        Where the ball is at the start; the first move goes from there to ``points[0]``.
+    loop : bool
+        Go round again from the last point to the first, forever.
+
+    Attributes
+    ----------
+    moves : list of Move
+    duration_s : float
+        Time of one pass (the loop period when ``loop``), dwell included, s.
+    """
+
+    __slots__ = ("moves", "duration_s", "loop", "t_start_s", "_starts", "_end_s", "_offset")
+
+    def __init__(self, points, limits: P.MoveLimits, t_start_s: float = 0.0, dwell_s: float = 0.0,
+                 start=None, loop: bool = False):
+        pts = [(_check_finite("x", p[0]), _check_finite("y", p[1])) for p in points]
+        if not pts:
+            raise ValueError("Waypoints needs at least one point")
+        dwell = _check_finite("dwell_s", dwell_s)
+        if dwell < 0.0:
+            raise ValueError(f"dwell_s must be >= 0, got {dwell_s!r}")
+        self.t_start_s = _check_finite("t_start_s", t_start_s)
+        self.loop = bool(loop)
+        here = pts[0] if start is None else (_check_finite("x", start[0]),
+                                             _check_finite("y", start[1]))
+        legs = list(pts) + ([pts[0]] if self.loop else [])
+        self.moves, t = [], 0.0
+        for p in legs:
+            m = Move(t, here[0], here[1], p[0], p[1], limits)
+            self.moves.append(m)
+            t += m.duration_s + dwell
+            here = p
+        self.duration_s = t
+        self._starts = [m.t_start_s for m in self.moves]
+        self._end_s = (here[0], here[1], 0.0, 0.0, 0.0, 0.0)
+        # a loop repeats from its second pass on without the lead-in from `start`
+        self._offset = self.moves[0].duration_s + dwell if self.loop else 0.0
+
+    def at(self, t: float) -> Reference:
+        return Reference(*self.sample(t))
+
+    def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
+        tau = _clean_time(t) - self.t_start_s
+        if tau < 0.0:
+            return self.moves[0].sample(0.0)
+        if self.loop and tau >= self.duration_s:
+            lap = self.duration_s - self._offset
+            tau = self._offset + (tau - self._offset) % lap if lap > 0.0 else self.duration_s
+        elif tau >= self.duration_s:
+            return self._end_s
+        k = bisect.bisect_right(self._starts, tau) - 1
+        return self.moves[max(0, k)].sample(tau)
+
+    def __repr__(self) -> str:
+        return f"Waypoints({len(self.moves)} moves, duration_s={self.duration_s:.3f}, loop={self.loop})"

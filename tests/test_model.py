@@ -548,3 +548,55 @@ def test_reference_rig_coefficients(ref):
     assert close(m.alpha, 7 * 0.09 / (5 * 9.81 * 0.08))     # 0.1606 rad s^2/m
     assert close(m.beta, 0.003 * 0.09 / 0.08)               # 3.375e-3 rad
     assert abs(m.alpha - 0.16055) < 1e-5
+
+
+# --------------------------------------------------------------------------- motion limits
+
+def test_rig_limits_against_hand_values():
+    from balancer_daemon.config import load_config
+
+    rl = M.RigLimits.from_config(load_config("config/balancer.yaml"))
+    # theta_max = atan(0.08 * 0.25 / 0.09); a_max = 5/7 g sin(theta_max)
+    th = math.atan(0.02 / 0.09)
+    assert rl.theta_max_rad == pytest.approx(th, rel=1e-15)
+    assert rl.accel_max_m_s2 == pytest.approx(5 / 7 * 9.81 * 0.02 / math.hypot(0.02, 0.09), rel=1e-14)
+    assert rl.accel_max_m_s2 == pytest.approx(1.52006, abs=1e-5)
+    # at level: 5/7 g (r_p/d) phidot = 9.81 * 5/7 * 8/9 * 5 = 9.81 * 200/63
+    assert rl.jerk_level_m_s3 == pytest.approx(9.81 * 200 / 63, rel=1e-14)
+    assert rl.jerk_max_m_s3 == pytest.approx(9.81 * 200 / 63 * (0.09 / math.hypot(0.02, 0.09)) ** 3,
+                                             rel=1e-14)
+    # T = tau = 20 ms: follow_rate = slew (1 - 1/e)
+    assert rl.follow_rate_rad_s == pytest.approx(5.0 * (1 - math.exp(-1)), rel=1e-14)
+    assert rl.jerk_follow_m_s3 == pytest.approx(rl.follow_rate_rad_s / (7 * 0.09 / (5 * 9.81 * 0.08)))
+    assert rl.servo_lag_s == 0.02 and rl.pwm_wait_s == 0.01 and rl.sensor_latency_s == 0.005
+    assert rl.dead_time_s == pytest.approx(0.0175) and rl.reaction_s == pytest.approx(0.0325)
+
+
+def test_jerk_limit_is_the_slew_through_the_exact_linkage():
+    """j = d/dt (5/7 g sin theta(phi)) at the slew: the cos^3 law against the chain rule."""
+    from balancer_daemon.config import load_config
+
+    cfg = load_config("config/balancer.yaml")
+    p = M.RigParams.from_config(cfg)
+    rl = M.RigLimits.from_config(cfg)
+    for phi in (0.0, 0.1, cfg.limits.phi_max):
+        th = M.tilt_from_servo(phi, p)
+        j = 5 / 7 * p.g * math.cos(th) * M.tilt_rate(phi, rl.slew_rad_s, p)
+        assert j == pytest.approx(rl.jerk_level_m_s3 * math.cos(th) ** 3, rel=1e-12)
+        assert j >= rl.jerk_max_m_s3 * (1 - 1e-12)
+
+
+def test_follow_rate_is_where_the_lagged_staircase_first_needs_the_slew():
+    """Simulate the lag driven by a PWM staircase of a ramp at follow_rate: its largest rate
+    (just after an edge, in the periodic regime) is the slew."""
+    from balancer_daemon.config import load_config
+
+    cfg = load_config("config/balancer.yaml")
+    rl = M.RigLimits.from_config(cfg)
+    T, tau, w = 1 / cfg.servo.pwm_rate_hz, cfg.servo.time_constant_s, rl.follow_rate_rad_s
+    phi, peak = 0.0, 0.0
+    for k in range(1, 400):
+        target = w * k * T                     # latched at the edge k T
+        peak = max(peak, (target - phi) / tau)
+        phi = target - (target - phi) * math.exp(-T / tau)
+    assert peak == pytest.approx(rl.slew_rad_s, rel=1e-9)

@@ -140,3 +140,38 @@ def test_reference_report_matches_load_config(reports):
     rep = model_report(cfg)
     assert rep["alpha"] == reports["reference"][1]["alpha"]
     assert rep["simplification_error"] == reports["reference"][1]["simplification_error"]
+
+
+def test_motion_section_matches_hand_values(reports):
+    from balancer_daemon.planner import MoveLimits, min_move_time_s
+
+    _cfg_, rep = reports["reference"]
+    m = rep["motion"]
+    assert m["accel_max_m_s2"] == pytest.approx(rep["accel_max_m_s2"], rel=1e-12)
+    mv = m["move"]
+    assert mv["distance_m"] == 0.03 and mv["band_m"] == 0.001
+    # by hand, at a_max and jerk_max: tj = A/J, ta = (-3 tj + sqrt(tj^2 + 4 D/A)) / 2
+    A, J, D = m["accel_max_m_s2"], m["jerk_max_m_s3"], 0.03
+    tj = A / J
+    ta = (-3 * tj + math.sqrt(tj * tj + 4 * D / A)) / 2
+    assert mv["at_slew_s"] == pytest.approx(4 * tj + 2 * ta, rel=1e-9)
+    assert mv["at_slew_s"] == pytest.approx(0.3383, abs=1e-4)
+    assert mv["followable_s"] == pytest.approx(
+        min_move_time_s(D, MoveLimits(A, m["jerk_follow_m_s3"])), rel=1e-9)
+    assert mv["at_slew_s"] < mv["followable_s"] < mv["planned_s"]
+    for k in ("at_slew", "followable", "planned"):
+        assert 0 < mv[f"{k}_settle_s"] < mv[f"{k}_s"]
+    text = format_model_report(rep)
+    assert "Motion limits" in text and "Rest-to-rest move of 30 mm" in text
+    assert f"{mv['planned_s']:.3f}s" in text
+
+
+def test_cli_model_move_mm(capsys):
+    from balancer_daemon import cli
+
+    assert cli.main(["model", "--json", "--move-mm", "80", "--config", str(REFERENCE)]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["motion"]["move"]["distance_m"] == pytest.approx(0.08)
+    assert got["motion"]["move"]["band_m"] == pytest.approx(0.0016)
+    assert cli.main(["model", "--move-mm", "0", "--config", str(REFERENCE)]) == 2
+    assert "--move-mm must be" in capsys.readouterr().err

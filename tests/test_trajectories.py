@@ -7,8 +7,14 @@ import math
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from balancer_daemon.trajectories import (MIN_JERK_PEAK_ACCEL, Circle, Figure8, Hold, Reference,
-                                          Square, Step, min_jerk)
+from balancer_daemon.config import load_config
+from balancer_daemon.model import RigLimits
+from balancer_daemon.planner import MoveLimits, PlanError, min_move_time_s as plan_time
+from balancer_daemon.trajectories import (MIN_JERK_PEAK_ACCEL, RATE_MARGIN, Circle, Figure8, Hold,
+                                          Move, Reference, Square, Step, Waypoints, min_jerk,
+                                          min_move_time_s, planning_limits, retarget)
+
+LIM = MoveLimits(1.2, 15.0)
 
 ALL = [
     Hold(0.01, -0.02),
@@ -17,6 +23,11 @@ ALL = [
     Circle(0.025, 3.0, cx=0.005, cy=-0.002),
     Figure8(0.025, 4.0),
     Square(0.04, 4.0),
+    Square(0.04, 4.0, limits=LIM),
+    Move(0.5, 0.0, 0.0, 0.03, -0.01, LIM),
+    Move(0.0, 0.01, 0.0, -0.02, 0.015, LIM, v0=(0.1, -0.05), a0=(0.5, 0.0)),
+    Waypoints([(0.02, 0.0), (0.02, 0.02), (-0.01, 0.0)], LIM, t_start_s=0.3, dwell_s=0.2,
+              start=(0.0, 0.0), loop=True),
 ]
 
 
@@ -137,3 +148,117 @@ def test_bad_arguments_are_refused():
         Square(0.02, math.inf)
     with pytest.raises(ValueError):
         Hold(math.nan, 0.0)
+
+
+# --------------------------------------------------------------------------- planned moves
+
+def test_move_from_rest_is_a_straight_line_at_the_longer_axis_limits():
+    m = Move(1.0, 0.0, 0.0, 0.03, -0.01, LIM)
+    assert m.duration_s == pytest.approx(plan_time(0.03, LIM), rel=1e-9)
+    assert m.at(0.5) == Reference(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert m.at(1.0 + m.duration_s) == Reference(0.03, -0.01, 0.0, 0.0, 0.0, 0.0)
+    for k in range(1, 100):
+        r = m.at(1.0 + k * m.duration_s / 100)
+        assert r.y == pytest.approx(-r.x / 3, abs=1e-15)      # on the line
+        assert r.vy == pytest.approx(-r.vx / 3, abs=1e-15)
+        assert abs(r.ax) <= LIM.accel_m_s2 * (1 + 1e-9)
+    assert m.px.peak_accel_m_s2() == pytest.approx(LIM.accel_m_s2)
+    assert m.py.peak_accel_m_s2() == pytest.approx(LIM.accel_m_s2 / 3)
+    assert m.py.peak_jerk_m_s3() == pytest.approx(LIM.jerk_m_s3 / 3)
+    assert Move(0.0, 0.0, 0.0, 0.0, 0.0, LIM).duration_s == 0.0
+
+
+def test_move_with_a_duration_and_its_refusal():
+    m = Move(0.0, 0.0, 0.0, 0.0, 0.04, LIM, duration_s=1.0)
+    assert m.duration_s == pytest.approx(1.0) and m.at(1.0).y == 0.04
+    with pytest.raises(PlanError, match="needs at least"):
+        Move(0.0, 0.0, 0.0, 0.0, 0.04, LIM, duration_s=0.1)
+
+
+def test_retarget_continues_the_state_and_lands_on_the_new_target():
+    m = Move(0.0, 0.0, 0.0, 0.03, 0.0, LIM)
+    t = 0.4 * m.duration_s
+    n = retarget(m, t, -0.01, 0.02, LIM)
+    a, b = m.at(t), n.at(0.0)
+    assert (b.x, b.y, b.vx, b.vy, b.ax, b.ay) == pytest.approx((a.x, a.y, a.vx, a.vy, a.ax, a.ay),
+                                                                abs=1e-15)
+    end = n.at(n.duration_s)
+    assert (end.x, end.y) == (-0.01, 0.02)
+    for prof in (n.px, n.py):
+        assert max(abs(j) for j in prof.jerks) <= LIM.jerk_m_s3 * (1 + 1e-12)
+        assert prof.peak_accel_m_s2() <= LIM.accel_m_s2 * (1 + 1e-9)
+
+
+def test_waypoints_visit_every_point_and_dwell():
+    pts = [(0.02, 0.0), (0.02, 0.02), (-0.01, 0.0)]
+    w = Waypoints(pts, LIM, t_start_s=0.5, dwell_s=0.25, start=(0.0, 0.0))
+    t = 0.5
+    for m, p in zip(w.moves, pts):
+        t += m.duration_s
+        r = w.at(t)
+        assert (r.x, r.y) == pytest.approx(p, abs=1e-12)
+        assert w.at(t + 0.2) == Reference(p[0], p[1], 0.0, 0.0, 0.0, 0.0)   # dwelling
+        t += 0.25
+    assert w.at(100.0) == Reference(-0.01, 0.0, 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        Waypoints([], LIM)
+    with pytest.raises(ValueError):
+        Waypoints(pts, LIM, dwell_s=-1.0)
+
+
+def test_looped_waypoints_repeat_without_the_lead_in():
+    pts = [(0.02, 0.0), (0.0, 0.02)]
+    w = Waypoints(pts, LIM, start=(-0.03, 0.0), loop=True)
+    lead = w.moves[0].duration_s
+    lap = w.duration_s - lead
+    for t in (0.05, 0.3, 0.61):
+        a, b = w.at(lead + t), w.at(lead + t + 3 * lap)
+        assert (a.x, a.y, a.vx, a.vy, a.ax, a.ay) == pytest.approx((b.x, b.y, b.vx, b.vy, b.ax, b.ay),
+                                                                    abs=1e-9)
+
+
+def test_planned_square_edges_take_a_quarter_period_within_the_limits():
+    sq = Square(0.04, 4.0, limits=LIM)
+    h = 0.02
+    for k, (cx, cy) in enumerate([(-h, -h), (h, -h), (h, h), (-h, h)]):
+        r = sq.at(k * 1.0)
+        assert (r.x, r.y) == pytest.approx((cx, cy), abs=1e-15)
+    peak = max(max(abs(sq.at(k * 1e-3).ax), abs(sq.at(k * 1e-3).ay)) for k in range(4000))
+    assert peak <= LIM.accel_m_s2
+    with pytest.raises(PlanError):
+        Square(0.04, 0.8, limits=LIM)      # 0.2 s per 40 mm edge: faster than the limits
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config("config/balancer.yaml")
+
+
+def test_planning_limits_leave_the_margins_by_construction(cfg):
+    rl = RigLimits.from_config(cfg)
+    lim = planning_limits(cfg)
+    # the feedforward's servo rate alpha J + (gamma + 2 eta v_ref) A is the margin of the
+    # followable rate, exactly
+    rate = rl.alpha * lim.jerk_m_s3 + rl.friction_rate_per_accel * lim.accel_m_s2
+    assert rate == pytest.approx(RATE_MARGIN * rl.follow_rate_rad_s, rel=1e-12)
+    assert lim.accel_m_s2 < rl.accel_max_m_s2 and lim.jerk_m_s3 < rl.jerk_max_m_s3
+    # at margin 1 the move is the rig's least time and is faster than the planned one
+    assert min_move_time_s(cfg, 0.03, 1.0, 1.0) < min_move_time_s(cfg, 0.03)
+
+
+@pytest.mark.parametrize("D", [0.005, 0.03, 0.08])
+def test_planned_moves_ask_the_servo_for_a_rate_it_can_follow(cfg, D):
+    """Along a planned move the feedforward angle is phi = alpha a + gamma v + eta |v| v (+
+    the rolling-resistance sign term, a bounded step): its rate alpha j + (gamma + 2 eta |v|) a
+    is bounded segment by segment by the peak |j|, |a|, |v| (exact extremes)."""
+    from balancer_daemon.model import InverseModel, RigParams
+
+    rl = RigLimits.from_config(cfg)
+    im = InverseModel.from_params(RigParams.from_config(cfg))
+    m = Move(0.0, -D / 2, 0.0, D / 2, 0.0, planning_limits(cfg))
+    p = m.px
+    v_peak = p.peak_speed_m_s()
+    assert v_peak <= math.sqrt(4 * rl.accel_max_m_s2 * cfg.limits.x_max)
+    bound = im.alpha * p.peak_jerk_m_s3() + (im.gamma + 2 * im.eta * v_peak) * p.peak_accel_m_s2()
+    assert bound <= RATE_MARGIN * rl.follow_rate_rad_s * (1 + 1e-12)
+    assert im.alpha * p.peak_accel_m_s2() + im.friction_phi(v_peak) < cfg.limits.phi_max
