@@ -52,6 +52,7 @@ __all__ = [
     "ball_energy",
     "plate_orientation",
     "RigLimits",
+    "plate_rate_accel",
 ]
 
 #: Rolling solid sphere: m x'' (1 + I/(m r^2)) with I = 2/5 m r^2  ->  7/5.
@@ -546,3 +547,31 @@ class RigLimits:
                    control_hold_s=hold, dead_time_s=latency + 0.5 * T + servo_dead + hold,
                    reaction_s=hold + 0.5 * T + servo_dead + tau,
                    friction_rate_per_accel=im.gamma + 2.0 * im.eta * v_ref)
+
+
+def plate_rate_accel(x: float, y: float, phi_x: float, phi_y: float, phidot_x: float,
+                     phidot_y: float, p: RigParams) -> tuple[float, float]:
+    r"""The ball's acceleration from the plate's *rotation rate* (m/s^2, plate axes).
+
+    The centrifugal terms of the 2-D model (docs/MODEL.md §3, ``analysis.accel_terms_2d``
+    ``centrifugal``, ``cross_centrifugal``, ``centrifugal_coupling``), with
+    ``u = x - L/2``, ``v = y - L/2`` and ``k = 5/7``:
+
+        a_x = k (tx'^2 u + tx' ty' cos(ty) v)
+        a_y = k (ty'^2 v + tx' ty' cos(ty) u + tx'^2 sin^2(ty) v)
+
+    They do not depend on the ball's velocity and are never positive towards the hinges:
+    a fast tilt flings the ball away from the hinge edges (0.2 m/s^2 while the plate turns
+    at the rate a planned move asks for).  The still-plate inverse model leaves them out;
+    a feedforward and a predictor that know the plate rate can put them back.
+    """
+    d, rp = p.d, p.r_p
+    ty = math.atan(rp * phi_y / d)
+    txd = rp * d * phidot_x / (d * d + rp * rp * phi_x * phi_x)
+    tyd = rp * d * phidot_y / (d * d + rp * rp * phi_y * phi_y)
+    u, v = x - 0.5 * p.L, y - 0.5 * p.L
+    k = 5.0 / 7.0
+    cross = txd * tyd * math.cos(ty)
+    sty = math.sin(ty)
+    return (k * (txd * txd * u + cross * v),
+            k * (tyd * tyd * v + cross * u + txd * txd * sty * sty * v))

@@ -108,6 +108,18 @@ class Trajectory:
         r = self.at(t)
         return (r.x, r.y, r.vx, r.vy, r.ax, r.ay)
 
+    def jerk(self, t: float) -> tuple[float, float]:
+        """The jerk ``(jx, jy)`` at ``t`` (m/s^3): by default a central difference of the
+        acceleration over ``+-JERK_STEP_S`` (shapes with a closed form override it).  The
+        feedforward uses it for the plate's rotation rate along the reference."""
+        h = JERK_STEP_S
+        a, b = self.sample(t + h), self.sample(t - h)
+        return ((a[4] - b[4]) / (2.0 * h), (a[5] - b[5]) / (2.0 * h))
+
+
+#: Half-step of the default numerical jerk, s.
+JERK_STEP_S = 1e-4
+
 
 def min_jerk(u: float) -> tuple[float, float, float]:
     """Minimum-jerk profile and its derivatives in normalised time ``u`` (clamped to [0, 1]).
@@ -165,6 +177,9 @@ class Hold(Trajectory):
 
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
         return self._sample
+
+    def jerk(self, t: float) -> tuple[float, float]:
+        return (0.0, 0.0)
 
     def __repr__(self) -> str:
         return f"Hold({self.x!r}, {self.y!r})"
@@ -259,6 +274,13 @@ class Circle(Trajectory):
         rw, rw2 = r * w, r * w * w
         # r = c + R (cos wt, sin wt); r' = R w (-sin, cos); r'' = -R w^2 (cos, sin)
         return (self.cx + r * c, self.cy + r * s, -rw * s, rw * c, -rw2 * c, -rw2 * s)
+
+    def jerk(self, t: float) -> tuple[float, float]:
+        w = self._w
+        th = w * _clean_time(t)
+        rw3 = self.radius_m * w * w * w
+        # jerk = R w^3 (sin wt, -cos wt)
+        return (rw3 * math.sin(th), -rw3 * math.cos(th))
 
     def __repr__(self) -> str:
         return f"Circle({self.radius_m!r}, {self.period_s!r}, cx={self.cx!r}, cy={self.cy!r})"
@@ -432,6 +454,10 @@ class Move(Trajectory):
         y, vy, ay = self.py.at(tau)
         return (x, y, vx, vy, ax, ay)
 
+    def jerk(self, t: float) -> tuple[float, float]:
+        tau = _clean_time(t) - self.t_start_s
+        return (self.px.jerk_at(tau), self.py.jerk_at(tau))
+
     def __repr__(self) -> str:
         return (f"Move({self.t_start_s!r}, {self.x0!r}, {self.y0!r}, {self.x1!r}, {self.y1!r}, "
                 f"duration_s={self.duration_s:.4f})")
@@ -525,6 +551,16 @@ class Waypoints(Trajectory):
             return self._end_s
         k = bisect.bisect_right(self._starts, tau) - 1
         return self.moves[max(0, k)].sample(tau)
+
+    def jerk(self, t: float) -> tuple[float, float]:
+        tau = _clean_time(t) - self.t_start_s
+        if tau < 0.0 or (tau >= self.duration_s and not self.loop):
+            return (0.0, 0.0)
+        if self.loop and tau >= self.duration_s:
+            lap = self.duration_s - self._offset
+            tau = self._offset + (tau - self._offset) % lap if lap > 0.0 else self.duration_s
+        k = bisect.bisect_right(self._starts, tau) - 1
+        return self.moves[max(0, k)].jerk(tau)
 
     def __repr__(self) -> str:
         return f"Waypoints({len(self.moves)} moves, duration_s={self.duration_s:.3f}, loop={self.loop})"

@@ -600,3 +600,27 @@ def test_follow_rate_is_where_the_lagged_staircase_first_needs_the_slew():
         peak = max(peak, (target - phi) / tau)
         phi = target - (target - phi) * math.exp(-T / tau)
     assert peak == pytest.approx(rl.slew_rad_s, rel=1e-9)
+
+
+def test_plate_rate_accel_is_the_centrifugal_terms_of_the_2d_model():
+    from balancer_daemon import analysis as AN
+    from balancer_daemon.config import load_config
+
+    p = M.RigParams.from_config(load_config("config/balancer.yaml"))
+    rng = random.Random(5)
+    for _ in range(20):
+        x, y = rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05)
+        phx, phy, rx, ry = (rng.uniform(-0.25, 0.25), rng.uniform(-0.25, 0.25),
+                            rng.uniform(-5, 5), rng.uniform(-5, 5))
+        tilts = (M.tilt_from_servo(phx, p), M.tilt_rate(phx, rx, p), 0.0,
+                 M.tilt_from_servo(phy, p), M.tilt_rate(phy, ry, p), 0.0)
+        terms = AN.accel_terms_2d(x, y, 0.0, 0.0, 0.0, tilts, p)
+        want_x = terms["x"]["centrifugal"] + terms["x"]["cross_centrifugal"]
+        want_y = (terms["y"]["centrifugal"] + terms["y"]["cross_centrifugal"]
+                  + terms["y"]["centrifugal_coupling"])
+        ax, ay = M.plate_rate_accel(x, y, phx, phy, rx, ry, p)
+        assert ax == pytest.approx(want_x, rel=1e-12, abs=1e-15)
+        assert ay == pytest.approx(want_y, rel=1e-12, abs=1e-15)
+    # on the x axis alone: 5/7 u theta'^2 <= 0 (away from the hinge at x = +L/2)
+    ax, ay = M.plate_rate_accel(0.0, 0.0, 0.1, 0.0, 3.0, 0.0, p)
+    assert ax == pytest.approx(5 / 7 * (-0.05) * M.tilt_rate(0.1, 3.0, p) ** 2) and ay == 0.0

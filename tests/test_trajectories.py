@@ -262,3 +262,20 @@ def test_planned_moves_ask_the_servo_for_a_rate_it_can_follow(cfg, D):
     bound = im.alpha * p.peak_jerk_m_s3() + (im.gamma + 2 * im.eta * v_peak) * p.peak_accel_m_s2()
     assert bound <= RATE_MARGIN * rl.follow_rate_rad_s * (1 + 1e-12)
     assert im.alpha * p.peak_accel_m_s2() + im.friction_phi(v_peak) < cfg.limits.phi_max
+
+
+@pytest.mark.parametrize("traj", ALL[2:], ids=lambda t: type(t).__name__)
+def test_jerk_is_the_derivative_of_the_acceleration(traj):
+    """Away from the instants where the jerk jumps, the jerk matches a central difference."""
+    h = 1e-6
+    for k in range(1, 400):
+        t = k * 0.0137
+        ja, jb = traj.jerk(t + 2 * h), traj.jerk(t - 2 * h)
+        if ja != jb and isinstance(traj, (Move, Waypoints)):
+            continue                # a jerk switch inside the difference
+        jx, jy = traj.jerk(t)
+        a, b = traj.at(t + h), traj.at(t - h)
+        fx, fy = (a.ax - b.ax) / (2 * h), (a.ay - b.ay) / (2 * h)
+        assert jx == pytest.approx(fx, abs=2e-2 + 1e-4 * abs(fx))
+        assert jy == pytest.approx(fy, abs=2e-2 + 1e-4 * abs(fy))
+    assert Hold(0.0, 0.0).jerk(1.0) == (0.0, 0.0)
