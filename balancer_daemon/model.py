@@ -53,6 +53,7 @@ __all__ = [
     "plate_orientation",
     "RigLimits",
     "plate_rate_accel",
+    "feedforward_accel",
 ]
 
 #: Rolling solid sphere: m x'' (1 + I/(m r^2)) with I = 2/5 m r^2  ->  7/5.
@@ -575,3 +576,29 @@ def plate_rate_accel(x: float, y: float, phi_x: float, phi_y: float, phidot_x: f
     sty = math.sin(ty)
     return (k * (txd * txd * u + cross * v),
             k * (tyd * tyd * v + cross * u + txd * txd * sty * sty * v))
+
+
+def feedforward_accel(x: float, y: float, ax: float, ay: float, jx: float, jy: float,
+                      p: RigParams, m: InverseModel) -> tuple[float, float]:
+    r"""The acceleration to feed the linear inverse model so that the ball really follows a
+    reference with acceleration ``(ax, ay)`` and jerk ``(jx, jy)`` at ``(x, y)`` (m/s^2).
+
+    Two corrections of ``phi = alpha a`` (the friction part is added by the controller):
+
+    * the plate's rotation: along the reference the servo turns at ``phi' = alpha j``, which
+      flings the ball by :func:`plate_rate_accel`; ask for ``a - a_rate`` instead;
+    * the large angle: ``5/7 g sin(theta)`` falls short of ``phi / alpha = 5/7 g tan(theta)``;
+      the still-plate exact inverse (:func:`inverse_model_exact`, frictionless) gives
+      ``phi``, returned as ``phi / alpha``.
+    """
+    al = m.alpha
+    cx, cy = plate_rate_accel(x, y, al * ax, al * ay, al * jx, al * jy, p)
+    return (_exact_linear(ax - cx, p, al), _exact_linear(ay - cy, p, al))
+
+
+def _exact_linear(a: float, p: RigParams, alpha: float) -> float:
+    """``d tan(asin(7/5 a / g)) / (r_p alpha)``: the exact still-plate angle, in m/s^2."""
+    s = ROLLING_FACTOR * a / p.g
+    s = max(-0.999, min(0.999, s))
+    # theta = asin(7/5 a / g); phi = d tan(theta) / r_p
+    return p.d * s / math.sqrt(1.0 - s * s) / (p.r_p * alpha)

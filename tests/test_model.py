@@ -624,3 +624,25 @@ def test_plate_rate_accel_is_the_centrifugal_terms_of_the_2d_model():
     # on the x axis alone: 5/7 u theta'^2 <= 0 (away from the hinge at x = +L/2)
     ax, ay = M.plate_rate_accel(0.0, 0.0, 0.1, 0.0, 3.0, 0.0, p)
     assert ax == pytest.approx(5 / 7 * (-0.05) * M.tilt_rate(0.1, 3.0, p) ** 2) and ay == 0.0
+
+
+def test_feedforward_accel_inverts_the_plate_rate_and_the_large_angle():
+    from balancer_daemon.config import load_config
+
+    p = M.RigParams.from_config(load_config("config/balancer.yaml"))
+    im = M.InverseModel.from_params(p)
+    p0 = p.without_friction()
+    # level plate, no jerk: the exact inverse only (tan vs sin)
+    fx, fy = M.feedforward_accel(0.0, 0.0, 1.2, -0.5, 0.0, 0.0, p, im)
+    assert im.alpha * fx == pytest.approx(M.inverse_model_exact(1.2, 0.0, p0), rel=1e-12)
+    assert im.alpha * fy == pytest.approx(M.inverse_model_exact(-0.5, 0.0, p0), rel=1e-12)
+    assert fx > 1.2                        # sin < tan: the exact model asks for more tilt
+    # with jerk: the angle asked gives a + (what the rotation takes away) on a still plate
+    x, y, ax, ay, jx, jy = 0.01, -0.02, 0.8, 0.3, 15.0, -10.0
+    fx, fy = M.feedforward_accel(x, y, ax, ay, jx, jy, p, im)
+    cx, cy = M.plate_rate_accel(x, y, im.alpha * ax, im.alpha * ay, im.alpha * jx, im.alpha * jy, p)
+    assert M.forward_model_exact(im.alpha * fx, 0.0, p0) == pytest.approx(ax - cx, rel=1e-12)
+    assert M.forward_model_exact(im.alpha * fy, 0.0, p0) == pytest.approx(ay - cy, rel=1e-12)
+    # one axis turning: the fling is away from the hinge, so ask for more towards it
+    cx, _ = M.plate_rate_accel(x, y, im.alpha * ax, 0.0, im.alpha * jx, 0.0, p)
+    assert cx < 0.0 and M.feedforward_accel(x, y, ax, 0.0, jx, 0.0, p, im)[0] > ax - cx > ax
