@@ -4,10 +4,19 @@ The loop is pure; this is the small impure shell around it, and it is the same s
 rig, against the simulated rig behind a pty, and in lock-step virtual time: only the clock
 and the link it is given differ.
 
-Per tick: poll the link (it reads what is waiting, never a fixed count), forward link state
-changes to the loop (handshake, up, lost, firmware reset), hand the newest BALL frame to
-``loop.step``, send the command it returns.  ``run`` paces ticks on deadlines and, when the
-host stalls (a stolen CPU), resynchronises instead of bursting to catch up.
+Per tick (:meth:`Runner.tick`), in this order:
+
+1. ``link.poll(now)`` reads what is waiting (never a fixed count);
+2. :meth:`Runner._follow_link`: link events and state changes go to the loop (handshake,
+   up, lost, firmware reset);
+3. :meth:`Runner._dispatch`: each received message goes to its handler by type
+   (:attr:`Runner.handlers`): the newest BALL is kept for the step, STATUS flags become
+   loop faults and log lines;
+4. ``loop.step(now, ball)``, then the command is sent if the link is ready;
+5. the telemetry record goes to ``on_record``.
+
+:meth:`Runner.run` paces ticks on deadlines and, when the host stalls (a stolen CPU),
+resynchronises instead of bursting to catch up.
 """
 
 from __future__ import annotations
@@ -16,7 +25,9 @@ import logging
 from dataclasses import dataclass
 from typing import Callable
 
-from firmware_protocol import Ball, Status
+from firmware_protocol import Ball, Message, Status
+
+from .link import LinkEventKind, LinkState
 
 __all__ = ["Runner", "RunStats", "LATE_TICK_S"]
 
@@ -48,8 +59,9 @@ class Runner:
     ----------
     loop : ControlLoop
     link : Link
-        Anything with ``poll(now) -> list[Message]``, ``send(msg)``, ``state`` and
-        ``drain_events()`` (the serial link, over a real port or a loopback cable).
+        Anything with ``poll(now) -> list[Message]``, ``send(msg)``, ``state`` (a
+        :class:`~balancer_daemon.link.LinkState`) and ``drain_events()`` (the serial link,
+        over a real port or a loopback cable).
     clock : MonotonicClock or VirtualClock
         ``now()`` and ``sleep_until(t)``.
     period_s : float
@@ -69,6 +81,11 @@ class Runner:
         self._link_state = None
         self.events: list[tuple[float, str]] = []
         self.last_status: Status | None = None
+        self._ball: Ball | None = None
+        #: ``{message type: handler(now, msg)}`` for the messages a poll returns; other
+        #: types (IDENTIFY, BOOT) are the link's business and are ignored here.
+        self.handlers: dict[type, Callable[[float, Message], None]] = {
+            Ball: self._on_ball, Status: self._status}
         # the supervisor does no I/O: its transitions are logged here, with their reasons
         loop.supervisor.on_transition = self._log_transition
 
@@ -78,43 +95,48 @@ class Runner:
 
     # ------------------------------------------------------------------ one tick
     def tick(self, now: float):
-        """Poll, step, send.  Returns the loop's telemetry record."""
+        """Poll, follow the link, dispatch, step, send.  Returns the loop's telemetry record."""
         messages = self.link.poll(now)
         self._follow_link(now)
-        ball = None
-        for msg in messages:
-            if isinstance(msg, Ball):
-                ball = msg
-            elif isinstance(msg, Status):
-                self._status(now, msg)
+        ball = self._dispatch(now, messages)
         command, record = self.loop.step(now, ball)
-        if command is not None and self._ready():
+        if command is not None and self.link.state is LinkState.READY:
             self.link.send(command)
         if self.on_record is not None:
             self.on_record(record)
         return record
 
-    def _ready(self) -> bool:
-        return _state_name(self.link.state) == "ready"
+    def _dispatch(self, now: float, messages) -> Ball | None:
+        """Each message to its handler; returns the newest BALL of this poll (or None)."""
+        self._ball = None
+        handlers = self.handlers
+        for msg in messages:
+            handler = handlers.get(type(msg))
+            if handler is not None:
+                handler(now, msg)
+        return self._ball
+
+    def _on_ball(self, now: float, msg: Ball) -> None:
+        self._ball = msg  # only the newest counts: older ones are already history
 
     def _follow_link(self, now: float) -> None:
         for event in self.link.drain_events():
             text = str(event)
             self.events.append((now, text))
             log.info("link: %s", text)
-            if _event_kind(event) == "firmware_reset":
+            if event.kind == LinkEventKind.FIRMWARE_RESET:
                 self.loop.firmware_reset(now)
-        state = _state_name(self.link.state)
-        if state == self._link_state:
+        state = self.link.state
+        if state is self._link_state:
             return
         previous, self._link_state = self._link_state, state
         self.last_status = None  # a new session's flags are news again (a fault that persists)
-        if state == "ready":
+        if state is LinkState.READY:
             self.loop.link_up(now)
-        elif state == "handshaking":
+        elif state is LinkState.HANDSHAKING:
             self.loop.link_handshaking(now)
         elif previous is not None:
-            self.loop.link_down(now, f"link {state}")
+            self.loop.link_down(now, f"link {state.value}")
 
     def _status(self, now: float, msg: Status) -> None:
         prev, self.last_status = self.last_status, msg
@@ -135,18 +157,26 @@ class Runner:
             now = self.clock.now()
             if duration_s is not None and now - start >= duration_s:
                 break
-            self.clock.sleep_until(deadline)
-            now = self.clock.now()
-            late = now - deadline
-            self._count(late)
+            now = self._wait_for_tick(deadline)
+            self._count(now - deadline)
             self.tick(now)
-            deadline += self.period_s
-            if now - deadline > self.period_s:
-                # We fell more than a whole period behind (the host stole the CPU): start
-                # afresh from now rather than firing a burst of stale ticks.
-                self.stats.resyncs += 1
-                deadline = now + self.period_s
+            deadline = self._next_deadline(now, deadline)
         return self.stats
+
+    def _wait_for_tick(self, deadline: float) -> float:
+        """Block until the tick due at ``deadline``; returns the time it starts at."""
+        self.clock.sleep_until(deadline)
+        return self.clock.now()
+
+    def _next_deadline(self, now: float, deadline: float) -> float:
+        """The deadline after ``deadline``, for a tick that started at ``now``."""
+        deadline += self.period_s
+        if now - deadline > self.period_s:
+            # We fell more than a whole period behind (the host stole the CPU): start
+            # afresh from now rather than firing a burst of stale ticks.
+            self.stats.resyncs += 1
+            deadline = now + self.period_s
+        return deadline
 
     def _count(self, late: float) -> None:
         s = self.stats
@@ -157,11 +187,3 @@ class Runner:
         if late > LATE_TICK_S:
             s.deadline_misses += 1
 
-
-def _state_name(state) -> str:
-    name = getattr(state, "value", state)
-    return str(getattr(state, "name", name) if not isinstance(name, str) else name).lower()
-
-
-def _event_kind(event) -> str:
-    return str(getattr(event, "kind", event)).lower()

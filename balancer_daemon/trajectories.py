@@ -56,7 +56,8 @@ from . import planner as P
 
 __all__ = ["Reference", "Trajectory", "Hold", "Step", "Circle", "Figure8", "Square",
            "min_jerk", "MIN_JERK_PEAK_ACCEL", "Move", "Waypoints", "retarget",
-           "planning_limits", "min_move_time_s", "ACCEL_MARGIN", "RATE_MARGIN"]
+           "planning_limits", "min_move_time_s", "ACCEL_MARGIN", "RATE_MARGIN",
+           "build", "kinds"]
 
 #: Fraction of the rig's acceleration limit a planned move may use: the rest is the
 #: feedback's authority (docs/MOTION.md, "Margins").
@@ -94,9 +95,18 @@ class Reference:
 
 
 class Trajectory:
-    """Base class: subclasses implement :meth:`at`."""
+    """Base class: subclasses implement :meth:`at`.
+
+    Every subclass is known by its class name to :func:`build`, which is how a scenario of
+    :mod:`balancer_daemon.sim.scenarios` names its trajectory.
+    """
 
     __slots__ = ()
+    _kinds: dict[str, type["Trajectory"]] = {}
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        Trajectory._kinds[cls.__name__] = cls
 
     def at(self, t: float) -> Reference:  # pragma: no cover - interface
         """Reference at ``t`` seconds from the start."""
@@ -564,3 +574,23 @@ class Waypoints(Trajectory):
 
     def __repr__(self) -> str:
         return f"Waypoints({len(self.moves)} moves, duration_s={self.duration_s:.3f}, loop={self.loop})"
+        return f"Square({self.side_m!r}, {self.period_s!r})"
+
+
+def kinds() -> tuple[str, ...]:
+    """Names :func:`build` knows: every :class:`Trajectory` subclass."""
+    return tuple(Trajectory._kinds)
+
+
+def build(kind: str, args=None) -> Trajectory:
+    """The trajectory class named ``kind``, built with keyword arguments ``args``.
+
+    Raises
+    ------
+    ValueError
+        No trajectory class has that name.
+    """
+    cls = Trajectory._kinds.get(kind)
+    if cls is None:
+        raise ValueError(f"unknown trajectory {kind!r}; known: {', '.join(kinds())}")
+    return cls(**dict(args or {}))
