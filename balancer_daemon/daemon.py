@@ -48,7 +48,7 @@ def run_daemon_command(cfg, args) -> int:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     url = args.port or cfg.serial.url
     spec = SCENARIOS[args.scenario].trajectory  # the scenario's reference, without its world
-    trajectory = build(spec.kind, spec.args)
+    trajectory = build(spec.kind, spec.args, cfg)
     runner, buffer = build_runner(cfg, url, trajectory)
     stopping = {"flag": False}
 

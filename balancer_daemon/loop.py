@@ -14,7 +14,9 @@ Per tick, by supervisor state (see :mod:`.supervisor`):
   consistent frames; BALL_LOST -> LEVEL as soon as a ball is seen again.
 * BALANCING: estimator predicts the state for the moment this command takes effect, the
   reference is read for that same moment (and one servo lag later for the feedforward
-  acceleration), the controller computes the angles; ball lost -> BALL_LOST.
+  acceleration, corrected for the plate's rotation along the reference and the large angle:
+  :func:`~.model.feedforward_accel`), the controller computes the angles; ball lost ->
+  BALL_LOST.
 * FAULT: ``Level()`` (the firmware's own safe pose), latched.
 
 Bad input never raises: NaN/inf/absent frames are missing frames, a non-finite or
@@ -31,7 +33,7 @@ from firmware_protocol import Level, Servo
 
 from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
-from .model import InverseModel, RigParams
+from .model import InverseModel, RigParams, feedforward_accel
 from .supervisor import State, Supervisor
 from .trajectories import Hold
 
@@ -160,6 +162,7 @@ class ControlLoop:
         self._last_now: float | None = None
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
+        self._jerk = getattr(self.trajectory, "jerk", None)
 
     # ------------------------------------------------------------------ link events
     def link_handshaking(self, now: float) -> None:
@@ -217,6 +220,7 @@ class ControlLoop:
         self.t0 = float(t0)
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
+        self._jerk = getattr(self.trajectory, "jerk", None)
 
     def set_gains(self, kp=None, ki=None, kd=None, setpoint_weight=None) -> None:
         """Change PID gains (physical units), bumplessly."""
@@ -306,7 +310,13 @@ class ControlLoop:
             t_ref = now - self.t0 + self.preview_s
             rx, ry, rvx, rvy, ax, ay = sample(t_ref)
             if not self._is_hold:
-                ax, ay = sample(t_ref + self.ff_lead_s)[4:]
+                t_ff = t_ref + self.ff_lead_s
+                fx, fy, _fvx, _fvy, ax, ay = sample(t_ff)
+                if self._jerk is not None:
+                    # the plate turns along the reference: ask for what the rotation takes
+                    # away, through the exact (large-angle) inverse (model.feedforward_accel)
+                    jx, jy = self._jerk(t_ff)
+                    ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
         else:
             phx, phy = ctl.level(dt)

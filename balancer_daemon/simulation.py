@@ -48,10 +48,11 @@ __all__ = ["Scenario", "SCENARIOS", "RunResult", "run_lockstep", "run_realtime",
 TICK_PHASE_S = 0.0005
 
 
-def trajectory_of(scenario: Scenario | str) -> tr.Trajectory:
-    """A fresh trajectory object for a registry entry (what the daemon follows)."""
+def trajectory_of(scenario: Scenario | str, cfg=None) -> tr.Trajectory:
+    """A fresh trajectory object for a registry entry (what the daemon follows); ``cfg``
+    gives planned shapes (``limits="rig"``) the rig's limits."""
     spec = get_scenario(scenario).trajectory
-    return tr.build(spec.kind, spec.args)
+    return tr.build(spec.kind, spec.args, cfg)
 
 
 @dataclass
@@ -92,7 +93,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     firmware = FirmwareEmulator(cfg, rig, send=device_end.write)
     link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
                             opener=lambda url, baud: host_end)
-    loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc), t0=0.0)
+    loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc, cfg), t0=0.0)
     runner = Runner(loop, link, clock, period)
     firmware.boot(0.0)
     kicks = list(sc.kicks)
@@ -146,7 +147,7 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         try:
             _wait_for(link_path, child, clock, timeout_s=15.0)
             link = Link.from_config(cfg.serial, str(link_path), clock=clock)
-            loop = ControlLoop(cfg, trajectory_of(sc), t0=epoch)
+            loop = ControlLoop(cfg, trajectory_of(sc, cfg), t0=epoch)
             records: list = []
             runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=records.append)
             # handshake and level before the scenario starts, then the scored part

@@ -57,7 +57,7 @@ from . import planner as P
 __all__ = ["Reference", "Trajectory", "Hold", "Step", "Circle", "Figure8", "Square",
            "min_jerk", "MIN_JERK_PEAK_ACCEL", "Move", "Waypoints", "retarget",
            "planning_limits", "min_move_time_s", "ACCEL_MARGIN", "RATE_MARGIN",
-           "build", "kinds"]
+           "build", "kinds", "RIG_LIMITS"]
 
 #: Fraction of the rig's acceleration limit a planned move may use: the rest is the
 #: feedback's authority (docs/MOTION.md, "Margins").
@@ -205,14 +205,18 @@ class Step(Trajectory):
     x0, y0, x1, y1 : float
         Start and end points, m.
     shape_s : float
-        Duration of the minimum-jerk transition, s; 0 is a hard step.
+        Without ``limits``: duration of the minimum-jerk transition, s; 0 is a hard step.
+        With ``limits``: 0 for the fastest planned move, or its exact duration.
+    limits : planner.MoveLimits, optional
+        Plan the transition (:class:`Move`, time-optimal within these per-axis limits)
+        instead of the minimum-jerk shape; ``shape_s`` is then the planned duration.
     """
 
     __slots__ = ("t_step_s", "x0", "y0", "x1", "y1", "shape_s", "_before", "_after",
-                 "_before_s", "_after_s")
+                 "_before_s", "_after_s", "_move")
 
     def __init__(self, t_step_s: float, x0: float, y0: float, x1: float, y1: float,
-                 shape_s: float = 0.0):
+                 shape_s: float = 0.0, limits: P.MoveLimits | None = None):
         self.t_step_s = _check_finite("t_step_s", t_step_s)
         self.x0 = _check_finite("x0", x0)
         self.y0 = _check_finite("y0", y0)
@@ -225,16 +229,33 @@ class Step(Trajectory):
         self._after_s = (self.x1, self.y1, 0.0, 0.0, 0.0, 0.0)
         self._before = Reference(*self._before_s)
         self._after = Reference(*self._after_s)
+        self._move = None
+        if limits is not None:
+            self._move = Move(self.t_step_s, self.x0, self.y0, self.x1, self.y1, limits,
+                              duration_s=self.shape_s if self.shape_s > 0.0 else None)
+            self.shape_s = self._move.duration_s
+
+    @property
+    def planned(self) -> bool:
+        """The transition is a planned (time-optimal) move, not the minimum-jerk shape."""
+        return self._move is not None
 
     @property
     def peak_accel_m_s2(self) -> float:
         """Largest ``|r''|`` of the shaped transition, m/s^2 (inf for a hard step)."""
+        if self._move is not None:
+            return math.hypot(self._move.px.peak_accel_m_s2(), self._move.py.peak_accel_m_s2())
         d = math.hypot(self.x1 - self.x0, self.y1 - self.y0)
         if d == 0.0:
             return 0.0
         if self.shape_s == 0.0:
             return math.inf
         return MIN_JERK_PEAK_ACCEL * d / self.shape_s ** 2
+
+    def jerk(self, t: float) -> tuple[float, float]:
+        if self._move is not None:
+            return self._move.jerk(t)
+        return Trajectory.jerk(self, t)
 
     def at(self, t: float) -> Reference:
         tau = _clean_time(t) - self.t_step_s
@@ -251,6 +272,8 @@ class Step(Trajectory):
         T = self.shape_s
         if T == 0.0 or tau >= T:
             return self._after_s
+        if self._move is not None:
+            return self._move.sample(t)
         s, ds, dds = min_jerk(tau / T)
         dx, dy = self.x1 - self.x0, self.y1 - self.y0
         k1, k2 = ds / T, dds / (T * T)
@@ -258,7 +281,7 @@ class Step(Trajectory):
 
     def __repr__(self) -> str:
         return (f"Step({self.t_step_s!r}, {self.x0!r}, {self.y0!r}, {self.x1!r}, {self.y1!r}, "
-                f"shape_s={self.shape_s!r})")
+                f"shape_s={self.shape_s!r}{', planned' if self._move is not None else ''})")
 
 
 class Circle(Trajectory):
@@ -582,15 +605,31 @@ def kinds() -> tuple[str, ...]:
     return tuple(Trajectory._kinds)
 
 
-def build(kind: str, args=None) -> Trajectory:
+#: The value of a ``limits`` argument in a trajectory spec that means "this rig's planning
+#: limits" (:func:`planning_limits` of the config :func:`build` is given).
+RIG_LIMITS = "rig"
+
+
+def build(kind: str, args=None, cfg=None) -> Trajectory:
     """The trajectory class named ``kind``, built with keyword arguments ``args``.
+
+    ``args["limits"] == "rig"`` (:data:`RIG_LIMITS`) is replaced by
+    :func:`planning_limits` of ``cfg``: a spec stays plain data and a planned move is
+    planned for the rig it runs on.
 
     Raises
     ------
     ValueError
-        No trajectory class has that name.
+        No trajectory class has that name, or ``"rig"`` limits without a ``cfg``.
+    planner.PlanError
+        A planned shape that the limits cannot fit (e.g. a square edge too fast).
     """
     cls = Trajectory._kinds.get(kind)
     if cls is None:
         raise ValueError(f"unknown trajectory {kind!r}; known: {', '.join(kinds())}")
-    return cls(**dict(args or {}))
+    kwargs = dict(args or {})
+    if kwargs.get("limits") == RIG_LIMITS:
+        if cfg is None:
+            raise ValueError(f"{kind} with limits={RIG_LIMITS!r} needs the rig's config")
+        kwargs["limits"] = planning_limits(cfg)
+    return cls(**kwargs)

@@ -26,9 +26,8 @@ __all__ = ["World", "TrajectorySpec", "Scenario", "SCENARIOS", "scenario_names",
 STEP_TIME_S = 1.0
 #: ... to this point (m).
 STEP_TARGET_M = (0.030, 0.0)
-#: Minimum-jerk shaping of the step reference: a shorter move asks for more servo slew
-#: than the rig has and the ball lands short; this one keeps the feedforward deliverable
-#: and still settles well inside the step target.
+#: Minimum-jerk shaping of the step reference: a shorter min-jerk move asks for more servo
+#: slew than the rig can follow and the ball lands short (docs/MOTION.md).
 STEP_SHAPE_S = 0.50
 
 
@@ -113,7 +112,7 @@ SCENARIOS: dict[str, Scenario] = dict([
     _entry(World("figure8", 9.0), "Figure8", "tracking",
            size_m=0.025, period_s=4.0),
     _entry(World("square", 10.0), "Square", "tracking",
-           side_m=0.040, period_s=4.0),
+           side_m=0.040, period_s=4.0, limits="rig"),
     _entry(World("disturbance", 6.0, kicks=((2.0, 0.1, 0.0), (4.0, 0.1, 0.0))), "Hold", "kicks",
            x=0.0, y=0.0),
 ])
