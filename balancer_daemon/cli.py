@@ -73,6 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON ('-' for stdout)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    _add_sizes(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("simrig", help="start the simulated rig on a pseudo-terminal",
@@ -98,6 +99,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", choices=scenario_names(), default="hold",
                    help="reference trajectory to follow (default hold = centre)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV on exit")
+    _add_sizes(p)
+    p.add_argument("--target", metavar="X_MM,Y_MM",
+                   help="move the ball to this point (mm from the plate centre) by a planned "
+                        "time-optimal move, after catching it at the centre")
+    p.add_argument("--waypoints", metavar="'X,Y X,Y ...'",
+                   help="planned moves through these points (mm), in order")
+    p.add_argument("--dwell-s", type=float, default=1.0, metavar="S",
+                   help="rest at each waypoint (default 1 s)")
+    p.add_argument("--loop", action="store_true", help="go round the waypoints forever")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("demo", help="the `make demo` job: step and circle over a pty, with plots",
@@ -109,6 +119,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds per scenario (default: 4 for step, 5 for circle)")
     p.set_defaults(func=cmd_demo)
     return parser
+
+
+def _add_sizes(p: argparse.ArgumentParser) -> None:
+    """The scenario size options (balancer_daemon.sizing checks them against the rig)."""
+    g = p.add_argument_group("scenario size (checked against the plate and the rig's limits)")
+    g.add_argument("--amplitude-mm", type=float, metavar="MM",
+                   help="step: a planned step of this length, from -MM/2 to +MM/2 along x")
+    g.add_argument("--radius-mm", type=float, metavar="MM", help="circle: radius")
+    g.add_argument("--side-mm", type=float, metavar="MM", help="square: side")
+    g.add_argument("--size-mm", type=float, metavar="MM", help="figure8: half-width")
+    g.add_argument("--period-s", type=float, metavar="S", help="circle, square, figure8: period")
 
 
 # --------------------------------------------------------------------------- commands

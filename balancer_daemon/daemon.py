@@ -39,16 +39,13 @@ def build_runner(cfg, url: str, trajectory=None, clock=None):
 def run_daemon_command(cfg, args) -> int:
     """``balancer run``: control the rig at ``--port`` until stopped."""
     from .errors import UsageError
-    from .sim.scenarios import SCENARIOS
-    from .trajectories import build
 
     logging.basicConfig(level=cfg.daemon.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     url = args.port or cfg.serial.url
-    spec = SCENARIOS[args.scenario].trajectory  # the scenario's reference, without its world
-    trajectory = build(spec.kind, spec.args, cfg)
+    trajectory = _trajectory(cfg, args)
     runner, buffer = build_runner(cfg, url, trajectory)
     stopping = {"flag": False}
 
@@ -72,3 +69,27 @@ def run_daemon_command(cfg, args) -> int:
     if args.csv:
         write_csv(args.csv, buffer.records())
     return 0
+
+
+def _trajectory(cfg, args):
+    """What ``balancer run`` follows: ``--target``/``--waypoints`` (planned moves from the
+    centre), else the ``--scenario``'s reference, resized by its size options."""
+    from . import sizing
+    from .errors import UsageError
+    from .trajectories import build
+
+    target, points = getattr(args, "target", None), getattr(args, "waypoints", None)
+    if target is not None or points is not None:
+        if target is not None and points is not None:
+            raise UsageError("give --target or --waypoints, not both")
+        pts = [sizing.parse_point_mm(target)] if target is not None else sizing.parse_points_mm(points)
+        traj = sizing.waypoint_trajectory(cfg, pts, dwell_s=getattr(args, "dwell_s", 0.0) or 0.0,
+                                          loop=bool(getattr(args, "loop", False)))
+        print(f"balancer: {len(traj.moves)} planned move(s), {traj.duration_s:.2f} s "
+              f"from t = {sizing.START_DELAY_S:g} s", file=sys.stderr)
+        return traj
+    sc, notes = sizing.size_scenario(args.scenario, cfg, **sizing.size_options(args))
+    for n in notes:
+        print(f"balancer: {n}", file=sys.stderr)
+    spec = sc.trajectory  # the scenario's reference, without its world
+    return build(spec.kind, spec.args, cfg)

@@ -261,12 +261,22 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: str, mode: str, duration, seed):
+def _run(cfg, name: "str | Scenario", mode: str, duration, seed):
     if mode == "lockstep":
-        long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
+        long_run = (duration or get_scenario(name).duration_s) >= 60.0
         return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None)
     source = cfg.source if cfg.source and os.path.exists(cfg.source) else None
     return run_realtime(cfg, name, duration, seed, config_path=source)
+
+
+def _sized(cfg, args):
+    """The scenario of ``args``, resized by its size options (balancer_daemon.sizing)."""
+    from .sizing import size_options, size_scenario
+
+    sc, notes = size_scenario(args.scenario, cfg, **size_options(args))
+    for n in notes:
+        print(f"  {n}")
+    return sc
 
 
 def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):
@@ -292,8 +302,9 @@ def run_scenario_command(cfg, args) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed)
-    metrics = score(cfg, args.scenario, result)
+    sc = _sized(cfg, args)
+    result = _run(cfg, sc, args.mode, args.duration, args.seed)
+    metrics = score(cfg, sc, result)
     if args.json != "-":
         print(format_summary(metrics))
     _outputs(cfg, result, metrics, args.json, args.csv, args.plot)
