@@ -69,7 +69,8 @@ def motion_report(cfg, move_m: float = DEFAULT_MOVE_M) -> dict:
 
     Keys: the fields of :class:`~.model.RigLimits`; ``planned_accel_m_s2`` and
     ``planned_jerk_m_s3`` (what planned moves use, with the margins
-    ``accel_margin``/``rate_margin``); and ``move``: ``distance_m``, ``band_m`` (the step's
+    ``accel_margin``/``rate_margin``), ``planned_rotation_accel_m_s2`` (the part of the
+    acceleration budget kept for the plate's rotation); and ``move``: ``distance_m``, ``band_m`` (the step's
     settling band ``max(2 %, 1 mm)``), then for three sets of limits (``at_slew``:
     ``a_max`` and ``jerk_max``, the servo's own slew; ``followable``: ``a_max`` and
     ``jerk_follow``, the rate the servo follows through its PWM hold and lag; ``planned``:
@@ -97,6 +98,7 @@ def motion_report(cfg, move_m: float = DEFAULT_MOVE_M) -> dict:
         move[f"{name}_jerk_m_s3"] = lim.jerk_m_s3
     out = {k: float(v) for k, v in dataclasses.asdict(rl).items()}
     out.update(planned_accel_m_s2=plan.accel_m_s2, planned_jerk_m_s3=plan.jerk_m_s3,
+               planned_rotation_accel_m_s2=TR.ACCEL_MARGIN * rl.accel_max_m_s2 - plan.accel_m_s2,
                accel_margin=TR.ACCEL_MARGIN, rate_margin=TR.RATE_MARGIN, move=move)
     return out
 
@@ -195,8 +197,9 @@ def _format_motion(m: dict) -> list[str]:
         f"{ms(m['sensor_latency_s'])} + mean PWM wait {ms(m['pwm_wait_s'])} + control hold "
         f"{ms(m['control_hold_s'])}",
         f"  planned moves use {_g(m['planned_accel_m_s2'], 4)} m/s^2 ({m['accel_margin']:.0%} of "
-        f"accel_max) and {_g(m['planned_jerk_m_s3'], 4)} m/s^3 ({m['rate_margin']:.0%} of "
-        "follow_rate, friction feedforward included)",
+        f"accel_max less {_g(m['planned_rotation_accel_m_s2'], 3)} for the plate's rotation) and "
+        f"{_g(m['planned_jerk_m_s3'], 4)} m/s^3 ({m['rate_margin']:.0%} of follow_rate, friction "
+        "feedforward included)",
         f"Rest-to-rest move of {mv['distance_m'] * 1e3:g} mm (settling band "
         f"{mv['band_m'] * 1e3:g} mm)",
         f"  {'limits':<12} {'accel':>8} {'jerk':>8} {'move':>9} {'in band':>9}",

@@ -30,6 +30,7 @@ from . import planner as P
 from . import trajectories as TR
 from .errors import UsageError
 from .sim.scenarios import Scenario, TrajectorySpec, get_scenario
+from .trajectories import reach_m
 
 __all__ = ["size_scenario", "size_options", "reach_m", "parse_point_mm", "parse_points_mm", "waypoint_trajectory",
            "SETTLE_AFTER_S", "START_DELAY_S"]
@@ -39,11 +40,6 @@ SETTLE_AFTER_S = 2.0
 #: ``balancer run --target/--waypoints``: the first move starts this long after the run (the
 #: ball is caught and centred first), s.
 START_DELAY_S = 2.0
-
-
-def reach_m(cfg) -> float:
-    """How far from the centre (per axis) a reference may go, m: ``x_max - r_ball``."""
-    return float(cfg.limits.x_max - cfg.rig.r_ball)
 
 
 def _positive(name: str, value) -> float:

@@ -56,7 +56,7 @@ from . import planner as P
 
 __all__ = ["Reference", "Trajectory", "Hold", "Step", "Circle", "Figure8", "Square",
            "min_jerk", "MIN_JERK_PEAK_ACCEL", "Move", "Waypoints", "retarget",
-           "planning_limits", "min_move_time_s", "ACCEL_MARGIN", "RATE_MARGIN",
+           "planning_limits", "reach_m", "min_move_time_s", "ACCEL_MARGIN", "RATE_MARGIN",
            "build", "kinds", "RIG_LIMITS"]
 
 #: Fraction of the rig's acceleration limit a planned move may use: the rest is the
@@ -399,26 +399,44 @@ class Square(Trajectory):
 
 # --------------------------------------------------------------------------- planned moves
 
+def reach_m(cfg) -> float:
+    """How far from the plate centre (per axis) a reference may take the ball, m:
+    ``limits.x_max - rig.r_ball`` (the ball's edge stays on the grid)."""
+    return float(cfg.limits.x_max - cfg.rig.r_ball)
+
+
 def planning_limits(cfg, accel_margin: float = ACCEL_MARGIN, rate_margin: float = RATE_MARGIN
                     ) -> P.MoveLimits:
-    r"""The per-axis limits planned moves use on the rig of ``cfg``.
+    r"""The per-axis limits planned moves use on the rig of ``cfg`` (docs/MOTION.md §3).
 
-    ``A = accel_margin a_max`` and ``J`` such that the feedforward's servo rate
-    ``alpha J + f A`` (``f`` = :attr:`~.model.RigLimits.friction_rate_per_accel`) is
-    ``rate_margin`` of the followable rate, and never beyond ``rate_margin`` of the
-    slew-limited jerk ``jerk_max``.
+    * ``J``: the feedforward's servo rate ``alpha J + f A`` (``f`` =
+      :attr:`~.model.RigLimits.friction_rate_per_accel`) is ``rate_margin`` of the
+      followable rate, and ``J`` is never beyond ``rate_margin`` of the slew-limited
+      ``jerk_max``;
+    * ``A``: ``accel_margin a_max`` less what the feedforward must add against the plate's
+      rotation at that jerk, at the farthest the ball may be from the hinge,
+      ``c = 5/7 (L/2 + reach) ((r_p/d) alpha J)^2`` (:func:`~.model.plate_rate_accel` on
+      one axis), so that ``A + c <= accel_margin a_max``.  Should ``c`` exceed half the
+      budget, ``J`` is lowered until it is half.
     """
-    from .model import RigLimits
+    from .model import RigLimits, RigParams
 
     rl = RigLimits.from_config(cfg)
-    A = accel_margin * rl.accel_max_m_s2
-    # alpha J + f A = rate_margin * follow_rate
-    J = (rate_margin * rl.follow_rate_rad_s - rl.friction_rate_per_accel * A) / rl.alpha
+    p = RigParams.from_config(cfg)
+    budget = accel_margin * rl.accel_max_m_s2
+    u_max = 0.5 * p.L + reach_m(cfg)
+    # the plate's rotation rate when the feedforward slews at alpha J: theta' <= (r_p/d) alpha J
+    k_rate = p.r_p / p.d * rl.alpha
+    # alpha J + f A = rate_margin * follow_rate  (A <= budget: take the budget, conservative)
+    J = (rate_margin * rl.follow_rate_rad_s - rl.friction_rate_per_accel * budget) / rl.alpha
     J = min(J, rate_margin * rl.jerk_max_m_s3)
     if not J > 0.0:
         raise P.PlanError("the servo rate left after the friction feedforward is not positive: "
                           "no move can be planned")
-    return P.MoveLimits(A, J)
+    # c = 5/7 u_max (k_rate J)^2 <= budget / 2
+    J = min(J, math.sqrt(0.5 * budget / (5.0 / 7.0 * u_max)) / k_rate)
+    c = 5.0 / 7.0 * u_max * (k_rate * J) ** 2
+    return P.MoveLimits(budget - c, J)
 
 
 def min_move_time_s(cfg, distance_m: float, accel_margin: float = ACCEL_MARGIN,

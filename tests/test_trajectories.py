@@ -10,7 +10,7 @@ from hypothesis import given, settings, strategies as st
 from balancer_daemon.config import load_config
 from balancer_daemon.model import RigLimits
 from balancer_daemon.planner import MoveLimits, PlanError, min_move_time_s as plan_time
-from balancer_daemon.trajectories import (MIN_JERK_PEAK_ACCEL, RATE_MARGIN, Circle, Figure8, Hold,
+from balancer_daemon.trajectories import (ACCEL_MARGIN, MIN_JERK_PEAK_ACCEL, RATE_MARGIN, reach_m, Circle, Figure8, Hold,
                                           Move, Reference, Square, Step, Waypoints, min_jerk,
                                           min_move_time_s, planning_limits, retarget)
 
@@ -235,13 +235,26 @@ def cfg():
 
 
 def test_planning_limits_leave_the_margins_by_construction(cfg):
+    from balancer_daemon.model import RigParams, plate_rate_accel
+
     rl = RigLimits.from_config(cfg)
     lim = planning_limits(cfg)
-    # the feedforward's servo rate alpha J + (gamma + 2 eta v_ref) A is the margin of the
-    # followable rate, exactly
-    rate = rl.alpha * lim.jerk_m_s3 + rl.friction_rate_per_accel * lim.accel_m_s2
+    budget = ACCEL_MARGIN * rl.accel_max_m_s2
+    # the feedforward's servo rate alpha J + (gamma + 2 eta v_ref) A (A <= budget) is the
+    # margin of the followable rate, exactly
+    rate = rl.alpha * lim.jerk_m_s3 + rl.friction_rate_per_accel * budget
     assert rate == pytest.approx(RATE_MARGIN * rl.follow_rate_rad_s, rel=1e-12)
-    assert lim.accel_m_s2 < rl.accel_max_m_s2 and lim.jerk_m_s3 < rl.jerk_max_m_s3
+    assert lim.accel_m_s2 < budget and lim.jerk_m_s3 < rl.jerk_max_m_s3
+    # what the feedforward adds against the plate's rotation at that jerk, ball as far from
+    # the hinge as a reference may take it (x = -reach), fills the budget exactly
+    p = RigParams.from_config(cfg)
+    phid = rl.alpha * lim.jerk_m_s3
+    fling = -plate_rate_accel(-reach_m(cfg), 0.0, 0.0, 0.0, phid, 0.0, p)[0]
+    assert lim.accel_m_s2 + fling == pytest.approx(budget, rel=1e-12)
+    # and anywhere on the plate, at any tilt, less than that
+    for x in (-0.04, 0.0, 0.04):
+        for phi in (0.0, 0.2):
+            assert -plate_rate_accel(x, 0.0, phi, 0.0, phid, 0.0, p)[0] <= fling * (1 + 1e-12)
     # at margin 1 the move is the rig's least time and is faster than the planned one
     assert min_move_time_s(cfg, 0.03, 1.0, 1.0) < min_move_time_s(cfg, 0.03)
 
