@@ -151,6 +151,8 @@ class EstimatorConfig:
                                    default=10, min=1)
     lost_after_rejected: int = _key("frames", "consecutive gated-out frames that mean ball lost",
                                     default=8, min=1)
+    plate_rate_model: bool = _key("", "model the plate's rotation flinging the ball from its "
+                                  "hinge (5/7 u theta'^2, model.plate_rate_accel)", default=True)
 
 
 @dataclass(frozen=True)

@@ -73,7 +73,7 @@ from __future__ import annotations
 import math
 from collections import deque
 
-from .model import InverseModel, RigParams
+from .model import InverseModel, RigParams, plate_rate_accel
 
 __all__ = ["AxisKalman", "BallEstimator", "FrameStatus", "ACQUIRE_FRAMES", "REACQUIRE_FRAMES",
            "MEASUREMENT_MODEL", "truncated_normal_moments", "friction_phi_2d", "ROLLING_GEOMETRY",
@@ -104,6 +104,10 @@ MANEUVER_SIGMA = math.inf
 #: Assumed age of a manoeuvre when it is first noticed, s: on a 2.5 mm grid a kicked ball
 #: shows up at the next beam boundary, on average about three scans after the kick.
 MANEUVER_AGE_S = 0.015
+#: The servo-angle model's rate for the plate's rotation term (``estimator.plate_rate_model``)
+#: is its secant over this window, s: the 200 Hz command jitter, which the 50 Hz PWM never
+#: passes on to the plate, must not add a spurious ``theta'^2``.
+PLATE_RATE_WINDOW_S = 0.010
 #: Accepted frames in a row (since the filter started) before the ball counts as acquired
 #: (the supervisor then enters BALANCING).  Candidate config key ``estimator.acquire_frames``.
 ACQUIRE_FRAMES = 5
@@ -482,6 +486,8 @@ class BallEstimator:
         tau = self.servo_tau_s
         self._krate = self._rb * p.r_p * p.d / tau if tau > 0.0 else 0.0
         self._ainv = 1.0 / self.model.alpha
+        # the turning plate flings the ball from its hinge: model.plate_rate_accel
+        self.plate_rate_model = bool(getattr(est, "plate_rate_model", True))
         self.lost_after_missing = int(est.lost_after_missing)
         self.lost_after_rejected = int(est.lost_after_rejected)
         model = str(getattr(est, "measurement_model", MEASUREMENT_MODEL))
@@ -518,6 +524,7 @@ class BallEstimator:
         self._cmd_x = self._cmd_y = 0.0
         self._t_act = 0.0
         self._sched: deque = deque()          # (t_effect_sensor_s, phi_x, phi_y)
+        self._angle_hist: deque = deque()     # (t, phi_x, phi_y) of the model, for its rate
         self._roll_now()
         self.reset()
 
@@ -804,17 +811,34 @@ class BallEstimator:
         kx, ky = self.kx, self.ky
         # friction acts on the velocity relative to the plate, x' = xi' - r theta'
         fx, fy = friction_phi_2d(kx.vel - self._oxd, ky.vel - self._oyd, self.model)
+        cx, cy = self._plate_rate(kx.pos - self._ox, ky.pos - self._oy) if self.plate_rate_model \
+            else (0.0, 0.0)
         mx, my = self._advance_actuator(t1)
-        # u = forward_model(mean angle, x'): the acceleration of xi the model expects (m/s^2)
+        # u = forward_model(mean angle, x') + plate_rate_accel: the acceleration of xi the model
+        # expects (m/s^2)
         ainv = self._ainv
-        ux = (mx - fx) * ainv
-        uy = (my - fy) * ainv
+        ux = (mx - fx) * ainv + cx
+        uy = (my - fy) * ainv + cy
         kx.predict(dt, ux, self.accel_var)
         ky.predict(dt, uy, self.accel_var)
         self.t_filter = t1
         if self.trace is not None:
             self.trace.append(("predict", dt, ux, uy, self.accel_var,
                                (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
+
+    def _plate_rate(self, x: float, y: float) -> tuple[float, float]:
+        """``model.plate_rate_accel`` at the ball ``(x, y)`` (m) and the servo-angle model's
+        present angles, with their rate the secant over ``PLATE_RATE_WINDOW_S`` (m/s^2)."""
+        t, px, py = self.t_filter, self._act_x, self._act_y
+        hist = self._angle_hist
+        hist.append((t, px, py))
+        while len(hist) > 1 and hist[0][0] < t - PLATE_RATE_WINDOW_S - 1e-9:
+            hist.popleft()
+        t0, qx, qy = hist[0]
+        span = t - t0
+        if not span > 0.0:
+            return 0.0, 0.0
+        return plate_rate_accel(x, y, px, py, (px - qx) / span, (py - qy) / span, self.params)
 
     def _skip(self) -> None:
         self.kx.skip_update()

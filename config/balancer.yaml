@@ -58,6 +58,7 @@ estimator:
   measurement_model: cell      #       cell (ball is in this grid cell) | gaussian (default cell)
   lost_after_missing: 10       # frames missing/absent frames before "ball lost" (default 10)
   lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)
+  plate_rate_model: true       #        the turning plate flings the ball from its hinge (default true)
 
 controller:
   rate_hz: 200.0            # Hz     control rate (default 200)

@@ -260,12 +260,14 @@ def replay_through_filterpy(trace):
                 ax[1], ax[2], y, K, S, _ = fp_update(ax[1], ax[2], np.array([[z]]),
                                                      np.array([[R]]), H, return_all=True)
                 x_post, P_post, K_m, S_m, y_m = post
-                close(x_post, kf.x_post, "x_post")
+                # the posterior sums centimetre-scale terms: a near-zero velocity carries
+                # their rounding (1e-12 of 1 cm), as the residual does
+                close(x_post, kf.x_post, "x_post", scale=0.01)
                 close(P_post, kf.P_post, "P_post")
                 close(K_m, kf.K, "K")
                 close(S_m, kf.S, "S")
                 close(y_m, kf.y, "y", scale=0.05)
-                close(x_post, ax[1], "procedural x_post")
+                close(x_post, ax[1], "procedural x_post", scale=0.01)
                 close(P_post, ax[2], "procedural P_post")
                 close(K_m, K, "procedural K")
                 close(S_m, S, "procedural S")
@@ -530,3 +532,33 @@ def test_model_coefficients_come_from_the_rig():
     ref = InverseModel.from_params(RigParams.from_config(CFG))
     assert est.model == ref
     assert est.model.alpha == pytest.approx(0.1606, abs=5e-4)
+
+
+@pytest.mark.parametrize("x0", [0.0, -0.02])
+def test_the_turning_plate_flings_the_ball_in_the_process_model(x0):
+    """With ``estimator.plate_rate_model`` the predict step adds model.plate_rate_accel at the
+    servo model's angle and rate: the same frames and a servo ramp (2 rad/s for 0.25 s)
+    through an estimator with and without it; once the modelled (lagged) servo follows the
+    ramp, the process inputs differ by the fling 5/7 (x - L/2) theta'^2 (< 0)."""
+    from balancer_daemon.model import plate_rate_accel
+
+    p = RigParams.from_config(CFG)
+    w, t_ramp = 2.0, 0.20
+    runs = {}
+    for on in (True, False):
+        est = BallEstimator(CFG.replace(**{"estimator.plate_rate_model": on}))
+        est.trace = []
+        for k in range(90):
+            now = k * SCAN + 0.0055
+            est.process(now, Ball(k * 5000, x0, 0.0, True, 16))
+            est.command(now, w * max(0.0, now - t_ramp), 0.0)
+        runs[on] = [e for e in est.trace if e[0] == "predict"]
+    on, off = runs[True], runs[False]
+    assert len(on) == len(off) > 80
+    assert all(a[2] == b[2] for a, b in zip(on[:35], off[:35]))     # plate still: no fling
+    # the ball stays within its cell (2.5 mm), the modelled angle within 0.6 rad
+    lo = plate_rate_accel(x0 - 0.0025, 0.0, 0.0, 0.0, w, 0.0, p)[0]
+    hi = plate_rate_accel(x0 + 0.0025, 0.0, 0.6, 0.0, w, 0.0, p)[0]
+    for a, b in zip(on[-3:], off[-3:]):
+        assert lo <= a[2] - b[2] <= hi < 0.0
+        assert a[3] == b[3]                                          # the y plate is still

@@ -51,28 +51,30 @@ def test_step_reaches_the_target(runs):
     result, m = runs["step"]
     t, x, y = result.truth[-1]
     assert math.hypot(x - 0.030, y) < 0.002
-    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.48   # measures 0.42 s
-    assert m["overshoot_pct"] < 1.4                                           # 1.22 %
-    assert m["steady_state_rms_mm"] < 0.20                                    # 0.173 mm
+    # a planned (time-optimal) 30 mm step since issue 14; bounds ~15 % above the figures
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.39   # measures 0.34 s
+    assert m["overshoot_pct"] < 1.1                                           # 0.94 %
+    assert m["steady_state_rms_mm"] < 0.15                                    # 0.129 mm
 
 
 def test_hold_brings_the_released_ball_to_the_centre(runs):
     result, m = runs["hold"]
     assert m["max_deviation_mm"] >= 24.0           # it started 25 mm out
-    assert m["steady_state_rms_mm"] < 0.34                                    # 0.295 mm
-    assert m["settling_time_s"] is not None and m["settling_time_s"] < 1.06   # 0.93 s (1 mm)
+    assert m["steady_state_rms_mm"] < 0.35                                    # 0.306 mm
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 1.13   # 0.98 s (1 mm)
 
 
 def test_circle_is_tracked(runs):
     _, m = runs["circle"]
-    assert m["tracking_rms_mm"] < 0.35                                        # 0.305 mm
+    assert m["tracking_rms_mm"] < 0.33                                        # 0.285 mm
 
 
 def test_disturbance_kicks_are_rejected(runs):
     result, m = runs["disturbance"]
     assert 3.0 < m["max_deviation_mm"]             # the kicks really moved the ball
     assert m["max_deviation_mm"] < 15.2                                       # 13.2 mm
-    assert all(v is not None and v < 0.54 for v in m["kick_resettle_s"])     # 0.47, 0.42 s
+    # the estimator's plate-rotation model (estimator.plate_rate_model) costs ~0.08 s here
+    assert all(v is not None and v < 0.64 for v in m["kick_resettle_s"])     # 0.56, 0.52 s
 
 
 def test_lockstep_is_deterministic(cfg):
@@ -88,7 +90,7 @@ def test_noisy_sensor_with_dropouts_still_balances(cfg):
     result = run_lockstep(noisy, "hold", duration_s=5.0, seed=7)
     m = score(noisy, "hold", result)
     assert result.fell_off_at is None
-    assert m["steady_state_rms_mm"] < 0.42                                    # 0.364 mm
+    assert m["steady_state_rms_mm"] < 0.30                                    # 0.254 mm
 
 
 def test_sim_command_writes_json_csv_and_plot(tmp_path, capsys):

@@ -26,8 +26,10 @@ __all__ = ["World", "TrajectorySpec", "Scenario", "SCENARIOS", "scenario_names",
 STEP_TIME_S = 1.0
 #: ... to this point (m).
 STEP_TARGET_M = (0.030, 0.0)
-#: Minimum-jerk shaping of the step reference: a shorter min-jerk move asks for more servo
-#: slew than the rig can follow and the ball lands short (docs/MOTION.md).
+#: Minimum-jerk shaping of a step that is not planned (``shape_s`` without ``limits``): a
+#: shorter min-jerk move asks for more servo slew than the rig can follow and the ball lands
+#: short.  The registry's step is planned instead (``limits="rig"``: the time-optimal move
+#: within this rig's planning limits, docs/MOTION.md).
 STEP_SHAPE_S = 0.50
 
 
@@ -104,7 +106,7 @@ def _entry(world: World, kind: str, scoring: str, **args: Any) -> tuple[str, Sce
 
 SCENARIOS: dict[str, Scenario] = dict([
     _entry(World("step", 4.0), "Step", "step", t_step_s=STEP_TIME_S, x0=0.0, y0=0.0,
-           x1=STEP_TARGET_M[0], y1=STEP_TARGET_M[1], shape_s=STEP_SHAPE_S),
+           x1=STEP_TARGET_M[0], y1=STEP_TARGET_M[1], limits="rig"),
     _entry(World("hold", 4.0, initial=(0.020, -0.015, 0.02, -0.01)), "Hold", "hold",
            x=0.0, y=0.0),
     _entry(World("circle", 7.0), "Circle", "tracking",
