@@ -76,6 +76,30 @@ def other_rig(base: dict, change: dict):
     return parse_config(data, "bench rig")
 
 
+#: Unmodelled dead time of the robustness check, s: the plant's sensor reports this much later
+#: than the daemon's config says (12 more scans), so the daemon predicts across too little.
+EXTRA_DEAD_S = 0.060
+
+
+def dead_time_lines(cfg) -> None:
+    """The same moves on a rig with ``EXTRA_DEAD_S`` of unmodelled dead time (the plant's
+    config has the longer sensor latency, the daemon keeps its own)."""
+    from balancer_daemon.loop import ControlLoop
+
+    extra = int(round(EXTRA_DEAD_S * cfg.sensor.scan_rate_hz))
+    plant = cfg.replace(**{"sensor.latency_scans": cfg.sensor.latency_scans + extra})
+    big, _ = size_scenario("step", cfg, amplitude_m=0.080)
+    print(f"+{EXTRA_DEAD_S * 1e3:.0f} ms unmodelled dead time (the plant's sensor {extra} scans "
+          "later than configured), same gains")
+    for name, sc in (("step 30 mm", planned_step(cfg)), ("step 80 mm", big), ("hold", "hold"),
+                     ("circle", "circle"), ("disturbance", "disturbance")):
+        m = score(plant, sc, run_lockstep(plant, sc, loop_factory=lambda _c, tr_, t0=0.0:
+                                          ControlLoop(cfg, tr_, t0)))
+        fig = m["settling_time_s"] if m["settling_time_s"] is not None else m["steady_state_rms_mm"]
+        what = "settling s" if m["settling_time_s"] is not None else "steady RMS mm"
+        line(f"  {name} ball_lost", m["ball_lost"], "false", not m["ball_lost"], f"{what} {fig:.3g}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="reference rig only")
@@ -95,6 +119,7 @@ def main() -> int:
     line("hold steady_state_rms_mm", h["steady_state_rms_mm"], "<= 0.30", h["steady_state_rms_mm"] <= 0.30)
     c = score(cfg, "circle", run_lockstep(cfg, "circle"))
     line("circle tracking_rms_mm", c["tracking_rms_mm"], "<= 0.31", c["tracking_rms_mm"] <= 0.31)
+    dead_time_lines(cfg)
     if args.quick:
         return 0
     from balancer_daemon.design import propose_gains
