@@ -274,6 +274,10 @@ def _sized(cfg, args):
     from .sizing import size_options, size_scenario
 
     sc, notes = size_scenario(args.scenario, cfg, **size_options(args))
+    if getattr(args, "mode", "lockstep") == "realtime" and sc.world != get_scenario(args.scenario).world:
+        # the simulated rig in its own process builds the registry's world by name
+        notes.append("realtime: the simulated rig starts the ball where the registry's "
+                     f"{sc.name} does; the daemon first brings it to the start")
     for n in notes:
         print(f"  {n}")
     return sc
