@@ -387,3 +387,32 @@ def test_set_trajectory_restarts_the_reference_clock():
     assert loop.trajectory.at(6.5 - loop.t0).x == 0.02
     loop.set_trajectory(None, 0.0)
     assert isinstance(loop.trajectory, Hold)
+
+
+def test_feedforward_follows_the_plate_rotation_along_a_planned_move():
+    """Along a planned move the FF term is model.feedforward_accel of the reference read one
+    servo lag after the preview (plus the friction feedforward): the rotation's fling and
+    the large angle are asked for, not just r''."""
+    from balancer_daemon.model import feedforward_accel, friction_phi_2d
+    from balancer_daemon.trajectories import Move, planning_limits
+
+    move = Move(0.05, 0.0, 0.0, 0.03, 0.0, planning_limits(BASE))
+    loop = ControlLoop(BASE, move, t0=0.0)
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+    records = [rec for _cmd, rec in feed(loop, 0.005, 30, x=0.0)]
+    checked, gap = 0, 0.0
+    for rec in records:
+        if rec.state != "BALANCING":
+            continue
+        t_ff = rec.t - loop.t0 + loop.preview_s + loop.ff_lead_s
+        r = move.at(t_ff)
+        jx, jy = move.jerk(t_ff)
+        fx, fy = feedforward_accel(r.x, r.y, r.ax, r.ay, jx, jy, loop.params, loop.model)
+        # the controller adds the friction at the predicted velocity (< 0.2 m/s here)
+        fric = abs(friction_phi_2d(0.2, 0.0, loop.model)[0]) / loop.model.alpha
+        assert abs(rec.ff_x - fx) <= fric
+        gap = max(gap, abs(fx - r.ax))
+        checked += 1
+    # the correction (fling + large angle) is several times what friction could hide
+    assert checked > 20 and gap > 3 * fric
