@@ -60,21 +60,38 @@ class MoveLimits:
         ``A``: largest ``|a|``, m/s^2.
     jerk_m_s3 : float
         ``J``: largest ``|j|``, m/s^3.
+    cross_accel_m_s2 : float
+        What the *other* axis turning at full jerk can add to one axis' acceleration demand,
+        m/s^2 (the 2-D cross terms of the plate's rotation, see ``trajectories``): a straight
+        move whose short axis turns at ``k J`` plans its long axis with ``A - k`` times this.
     """
 
     accel_m_s2: float
     jerk_m_s3: float
+    cross_accel_m_s2: float = 0.0
 
     def __post_init__(self):
         for name in ("accel_m_s2", "jerk_m_s3"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0.0 and math.isfinite(v)):
                 raise PlanError(f"{name} must be a finite number > 0, got {v!r}")
+        c = self.cross_accel_m_s2
+        if not (isinstance(c, (int, float)) and 0.0 <= c < self.accel_m_s2):
+            raise PlanError(f"cross_accel_m_s2 must be in [0, accel_m_s2), got {c!r}")
 
     def scaled(self, accel_fraction: float, jerk_fraction: float | None = None) -> "MoveLimits":
         """The limits times ``accel_fraction`` (and ``jerk_fraction``, default the same)."""
         jf = accel_fraction if jerk_fraction is None else jerk_fraction
-        return MoveLimits(self.accel_m_s2 * accel_fraction, self.jerk_m_s3 * jf)
+        return MoveLimits(self.accel_m_s2 * accel_fraction, self.jerk_m_s3 * jf,
+                          self.cross_accel_m_s2 * accel_fraction)
+
+    def for_straight_move(self, ratio: float) -> "MoveLimits":
+        """The limits of the long axis of a straight move whose short axis moves ``ratio``
+        (in [0, 1]) times as far: ``A - ratio * cross_accel``, same ``J``."""
+        r = min(1.0, abs(float(ratio)))
+        if r == 0.0 or self.cross_accel_m_s2 == 0.0:
+            return self
+        return MoveLimits(self.accel_m_s2 - r * self.cross_accel_m_s2, self.jerk_m_s3)
 
 
 # --------------------------------------------------------------------------- closed forms

@@ -417,7 +417,10 @@ def planning_limits(cfg, accel_margin: float = ACCEL_MARGIN, rate_margin: float 
       rotation at that jerk, at the farthest the ball may be from the hinge,
       ``c = 5/7 (L/2 + reach) ((r_p/d) alpha J)^2`` (:func:`~.model.plate_rate_accel` on
       one axis), so that ``A + c <= accel_margin a_max``.  Should ``c`` exceed half the
-      budget, ``J`` is lowered until it is half.
+      budget, ``J`` is lowered until it is half;
+    * ``cross_accel_m_s2``: the cross term ``5/7 tx' ty' cos(ty) v`` of the other axis turning
+      at the same jerk, at most ``c`` (capped at half of ``A``): a straight diagonal move plans
+      its long axis with ``A - k c`` (:meth:`~.planner.MoveLimits.for_straight_move`).
     """
     from .model import RigLimits, RigParams
 
@@ -436,7 +439,8 @@ def planning_limits(cfg, accel_margin: float = ACCEL_MARGIN, rate_margin: float 
     # c = 5/7 u_max (k_rate J)^2 <= budget / 2
     J = min(J, math.sqrt(0.5 * budget / (5.0 / 7.0 * u_max)) / k_rate)
     c = 5.0 / 7.0 * u_max * (k_rate * J) ** 2
-    return P.MoveLimits(budget - c, J)
+    # the cross term 5/7 tx' ty' cos(ty) v is at most c when both axes turn at J
+    return P.MoveLimits(budget - c, J, cross_accel_m_s2=min(c, 0.5 * (budget - c)))
 
 
 def min_move_time_s(cfg, distance_m: float, accel_margin: float = ACCEL_MARGIN,
@@ -520,12 +524,12 @@ def _straight(x0: float, y0: float, x1: float, y1: float, limits: P.MoveLimits,
     (same durations, jerks times ``D_short / D_long``: within the limits too)."""
     dx, dy = x1 - x0, y1 - y0
     if abs(dx) >= abs(dy):
-        lead = P.rest_to_rest(x0, x1, limits, duration_s)
         k = dy / dx if dx != 0.0 else 0.0
+        lead = P.rest_to_rest(x0, x1, limits.for_straight_move(k), duration_s)
         other = P.AxisProfile(y0, 0.0, 0.0, tuple(j * k for j in lead.jerks), lead.durations, y1)
         return lead, other
-    lead = P.rest_to_rest(y0, y1, limits, duration_s)
     k = dx / dy
+    lead = P.rest_to_rest(y0, y1, limits.for_straight_move(k), duration_s)
     other = P.AxisProfile(x0, 0.0, 0.0, tuple(j * k for j in lead.jerks), lead.durations, x1)
     return other, lead
 

@@ -292,3 +292,27 @@ def test_jerk_is_the_derivative_of_the_acceleration(traj):
         assert jx == pytest.approx(fx, abs=2e-2 + 1e-4 * abs(fx))
         assert jy == pytest.approx(fy, abs=2e-2 + 1e-4 * abs(fy))
     assert Hold(0.0, 0.0).jerk(1.0) == (0.0, 0.0)
+
+
+def test_a_diagonal_move_keeps_room_for_the_cross_rotation_term(cfg):
+    """Both axes turning at full jerk add the cross term 5/7 tx' ty' cos(ty) v (as large as
+    the direct fling): the long axis of a straight move plans with A - k cross_accel, so the
+    demand with both flings stays in the budget; an axis-aligned move is unchanged."""
+    from balancer_daemon.model import RigParams, plate_rate_accel
+
+    rl = RigLimits.from_config(cfg)
+    lim = planning_limits(cfg)
+    budget = ACCEL_MARGIN * rl.accel_max_m_s2
+    p = RigParams.from_config(cfg)
+    phid = rl.alpha * lim.jerk_m_s3
+    reach = reach_m(cfg)
+    # worst place for both terms: the corner farthest from both hinges
+    fling = -plate_rate_accel(-reach, -reach, 0.0, 0.0, phid, phid, p)[0]
+    for k in (1.0, 0.5):
+        m = Move(0.0, 0.0, 0.0, 0.03, 0.03 * k, lim)
+        A_long = m.px.peak_accel_m_s2()
+        assert A_long == pytest.approx(lim.accel_m_s2 - k * lim.cross_accel_m_s2, rel=1e-12)
+        both = -plate_rate_accel(-reach, -reach, 0.0, 0.0, phid, k * phid, p)[0]
+        assert A_long + both <= budget * (1 + 1e-12)
+    assert lim.accel_m_s2 + fling <= budget + lim.cross_accel_m_s2 * (1 + 1e-12)
+    assert Move(0.0, 0.0, 0.0, 0.03, 0.0, lim).px.peak_accel_m_s2() == pytest.approx(lim.accel_m_s2)
