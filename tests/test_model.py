@@ -26,17 +26,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from balancer_daemon import model as M
-from balancer_daemon.config import load_config
 from balancer_daemon.model import RigParams
-
-from pathlib import Path
-
-REFERENCE = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 
 
 @pytest.fixture(scope="module")
-def ref() -> RigParams:
-    return RigParams.from_config(load_config(REFERENCE))
+def ref(cfg) -> RigParams:
+    return RigParams.from_config(cfg)
 
 
 def random_rig(rng: random.Random) -> RigParams:
@@ -552,10 +547,8 @@ def test_reference_rig_coefficients(ref):
 
 # --------------------------------------------------------------------------- motion limits
 
-def test_rig_limits_against_hand_values():
-    from balancer_daemon.config import load_config
-
-    rl = M.RigLimits.from_config(load_config("config/balancer.yaml"))
+def test_rig_limits_against_hand_values(cfg):
+    rl = M.RigLimits.from_config(cfg)
     # theta_max = atan(0.08 * 0.25 / 0.09); a_max = 5/7 g sin(theta_max)
     th = math.atan(0.02 / 0.09)
     assert rl.theta_max_rad == pytest.approx(th, rel=1e-15)
@@ -572,11 +565,8 @@ def test_rig_limits_against_hand_values():
     assert rl.dead_time_s == pytest.approx(0.0175) and rl.reaction_s == pytest.approx(0.0325)
 
 
-def test_jerk_limit_is_the_slew_through_the_exact_linkage():
+def test_jerk_limit_is_the_slew_through_the_exact_linkage(cfg):
     """j = d/dt (5/7 g sin theta(phi)) at the slew: the cos^3 law against the chain rule."""
-    from balancer_daemon.config import load_config
-
-    cfg = load_config("config/balancer.yaml")
     p = M.RigParams.from_config(cfg)
     rl = M.RigLimits.from_config(cfg)
     for phi in (0.0, 0.1, cfg.limits.phi_max):
@@ -586,12 +576,9 @@ def test_jerk_limit_is_the_slew_through_the_exact_linkage():
         assert j >= rl.jerk_max_m_s3 * (1 - 1e-12)
 
 
-def test_follow_rate_is_where_the_lagged_staircase_first_needs_the_slew():
+def test_follow_rate_is_where_the_lagged_staircase_first_needs_the_slew(cfg):
     """Simulate the lag driven by a PWM staircase of a ramp at follow_rate: its largest rate
     (just after an edge, in the periodic regime) is the slew."""
-    from balancer_daemon.config import load_config
-
-    cfg = load_config("config/balancer.yaml")
     rl = M.RigLimits.from_config(cfg)
     T, tau, w = 1 / cfg.servo.pwm_rate_hz, cfg.servo.time_constant_s, rl.follow_rate_rad_s
     phi, peak = 0.0, 0.0
@@ -602,11 +589,10 @@ def test_follow_rate_is_where_the_lagged_staircase_first_needs_the_slew():
     assert peak == pytest.approx(rl.slew_rad_s, rel=1e-9)
 
 
-def test_plate_rate_accel_is_the_centrifugal_terms_of_the_2d_model():
+def test_plate_rate_accel_is_the_centrifugal_terms_of_the_2d_model(ref):
     from balancer_daemon import analysis as AN
-    from balancer_daemon.config import load_config
 
-    p = M.RigParams.from_config(load_config("config/balancer.yaml"))
+    p = ref
     rng = random.Random(5)
     for _ in range(20):
         x, y = rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05)
@@ -626,10 +612,8 @@ def test_plate_rate_accel_is_the_centrifugal_terms_of_the_2d_model():
     assert ax == pytest.approx(5 / 7 * (-0.05) * M.tilt_rate(0.1, 3.0, p) ** 2) and ay == 0.0
 
 
-def test_feedforward_accel_inverts_the_plate_rate_and_the_large_angle():
-    from balancer_daemon.config import load_config
-
-    p = M.RigParams.from_config(load_config("config/balancer.yaml"))
+def test_feedforward_accel_inverts_the_plate_rate_and_the_large_angle(ref):
+    p = ref
     im = M.InverseModel.from_params(p)
     p0 = p.without_friction()
     # level plate, no jerk: the exact inverse only (tan vs sin)
@@ -648,8 +632,8 @@ def test_feedforward_accel_inverts_the_plate_rate_and_the_large_angle():
     assert cx < 0.0 and M.feedforward_accel(x, y, ax, 0.0, jx, 0.0, p, im)[0] > ax - cx > ax
 
 
-def test_two_dimensional_friction_acts_along_the_velocity():
-    m = M.InverseModel.from_params(RigParams.from_config(load_config()))
+def test_two_dimensional_friction_acts_along_the_velocity(ref):
+    m = M.InverseModel.from_params(ref)
     # one axis: the 1-D model exactly
     for v in (0.05, -0.003, 1e-5):
         assert M.friction_phi_2d(v, 0.0, m)[0] == pytest.approx(m.friction_phi(v), rel=1e-12)
@@ -663,10 +647,10 @@ def test_two_dimensional_friction_acts_along_the_velocity():
 
 @settings(max_examples=200, derandomize=True, deadline=None)
 @given(phi=st.floats(-1.2, 1.2), phid=st.floats(-10, 10))
-def test_the_linkage_helpers_are_the_formula(phi, phid):
+def test_the_linkage_helpers_are_the_formula(ref, phi, phid):
     """``linkage_tilt`` is atan(r_p phi / d) and its rate, bit for bit; ``linkage_sin_cos``
     the sine, cosine and slope of that tilt without a trig call."""
-    p = RigParams.from_config(load_config())
+    p = ref
     rp, d = p.r_p, p.d
     th, thd = M.linkage_tilt(phi, phid, rp, d)
     assert th == math.atan(rp * phi / d)

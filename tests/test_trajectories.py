@@ -7,7 +7,6 @@ import math
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from balancer_daemon.config import load_config
 from balancer_daemon.model import RigLimits
 from balancer_daemon.planner import MoveLimits, PlanError, min_move_time_s as plan_time
 from balancer_daemon.trajectories import (ACCEL_MARGIN, MIN_JERK_PEAK_ACCEL, RATE_MARGIN, reach_m, Circle, Figure8, Hold,
@@ -227,11 +226,6 @@ def test_planned_square_edges_take_a_quarter_period_within_the_limits():
     assert peak <= LIM.accel_m_s2
     with pytest.raises(PlanError):
         Square(0.04, 0.8, limits=LIM)      # 0.2 s per 40 mm edge: faster than the limits
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config("config/balancer.yaml")
 
 
 def test_planning_limits_leave_the_margins_by_construction(cfg):
