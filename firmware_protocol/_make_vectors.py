@@ -123,7 +123,34 @@ def _invalid() -> list[dict]:
              note="COBS code 0x05 promises 4 bytes but 3 follow"),
         dict(name="oversize", reason="oversize", frame_hex="01" * 256 + "00",
              note="256 encoded bytes before the delimiter: longer than any frame (255)"),
+        dict(name="final_block_extra_code", reason="oversize",
+             frame_hex="ff" + "11" * 254 + "01" + "00",
+             note="254 non-zero raw bytes encoded with a trailing code byte 0x01 after the full "
+                  "block: 256 bytes, beyond the 255-byte bound (the encoder must leave it out)"),
     ]
+
+
+def _cobs_cases() -> list[tuple[str, bytes]]:
+    """Raw inputs around COBS's block boundary (a block holds at most 254 non-zero bytes)."""
+    ramp = bytes((i % 255) + 1 for i in range(255))  # 1..255: never zero
+    return [
+        ("empty", b""),
+        ("one_zero", b"\x00"),
+        ("two_zeros", b"\x00\x00"),
+        ("zero_in_the_middle", b"\x11\x22\x00\x33"),
+        ("final_zero", b"\x11\x22\x33\x44\x00"),
+        ("block_253", ramp[:253]),
+        ("final_full_block_254", ramp[:254]),
+        ("full_block_then_zero", ramp[:254] + b"\x00"),
+        ("full_block_then_one_byte", ramp[:255]),
+    ]
+
+
+def _cobs_vectors() -> list[dict]:
+    """COBS alone: raw -> encoded (no delimiter); the encoder leaves out the code byte after
+    a final full 254-byte block, which keeps a 254-byte raw frame within 255 bytes."""
+    return [dict(name=name, raw_hex=raw.hex(), encoded_hex=cobs.encode(raw).hex())
+            for name, raw in _cobs_cases()]
 
 
 def _wire_counts(message) -> dict:
@@ -174,6 +201,7 @@ def build() -> dict:
                  check=f"0x{crc16(CRC_CHECK_INPUT):04X}"),
         vectors=vectors,
         invalid=_invalid(),
+        cobs=_cobs_vectors(),
     )
 
 

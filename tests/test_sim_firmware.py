@@ -201,3 +201,73 @@ def test_ball_absent_after_it_falls_off(cfg):
     assert after and not any(m.ball_present for m in after)
     assert all(m.x_m == 0.0 and m.beam_count == 0 for m in after)
     assert math.isfinite(b.rig.fell_off_at)
+
+
+def test_hello_of_another_version_counts_as_a_bad_frame_and_keeps_no_session(cfg):
+    b = Bench(cfg)
+    b.fw.boot(0.0)
+    b.host(Hello(), 0.0)
+    body = bytes([PROTOCOL_VERSION + 1, Hello.TYPE_ID, 0, 0, 0])
+    from firmware_protocol import crc16
+    frame = cobs.encode(body + crc16(body).to_bytes(2, "little")) + b"\x00"
+    t = 0.0
+    while t < SESSION_TIMEOUT_S + 0.2:          # only foreign HELLOs for longer than the timeout
+        t += 0.1
+        b.fw.advance(t)
+        b.fw.receive(frame, t)
+    assert b.fw.bad_frames_rx >= 11
+    assert not b.fw.session_open                 # they neither opened nor kept the session
+
+
+def test_a_foreign_frame_longer_than_a_hello_is_not_answered(cfg):
+    b = Bench(cfg)
+    b.fw.boot(0.0)
+    b.take()
+    body = bytes([PROTOCOL_VERSION + 1, Hello.TYPE_ID, 0, 0, 1, 0x55])   # 1 payload byte
+    from firmware_protocol import crc16
+    b.fw.receive(cobs.encode(body + crc16(body).to_bytes(2, "little")) + b"\x00", 0.01)
+    assert b.take() == [] and b.fw.bad_frames_rx == 1
+
+
+def test_watchdog_fires_after_more_than_100000_us_exactly(cfg):
+    b = Bench(cfg)
+    b.fw.boot(0.0)
+    b.host(Hello(), 0.0)
+    b.host(Servo(0.1, 0.0), 0.000123)
+    b.fw.advance(0.100123)                       # exactly 100 000 us later: not yet
+    assert not b.fw.watchdog_tripped
+    b.fw.advance(0.100124)                       # one microsecond more
+    assert b.fw.watchdog_tripped and b.fw.level_active
+
+
+def test_every_status_restarts_the_period(cfg):
+    b = Bench(cfg)
+    b.fw.boot(0.0)
+    b.host(Hello(), 0.0)
+    b.take()
+    t, stamped = 0.0301, []
+    while t < 0.5:
+        b.fw.advance(t)
+        b.fw.receive(encode(Servo(0.01, 0.0)), t)    # the first one clears level_active
+        stamped += [(m, b.fw.t) for m in b.take() if isinstance(m, Status)]
+        t = round(t + 0.0007, 7)
+    (hello_status, t0), (event_status, t1) = stamped[:2]
+    assert hello_status.level_active and t0 == pytest.approx(0.0301, abs=1e-9)
+    assert not event_status.level_active and t1 == pytest.approx(0.0308, abs=1e-9)
+    times = [tt for _, tt in stamped[1:]]
+    # periodic ones come 100 ms after the previous STATUS (at the driver's next event)
+    assert len(times) >= 4
+    assert all(0.1 <= t2 - t1 < 0.1 + 0.0008 for t1, t2 in zip(times, times[1:]))
+
+
+def test_a_reboot_clears_the_counters(cfg):
+    b = Bench(cfg)
+    b.fw.boot(0.0)
+    b.fw.receive(b"\x17\x99garbage\x00" + encode(Servo(0.1, 0.1)), 0.01)
+    assert b.fw.bad_frames_rx == 1 and b.fw.commands_rejected == 1
+    b.fw.boot(0.5)
+    assert b.fw.bad_frames_rx == 0 and b.fw.commands_rejected == 0
+    b.take()
+    b.host(Hello(), 0.6)
+    status = [m for m in b.run(0.7) if isinstance(m, Status)][0]
+    assert (status.bad_frames_rx, status.commands_rejected) == (0, 0)

@@ -74,6 +74,20 @@ def test_invalid_vectors_are_dropped_for_the_stated_reason(vector):
     assert decoder.dropped[vector["reason"]] == 1 and decoder.dropped_total == 1
 
 
+@pytest.mark.parametrize("vector", VECTORS["cobs"], ids=lambda v: v["name"])
+def test_cobs_vectors_encode_and_decode_both_ways(vector):
+    from cobs import cobs
+    raw, encoded = bytes.fromhex(vector["raw_hex"]), bytes.fromhex(vector["encoded_hex"])
+    assert cobs.encode(raw) == encoded and cobs.decode(encoded) == raw
+    # n raw bytes take n + 1 + (n - 1) // 254 encoded: no code byte after a final full block
+    assert len(encoded) == len(raw) + 1 + max(0, len(raw) - 1) // 254
+
+
+def test_cobs_vectors_include_the_final_full_block():
+    full = next(v for v in VECTORS["cobs"] if v["name"] == "final_full_block_254")
+    assert len(bytes.fromhex(full["raw_hex"])) == 254 and len(full["encoded_hex"]) // 2 == 255
+
+
 def test_vectors_file_is_what_the_generator_writes():
     assert (HERE / "vectors.json").read_text() == _make_vectors.render(), \
         "vectors.json is stale: python -m firmware_protocol._make_vectors (after review!)"

@@ -52,6 +52,22 @@ STATUS_PERIOD_S = 0.100
 #: Commands beyond this are nonsense rather than aggressive: refused, not clamped.
 SANE_ANGLE_RAD = math.pi / 2
 _LEVEL_POSE = (0.0, 0.0)
+# The firmware's clock counts whole microseconds (PROTOCOL.md 7.0): every time the emulator
+# is given is rounded to one, and every timing rule compares integer microseconds, so the
+# emulator and a C firmware fed the same times take the same decisions to the microsecond.
+_WATCHDOG_US = round(WATCHDOG_S * 1e6)
+_STATUS_PERIOD_US = round(STATUS_PERIOD_S * 1e6)
+_SESSION_TIMEOUT_US = round(SESSION_TIMEOUT_S * 1e6)
+
+
+def _us(t: float) -> int:
+    """Seconds -> whole microseconds of the firmware clock."""
+    return round(t * 1e6)
+
+
+def _on_us_grid(t: float) -> float:
+    """``t`` rounded to the firmware clock's microsecond, as seconds."""
+    return round(t * 1e6) / 1e6
 
 
 class FirmwareEmulator:
@@ -71,7 +87,8 @@ class FirmwareEmulator:
         self.cfg = cfg
         self.rig = rig
         self.send = send
-        self.scan_period_s = 1.0 / cfg.sensor.scan_rate_hz
+        self.scan_period_us = round(1e6 / cfg.sensor.scan_rate_hz)  # whole us (7.0)
+        self.scan_period_s = self.scan_period_us / 1e6
         self.latency_scans = cfg.sensor.latency_scans
         self.angle_max_rad = cfg.servo.angle_max_rad
         self.slew_max_rad_s = cfg.servo.slew_max_rad_s
@@ -97,14 +114,16 @@ class FirmwareEmulator:
         self.output = [0.0, 0.0]         # what the firmware gives the servos (slew-limited)
         self._last_output_t = self.t
         self._scans: deque = deque()
-        self._next_scan_t = self.t + self.scan_period_s
+        self._next_scan_t = (_us(self.t) + self.scan_period_us) / 1e6
         self._next_status_t = math.inf
         self._last_flags = None
 
     def boot(self, t: float, cause: int = ResetCause.POWER_ON) -> None:
-        """Reset: level pose, forget the session, send BOOT."""
-        self.t = max(self.t, t)
+        """Reset: level pose, forget the session and the counters, send BOOT."""
+        self.t = max(self.t, _on_us_grid(t))
         self.boot_time = self.t
+        self.decoder = FrameDecoder(on_drop=self._on_drop)  # counts are "since boot"
+        self.commands_rejected = 0
         self._reset_state()
         self.rig.command_servos(0.0, 0.0)
         self._booted = True
@@ -126,6 +145,7 @@ class FirmwareEmulator:
         """Bytes from the host arrived at time ``t`` (call :meth:`advance` to ``t`` first)."""
         if not data:
             return
+        t = _on_us_grid(t)
         for msg in self.decoder.feed(data):
             self._handle(msg, t)
 
@@ -151,7 +171,8 @@ class FirmwareEmulator:
     def _on_drop(self, reason: str, frame: bytes) -> None:
         # HELLO is frozen across versions: answer one of another version with our own
         # IDENTIFY so a mismatched host can say what it found (7.3); act on nothing else.
-        if reason == "version" and len(frame) >= 2 and frame[1] == Hello.TYPE_ID:
+        # Only a HELLO's exact shape qualifies: 7 raw bytes, type 0x81, length 0 (2.4).
+        if reason == "version" and len(frame) == 7 and frame[1] == Hello.TYPE_ID and not frame[4]:
             self._send(self._identify())
 
     def _servo(self, msg: Servo, t: float) -> None:
@@ -180,8 +201,9 @@ class FirmwareEmulator:
 
     # ------------------------------------------------------------------ time
     def _first_scan_after(self, t: float) -> float:
-        k = math.floor((t - self.boot_time) / self.scan_period_s) + 1
-        return self.boot_time + k * self.scan_period_s
+        boot_us, p = _us(self.boot_time), self.scan_period_us
+        k = (_us(t) - boot_us) // p + 1
+        return (boot_us + k * p) / 1e6
 
     def _update_output(self, t: float) -> None:
         """Move the servo outputs toward the target, at most slew_max * elapsed."""
@@ -202,6 +224,7 @@ class FirmwareEmulator:
         """Run the firmware (scans, watchdog, session, STATUS) and the rig up to time ``t``."""
         if not self._booted:
             self.boot(self.t)
+        t = _on_us_grid(t)
         while True:
             t_event = min(self._next_scan_t, self._next_status_t, t)
             self.rig.advance_to(t_event)
@@ -216,12 +239,12 @@ class FirmwareEmulator:
                 break
 
     def _check_timeouts(self, t: float) -> None:
-        if self.armed and t - self.last_servo_t > WATCHDOG_S:
+        if self.armed and _us(t) - _us(self.last_servo_t) > _WATCHDOG_US:
             self._update_output(t)
             self.watchdog_tripped = True  # level by itself, report, disarm (7.6)
             self.level_active = True
             self.armed = False
-        if self.session_open and t - self.last_host_frame_t > SESSION_TIMEOUT_S:
+        if self.session_open and _us(t) - _us(self.last_host_frame_t) > _SESSION_TIMEOUT_US:
             self.session_open = False
             self._next_status_t = math.inf
         if self.session_open:
@@ -230,7 +253,7 @@ class FirmwareEmulator:
                 self._next_status_t = t  # at once on any flag change
 
     def _scan(self, t: float) -> None:
-        self._next_scan_t = t + self.scan_period_s
+        self._next_scan_t = (_us(t) + self.scan_period_us) / 1e6
         reading = self.rig.scan()
         self._scans.append((t, reading))
         while len(self._scans) > self.latency_scans:
@@ -245,6 +268,6 @@ class FirmwareEmulator:
     def _status(self, t: float) -> None:
         flags = (self.watchdog_tripped, self.servo_fault, self.level_active)
         self._last_flags = flags
-        self._next_status_t = t + STATUS_PERIOD_S
+        self._next_status_t = (_us(t) + _STATUS_PERIOD_US) / 1e6
         self._send(Status(watchdog_tripped=flags[0], servo_fault=flags[1], level_active=flags[2],
                           bad_frames_rx=self.bad_frames_rx, commands_rejected=self.commands_rejected))
