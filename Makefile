@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench clean venv
+.PHONY: demo test test-slow bench clean venv firmware-test firmware-lib firmware-avr
 
 venv: $(STAMP)
 
@@ -24,6 +24,62 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# --- reference firmware (firmware_protocol/c: portable core; firmware_protocol/arduino: AVR) ---
+FW_C      := firmware_protocol/c
+FW_AVR    := firmware_protocol/arduino
+FW_OUT    := build/firmware
+FW_CORE   := $(FW_C)/bal_wire.c $(FW_C)/bal_fw.c
+FW_HDRS   := $(FW_C)/bal_wire.h $(FW_C)/bal_fw.h
+HOST_CC   ?= gcc
+FW_WARN   := -std=c99 -pedantic -Wall -Wextra -Werror -Wshadow -Wconversion -Wno-sign-conversion
+FW_SAN    := -fsanitize=address,undefined -fno-sanitize-recover=all
+AVR_MCU   := atmega328p
+AVR_FLAGS := -mmcu=$(AVR_MCU) -DF_CPU=16000000UL -Os -ffunction-sections -fdata-sections -Wl,--gc-sections
+FW_BUILD_ID := 0x$(shell git rev-parse --short=8 HEAD 2>/dev/null || echo 0)UL
+SUDO      := $(shell [ "$$(id -u)" = 0 ] || echo sudo -n)
+
+# The C core's unit tests on the host: every vector, the rules of PROTOCOL.md 7, a fuzz loop.
+firmware-test: $(FW_OUT)/test_bal
+	$(FW_OUT)/test_bal
+
+$(FW_OUT)/vectors.h: firmware_protocol/vectors.json $(FW_C)/tests/gen_vectors.py
+	@mkdir -p $(FW_OUT)
+	python3 $(FW_C)/tests/gen_vectors.py $< $@
+
+$(FW_OUT)/test_bal: $(FW_CORE) $(FW_HDRS) $(FW_C)/tests/test_bal.c $(FW_OUT)/vectors.h
+	$(HOST_CC) $(FW_WARN) $(FW_SAN) -O1 -g -I$(FW_C) -I$(FW_OUT) $(FW_CORE) $(FW_C)/tests/test_bal.c -o $@
+
+# The core as a shared library for ctypes (the cross-check and `--firmware native`); the
+# Python side builds the same thing itself when this target has not been run.
+firmware-lib: $(STAMP)
+	$(PY) -c "from balancer_daemon.sim.native_firmware import build_library; print(build_library())"
+
+# The ATmega328P image (Uno/Nano): installs Debian's gcc-avr/avr-libc when missing, skips with
+# a message when they cannot be installed; prints flash and RAM use and fails if they do not
+# leave room (flash <= 24 KiB of 32, static RAM <= 1.25 KiB of 2: the rest is the stack's).
+firmware-avr:
+	@if ! command -v avr-gcc >/dev/null 2>&1; then \
+	  echo "firmware-avr: avr-gcc missing, installing gcc-avr avr-libc binutils-avr (apt-get)"; \
+	  ($(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq \
+	    gcc-avr avr-libc binutils-avr) >$(FW_OUT).apt.log 2>&1 || true; \
+	fi; \
+	if ! command -v avr-gcc >/dev/null 2>&1; then \
+	  echo "firmware-avr: SKIPPED: no avr-gcc and it could not be installed (apt-get install gcc-avr avr-libc)"; \
+	  exit 0; \
+	fi; \
+	$(MAKE) --no-print-directory $(FW_OUT)/avr/balancer-fw.hex
+	@avr-size -C --mcu=$(AVR_MCU) $(FW_OUT)/avr/balancer-fw.elf 2>/dev/null || avr-size $(FW_OUT)/avr/balancer-fw.elf
+	@set -- $$(avr-size $(FW_OUT)/avr/balancer-fw.elf | tail -1); \
+	  flash=$$(($$1 + $$2)); ram=$$(($$2 + $$3)); \
+	  echo "firmware-avr: flash $$flash of 32768 bytes, static RAM $$ram of 2048 bytes"; \
+	  test $$flash -le 24576 && test $$ram -le 1280 || { echo "firmware-avr: too big"; exit 1; }
+
+$(FW_OUT)/avr/balancer-fw.hex: $(FW_CORE) $(FW_HDRS) $(wildcard $(FW_AVR)/*.c $(FW_AVR)/*.h)
+	@mkdir -p $(FW_OUT)/avr
+	avr-gcc $(FW_WARN) $(AVR_FLAGS) -DBAL_FW_BUILD=$(FW_BUILD_ID) -I$(FW_C) -I$(FW_AVR) \
+	  $(FW_CORE) $(wildcard $(FW_AVR)/*.c) -o $(FW_OUT)/avr/balancer-fw.elf
+	avr-objcopy -O ihex -R .eeprom $(FW_OUT)/avr/balancer-fw.elf $@
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
