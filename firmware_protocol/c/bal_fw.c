@@ -33,6 +33,36 @@ size_t bal_fw_sizeof(void)
     return sizeof(bal_fw_t);
 }
 
+size_t bal_fw_config_sizeof(void)
+{
+    return sizeof(bal_fw_config_t);
+}
+
+size_t bal_fw_state_sizeof(void)
+{
+    return sizeof(bal_fw_state_t);
+}
+
+void bal_fw_state(const bal_fw_t *fw, bal_fw_state_t *out)
+{
+    out->bad_frames_rx = fw->bad_frames_rx;
+    out->commands_rejected = fw->commands_rejected;
+    out->tx_dropped = fw->tx_dropped;
+    out->next_scan_us = fw->next_scan_us;
+    out->next_status_us = fw->next_status_us;
+    out->target_urad[0] = fw->target_urad[0];
+    out->target_urad[1] = fw->target_urad[1];
+    out->output_urad[0] = fw->output_urad[0];
+    out->output_urad[1] = fw->output_urad[1];
+    out->seq = fw->seq;
+    out->session_open = fw->session_open;
+    out->armed = fw->armed;
+    out->watchdog_tripped = fw->watchdog_tripped;
+    out->level_active = fw->level_active;
+    out->servo_fault = fw->servo_fault;
+    out->status_due = fw->status_due;
+}
+
 /* ------------------------------------------------------------------ sending */
 
 static void tx_put(bal_fw_t *fw, const uint8_t *p, size_t n)

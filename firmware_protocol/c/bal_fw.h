@@ -137,7 +137,28 @@ uint8_t bal_fw_flags(const bal_fw_t *fw);
  * i % 8) is beam i; x beams are 0 .. beams_x - 1 from -x to +x, y beams follow them. */
 void bal_grid_measure(const bal_fw_config_t *cfg, const uint8_t *beams, bal_scan_t *out);
 
-/* sizeof(bal_fw_t), for callers that allocate it opaquely (ctypes). */
+/* For callers that hold bal_fw_t opaquely (Python through ctypes): its size, the size of
+ * bal_fw_config_t (to check a mirrored layout), and a flat copy of the state worth showing. */
+typedef struct {
+    uint32_t bad_frames_rx;
+    uint32_t commands_rejected;
+    uint32_t tx_dropped;
+    uint32_t next_scan_us;
+    uint32_t next_status_us;
+    int32_t target_urad[2];
+    int32_t output_urad[2];
+    uint16_t seq;
+    uint8_t session_open;
+    uint8_t armed;
+    uint8_t watchdog_tripped;
+    uint8_t level_active;
+    uint8_t servo_fault;
+    uint8_t status_due;
+} bal_fw_state_t;
+
 size_t bal_fw_sizeof(void);
+size_t bal_fw_config_sizeof(void);
+size_t bal_fw_state_sizeof(void);
+void bal_fw_state(const bal_fw_t *fw, bal_fw_state_t *out);
 
 #endif
