@@ -32,6 +32,12 @@ def _add_config(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help=_config_help())
 
 
+def _add_firmware(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--firmware", choices=("python", "native"), default="python",
+                   help="the simulated rig's firmware: python (the emulator, default) or native "
+                        "(the C firmware core of firmware_protocol/c, built with gcc on first use)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="balancer",
@@ -71,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON ('-' for stdout)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    _add_firmware(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("simrig", help="start the simulated rig on a pseudo-terminal",
@@ -85,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds (default: run until stopped)")
     p.add_argument("--truth", metavar="FILE", help="write the true ball trajectory as CSV on exit")
     p.add_argument("--epoch", type=float, default=None, help=argparse.SUPPRESS)  # CLOCK_MONOTONIC t=0
+    _add_firmware(p)
     p.set_defaults(func=cmd_simrig)
 
     p = sub.add_parser("run", help="run the controller against a rig (real or simulated)",

@@ -35,7 +35,7 @@ from .link import Link
 from .loop import ControlLoop
 from .runner import Runner
 from .sim import metrics as M
-from .sim.firmware import FirmwareEmulator
+from .sim.native_firmware import make_firmware
 from .sim.loopback import loopback_pair
 from .sim.rig import SimulatedRig
 from .sim.scenarios import SCENARIOS, Scenario, get_scenario
@@ -77,10 +77,12 @@ class RunResult:
 
 def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, loop_factory: Callable | None = None,
-                 progress: Callable[[float, float], None] | None = None) -> RunResult:
+                 progress: Callable[[float, float], None] | None = None,
+                 firmware_kind: str = "python") -> RunResult:
     """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
 
     ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
+    ``firmware_kind``: ``"python"`` (the emulator) or ``"native"`` (the C firmware core).
     """
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
@@ -89,7 +91,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     clock = VirtualClock(0.0)
     host_end, device_end = loopback_pair()
     rig = SimulatedRig(cfg, *sc.world.initial, seed=seed)
-    firmware = FirmwareEmulator(cfg, rig, send=device_end.write)
+    firmware = make_firmware(firmware_kind, cfg, rig, send=device_end.write)
     link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
                             opener=lambda url, baud: host_end)
     loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc), t0=0.0)
@@ -126,7 +128,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
 
 def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, config_path: str | None = None,
-                 lead_s: float = 1.0) -> RunResult:
+                 lead_s: float = 1.0, firmware_kind: str = "python") -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
     the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC."""
     sc = get_scenario(scenario)
@@ -139,7 +141,8 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         epoch = clock.now() + lead_s            # scenario t = 0 for both processes
         cmd = [sys.executable, "-m", "balancer_daemon.cli", "simrig", "--link", str(link_path),
                "--scenario", sc.name, "--seed", str(seed), "--truth", str(truth_path),
-               "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0)]
+               "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0),
+               "--firmware", firmware_kind]
         if config_path:
             cmd += ["--config", str(config_path)]
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -260,12 +263,13 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: str, mode: str, duration, seed):
+def _run(cfg, name: str, mode: str, duration, seed, firmware_kind: str = "python"):
     if mode == "lockstep":
         long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
-        return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None)
+        return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
+                            firmware_kind=firmware_kind)
     source = cfg.source if cfg.source and os.path.exists(cfg.source) else None
-    return run_realtime(cfg, name, duration, seed, config_path=source)
+    return run_realtime(cfg, name, duration, seed, config_path=source, firmware_kind=firmware_kind)
 
 
 def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):
@@ -291,7 +295,12 @@ def run_scenario_command(cfg, args) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed)
+    from .sim.native_firmware import NativeFirmwareError
+    try:
+        result = _run(cfg, args.scenario, args.mode, args.duration, args.seed,
+                      getattr(args, "firmware", "python"))
+    except NativeFirmwareError as exc:
+        raise UsageError(str(exc)) from None
     metrics = score(cfg, args.scenario, result)
     if args.json != "-":
         print(format_summary(metrics))

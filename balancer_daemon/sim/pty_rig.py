@@ -16,7 +16,7 @@ import time
 import tty
 from pathlib import Path
 
-from .firmware import FirmwareEmulator
+from .native_firmware import make_firmware
 from .rig import SimulatedRig
 
 __all__ = ["PtyRig", "open_raw_pty", "run_simrig_command"]
@@ -42,15 +42,18 @@ class PtyRig:
         Initial ball state and kicks (times relative to ``epoch``).
     epoch : float
         CLOCK_MONOTONIC time of scenario t = 0 (the firmware boots then).
+    firmware : str
+        ``"python"`` (the emulator) or ``"native"`` (the C firmware core through ctypes).
     """
 
-    def __init__(self, cfg, scenario, epoch: float, seed: int | None = None):
+    def __init__(self, cfg, scenario, epoch: float, seed: int | None = None,
+                 firmware: str = "python"):
         self.cfg = cfg
         self.scenario = scenario
         self.epoch = epoch
         self.master, self.slave, self.path = open_raw_pty()
         self.rig = SimulatedRig(cfg, *scenario.initial, seed=seed)
-        self.firmware = FirmwareEmulator(cfg, self.rig, send=self._write)
+        self.firmware = make_firmware(firmware, cfg, self.rig, send=self._write)
         self.truth: list[tuple[float, float, float]] = []
         self._kicks = list(scenario.kicks)
         self._out = bytearray()
@@ -138,7 +141,12 @@ def run_simrig_command(cfg, args) -> int:
     epoch = time.monotonic() if epoch is None else float(epoch)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    rig = PtyRig(cfg, get_scenario(args.scenario).world, epoch, seed=args.seed)
+    from .native_firmware import NativeFirmwareError
+    try:
+        rig = PtyRig(cfg, get_scenario(args.scenario).world, epoch, seed=args.seed,
+                     firmware=getattr(args, "firmware", "python"))
+    except NativeFirmwareError as exc:
+        raise UsageError(str(exc)) from None
     link = Path(args.link) if args.link else None
     try:
         if link is not None:
