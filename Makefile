@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench clean venv firmware-test firmware-lib firmware-avr
+.PHONY: demo test test-slow bench clean venv firmware-test firmware-lib firmware-avr firmware-simavr
 
 venv: $(STAMP)
 
@@ -74,6 +74,20 @@ firmware-avr:
 	  flash=$$(($$1 + $$2)); ram=$$(($$2 + $$3)); \
 	  echo "firmware-avr: flash $$flash of 32768 bytes, static RAM $$ram of 2048 bytes"; \
 	  test $$flash -le 24576 && test $$ram -le 1280 || { echo "firmware-avr: too big"; exit 1; }
+
+# The image itself in the loop: balancer-fw.elf under simavr balances the simulated ball
+# (lock-step, a watchdog check, and real time over the pty). Installs simavr when missing.
+firmware-simavr: $(STAMP) firmware-avr
+	@if [ ! -e /usr/include/simavr/sim_avr.h ]; then \
+	  echo "firmware-simavr: installing simavr libsimavr-dev (apt-get)"; \
+	  ($(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq \
+	    simavr libsimavr-dev) >$(FW_OUT).simavr-apt.log 2>&1 || true; \
+	fi; \
+	if [ ! -e /usr/include/simavr/sim_avr.h ] || ! command -v avr-gcc >/dev/null 2>&1; then \
+	  echo "firmware-simavr: SKIPPED: needs avr-gcc and libsimavr-dev, which could not be installed"; \
+	  exit 0; \
+	fi; \
+	$(PY) -m pytest -q tests/test_firmware_avr_loop.py
 
 $(FW_OUT)/avr/balancer-fw.hex: $(FW_CORE) $(FW_HDRS) $(wildcard $(FW_AVR)/*.c $(FW_AVR)/*.h)
 	@mkdir -p $(FW_OUT)/avr

@@ -33,9 +33,10 @@ def _add_config(p: argparse.ArgumentParser) -> None:
 
 
 def _add_firmware(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--firmware", choices=("python", "native"), default="python",
+    p.add_argument("--firmware", choices=("python", "native", "avr"), default="python",
                    help="the simulated rig's firmware: python (the emulator, default) or native "
-                        "(the C firmware core of firmware_protocol/c, built with gcc on first use)")
+                        "(the C firmware core of firmware_protocol/c, built with gcc on first use) or "
+                        "avr (the ATmega328P image itself under simavr)")
 
 
 def build_parser() -> argparse.ArgumentParser:

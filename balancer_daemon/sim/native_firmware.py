@@ -33,8 +33,8 @@ from firmware_protocol import ResetCause
 __all__ = ["NativeFirmware", "NativeFirmwareError", "build_library", "load_library",
            "make_firmware", "FIRMWARE_KINDS", "C_DIR", "NATIVE_FIRMWARE_BUILD"]
 
-#: What ``--firmware`` accepts: the Python emulator or the C core.
-FIRMWARE_KINDS = ("python", "native")
+#: What ``--firmware`` accepts: the Python emulator, the C core, the AVR image under simavr.
+FIRMWARE_KINDS = ("python", "native", "avr")
 
 C_DIR = Path(firmware_protocol.__file__).resolve().parent / "c"
 _SOURCES = ("bal_wire.c", "bal_fw.c")
@@ -154,6 +154,21 @@ def _us(t: float) -> int:
     return round(t * 1e6)
 
 
+def beam_bitmap(rig, nbytes: int) -> bytes:
+    """The grid's beam states with the ball where it truly is: bit ``i`` is beam ``i``, the x
+    beams from -x to +x first, then the y beams (the layout of ``bal_grid_measure``)."""
+    bits = bytearray(nbytes)
+    p, grid = rig.plant, rig.grid
+    half, k_max = 0.5 * grid.plate_size, (grid.beams_x - 1) // 2
+    if p.on_plate and -half <= p.x <= half and -half <= p.y <= half:
+        for offset, c in ((0, p.x), (grid.beams_x, p.y)):
+            lo, hi = grid.shadowed(c)
+            for k in range(lo, hi + 1):
+                i = offset + k + k_max
+                bits[i >> 3] |= 1 << (i & 7)
+    return bytes(bits)
+
+
 class NativeFirmware:
     """The C firmware core driving a :class:`~balancer_daemon.sim.rig.SimulatedRig`.
 
@@ -198,8 +213,6 @@ class NativeFirmware:
             watchdog_us=100_000, scan_period_us=self.scan_period_us,
             scan_rate_mhz=round(cfg.sensor.scan_rate_hz * 1000),
             grid_beams_x=grid.beams_x, grid_beams_y=grid.beams_y, latency_scans=latency)
-        self._k_max = (grid.beams_x - 1) // 2
-        self._half_m = 0.5 * grid.plate_size
         self._nbytes = (2 * 64 + 7) // 8
         self.t = 0.0
         self.boot_time = 0.0
@@ -273,15 +286,7 @@ class NativeFirmware:
         """The beam bitmap of a scan now, or None for a lost scan (the rig's dropouts)."""
         if self.rig.scan() is None:
             return None
-        bits = bytearray(self._nbytes)
-        p, grid, half = self.rig.plant, self.rig.grid, self._half_m
-        if p.on_plate and -half <= p.x <= half and -half <= p.y <= half:
-            for offset, c in ((0, p.x), (grid.beams_x, p.y)):
-                lo, hi = grid.shadowed(c)
-                for k in range(lo, hi + 1):
-                    i = offset + k + self._k_max
-                    bits[i >> 3] |= 1 << (i & 7)
-        return bytes(bits)
+        return beam_bitmap(self.rig, self._nbytes)
 
     def _after_step(self) -> None:
         st = self._state
@@ -352,11 +357,15 @@ class NativeFirmware:
 
 
 def make_firmware(kind: str, cfg, rig, send: Callable[[bytes], None]):
-    """``"python"``: the emulator; ``"native"``: the C core.  The one place that chooses."""
+    """``"python"``: the emulator; ``"native"``: the C core; ``"avr"``: the ATmega328P image
+    under simavr.  The one place that chooses."""
     if kind == "native":
         return NativeFirmware(cfg, rig, send)
+    if kind == "avr":
+        from .avr_firmware import AvrFirmware
+        return AvrFirmware(cfg, rig, send)
     if kind == "python":
         from .firmware import FirmwareEmulator
         return FirmwareEmulator(cfg, rig, send)
-    raise ValueError(f"unknown firmware {kind!r}: expected 'python' or 'native'")
+    raise ValueError(f"unknown firmware {kind!r}: expected one of {', '.join(FIRMWARE_KINDS)}")
 

@@ -1,0 +1,74 @@
+"""The exact image a user flashes balances the ball: balancer-fw.elf under simavr in the rig.
+
+Needs Debian's gcc-avr/avr-libc (the image) and simavr/libsimavr-dev (the simulator);
+``make firmware-simavr`` installs them and runs this file.  Without them the tests skip.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+
+from balancer_daemon.simulation import run_lockstep, run_realtime, score
+
+pytestmark = pytest.mark.skipif(
+    not (shutil.which("avr-gcc") and Path("/usr/include/simavr/sim_avr.h").exists()
+         and (shutil.which("gcc") or shutil.which("cc"))),
+    reason="needs gcc-avr + avr-libc and simavr + libsimavr-dev (make firmware-simavr installs them)")
+
+
+def _answered_by_the_image(result) -> bool:
+    """IDENTIFY of the AVR image: not the emulator's build, not the native core's."""
+    ready = [str(e[1]) for e in result.events if str(e[1]).startswith("ready")]
+    return bool(ready) and "0x51D00001" not in ready[0] and "0x51D0C001" not in ready[0]
+
+
+def test_lockstep_step_balances_with_the_avr_image(cfg):
+    result = run_lockstep(cfg, "step", firmware_kind="avr")
+    m = score(cfg, "step", result)
+    assert _answered_by_the_image(result)
+    assert result.fell_off_at is None and not m["ball_lost"]
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.7
+    assert m["overshoot_pct"] < 5.0 and m["steady_state_rms_mm"] < 0.5
+
+
+def test_the_image_levels_the_plate_when_the_host_goes_quiet(cfg):
+    """The hardware timer's watchdog: after the host's last command, the servo pulses go back
+    to level by themselves."""
+    from balancer_daemon.sim.avr_firmware import AvrFirmware
+    from balancer_daemon.sim.rig import SimulatedRig
+    from firmware_protocol import Hello, Servo, encode
+
+    rig = SimulatedRig(cfg)
+    fw = AvrFirmware(cfg, rig, send=lambda b: None)
+    fw.boot(0.0)
+    fw.advance(0.05)
+    fw.receive(encode(Hello()), 0.05)
+    t = 0.05
+    while t < 0.30:                      # commands at 200 Hz ...
+        t += 0.005
+        fw.advance(t)
+        fw.receive(encode(Servo(0.1, -0.05)), t)
+    fw.advance(0.30)
+    assert rig.servo_x.target == pytest.approx(0.1, abs=0.002)
+    fw.advance(0.60)                     # ... then silence: level within 100 ms + slew
+    assert rig.servo_x.target == pytest.approx(0.0, abs=0.001)
+    assert rig.servo_y.target == pytest.approx(0.0, abs=0.001)
+    fw.close()
+
+
+@pytest.mark.slow
+def test_realtime_over_the_pty_with_the_avr_image(cfg):
+    """``balancer simrig --firmware avr``: the daemon over the pty, the image under simavr.
+
+    Slow-marked: simavr runs the MCU only about 3.4 times faster than real time, which leaves
+    a loaded 2-core CI machine too little headroom to keep the rig's real-time schedule."""
+    result = run_realtime(cfg, "hold", duration_s=1.5, lead_s=0.5, firmware_kind="avr")
+    m = score(cfg, "hold", result)
+    assert _answered_by_the_image(result)
+    assert result.fell_off_at is None and not m["ball_lost"]
+    t, x, y = result.truth[-1]
+    assert math.hypot(x, y) < 0.010
