@@ -130,14 +130,15 @@ void hw_uart_write(const uint8_t *p, uint8_t n)
 
 static uint16_t pulse_counts(int32_t centre_us, int8_t sign, int32_t angle_urad)
 {
-    /* pulse_us = centre + sign * angle * us_per_rad; |angle| <= 1.6e6 urad keeps the product
-     * within int32 for us_per_rad < 1300 */
-    int32_t us = centre_us + (int32_t)sign * (angle_urad * SERVO_US_PER_RAD / 1000000L);
-    if (us < SERVO_MIN_US)
-        us = SERVO_MIN_US;
-    if (us > SERVO_MAX_US)
-        us = SERVO_MAX_US;
-    return (uint16_t)(us * 2); /* 0.5 us per count */
+    /* counts = 2 * (centre + sign * angle * us_per_rad), Timer1 counting 0.5 us: computed in
+     * counts, so one count (785 urad at 637 us/rad) is the resolution; |angle| <= 1.6e6 urad
+     * keeps the product within int32 for us_per_rad < 670 */
+    int32_t counts = 2 * centre_us + (int32_t)sign * (angle_urad * (2 * SERVO_US_PER_RAD) / 1000000L);
+    if (counts < 2 * SERVO_MIN_US)
+        counts = 2 * SERVO_MIN_US;
+    if (counts > 2 * SERVO_MAX_US)
+        counts = 2 * SERVO_MAX_US;
+    return (uint16_t)counts;
 }
 
 void hw_servo_set(int32_t x_urad, int32_t y_urad)
