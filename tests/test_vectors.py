@@ -79,7 +79,7 @@ def test_cobs_vectors_encode_and_decode_both_ways(vector):
     from cobs import cobs
     raw, encoded = bytes.fromhex(vector["raw_hex"]), bytes.fromhex(vector["encoded_hex"])
     assert cobs.encode(raw) == encoded and cobs.decode(encoded) == raw
-    # n raw bytes take n + 1 + (n - 1) // 254 encoded: no code byte after a final full block
+    # these n raw bytes take n + 1 + (n - 1) // 254 encoded: no code byte after a final full block
     assert len(encoded) == len(raw) + 1 + max(0, len(raw) - 1) // 254
 
 
