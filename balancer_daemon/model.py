@@ -604,14 +604,16 @@ def plate_rate_accel(x: float, y: float, phi_x: float, phi_y: float, phidot_x: f
     at the rate a planned move asks for).  The still-plate inverse model leaves them out;
     a feedforward and a predictor that know the plate rate can put them back.
     """
-    d, rp = p.d, p.r_p
-    ty = math.atan(rp * phi_y / d)
-    txd = rp * d * phidot_x / (d * d + rp * rp * phi_x * phi_x)
-    tyd = rp * d * phidot_y / (d * d + rp * rp * phi_y * phi_y)
-    u, v = x - 0.5 * p.L, y - 0.5 * p.L
+    kl = p.r_p / p.d
+    # theta' = kl cos^2(theta) phi' and sin/cos of theta_y without a trig call (the linkage)
+    ax_ = kl * phi_x
+    txd = kl * phidot_x / (1.0 + ax_ * ax_)
+    sty, cty, sly = linkage_sin_cos(phi_y, kl)
+    tyd = sly * phidot_y
+    half_L = 0.5 * p.L
+    u, v = x - half_L, y - half_L
     k = 5.0 / 7.0
-    cross = txd * tyd * math.cos(ty)
-    sty = math.sin(ty)
+    cross = txd * tyd * cty
     return (k * (txd * txd * u + cross * v),
             k * (tyd * tyd * v + cross * u + txd * txd * sty * sty * v))
 
@@ -630,7 +632,10 @@ def feedforward_accel(x: float, y: float, ax: float, ay: float, jx: float, jy: f
       ``phi``, returned as ``phi / alpha``.
     """
     al = m.alpha
-    cx, cy = plate_rate_accel(x, y, al * ax, al * ay, al * jx, al * jy, p)
+    if jx == 0.0 and jy == 0.0:           # the plate is not turning (constant acceleration)
+        cx = cy = 0.0
+    else:
+        cx, cy = plate_rate_accel(x, y, al * ax, al * ay, al * jx, al * jy, p)
     return (_exact_linear(ax - cx, p, al), _exact_linear(ay - cy, p, al))
 
 
