@@ -56,6 +56,13 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+def _add_firmware(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--firmware", choices=("python", "native", "avr"), default="python",
+                   help="the simulated rig's firmware: python (the emulator, default) or native "
+                        "(the C firmware core of firmware_protocol/c, built with gcc on first use) or "
+                        "avr (the ATmega328P image itself under simavr)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="balancer",
@@ -71,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Print the physics model of the configured rig.")
     _add_config(p)
     p.add_argument("--json", action="store_true", help="print one JSON object (SI floats)")
+    p.add_argument("--move-mm", type=float, default=30.0, metavar="MM",
+                   help="length of the rest-to-rest move whose least time is shown (default 30)")
     p.set_defaults(func=cmd_model)
 
     p = sub.add_parser("design", help="propose PID gains from a settling time and overshoot",
@@ -97,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON ('-' for stdout)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    _add_sizes(p)
+    _add_firmware(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("simrig", help="start the simulated rig on a pseudo-terminal",
@@ -111,6 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds (default: run until stopped)")
     p.add_argument("--truth", metavar="FILE", help="write the true ball trajectory as CSV on exit")
     p.add_argument("--epoch", type=float, default=None, help=argparse.SUPPRESS)  # CLOCK_MONOTONIC t=0
+    _add_firmware(p)
     p.set_defaults(func=cmd_simrig)
 
     p = sub.add_parser("run", help="run the controller against a rig (real or simulated)",
@@ -122,6 +134,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", choices=scenario_names(), default="hold",
                    help="reference trajectory to follow (default hold = centre)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV on exit")
+    _add_sizes(p)
+    p.add_argument("--target", metavar="X_MM,Y_MM",
+                   help="move the ball to this point (mm from the plate centre) by a planned "
+                        "time-optimal move, after catching it at the centre")
+    p.add_argument("--waypoints", metavar="'X,Y X,Y ...'",
+                   help="planned moves through these points (mm), in order")
+    p.add_argument("--dwell-s", type=float, default=1.0, metavar="S",
+                   help="rest at each waypoint (default 1 s)")
+    p.add_argument("--loop", action="store_true", help="go round the waypoints forever")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("demo", help="the `make demo` job: step and circle over a pty, with plots",
@@ -151,6 +172,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_sizes(p: argparse.ArgumentParser) -> None:
+    """The scenario size options (balancer_daemon.sizing checks them against the rig)."""
+    g = p.add_argument_group("scenario size (checked against the plate and the rig's limits)")
+    g.add_argument("--amplitude-mm", type=float, metavar="MM",
+                   help="step: a planned step of this length, from -MM/2 to +MM/2 along x")
+    g.add_argument("--radius-mm", type=float, metavar="MM", help="circle: radius")
+    g.add_argument("--side-mm", type=float, metavar="MM", help="square: side")
+    g.add_argument("--size-mm", type=float, metavar="MM", help="figure8: half-width")
+    g.add_argument("--period-s", type=float, metavar="S", help="circle, square, figure8: period")
+
+
 # --------------------------------------------------------------------------- commands
 
 def _load(args) -> "object":
@@ -167,7 +199,9 @@ def cmd_model(args) -> int:
     cfg = _load(args)
     from .report import format_model_report, model_report
 
-    report = model_report(cfg)
+    if not (args.move_mm > 0 and args.move_mm < 1e6):
+        raise UsageError(f"--move-mm must be a length > 0 mm, got {args.move_mm}")
+    report = model_report(cfg, move_m=args.move_mm * 1e-3)
     if args.json:
         print(json.dumps(report, indent=2, sort_keys=True))
     else:

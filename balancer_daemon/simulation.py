@@ -34,7 +34,7 @@ from .link import Link
 from .loop import ControlLoop
 from .runner import Runner
 from .sim import metrics as M
-from .sim.firmware import FirmwareEmulator
+from .sim.native_firmware import make_firmware
 from .sim.loopback import loopback_pair
 from .sim.rig import SimulatedRig
 from .sim.scenarios import SCENARIOS, Scenario, get_scenario
@@ -47,10 +47,11 @@ __all__ = ["Scenario", "SCENARIOS", "RunResult", "run_lockstep", "run_realtime",
 TICK_PHASE_S = 0.0005
 
 
-def trajectory_of(scenario: Scenario | str) -> tr.Trajectory:
-    """A fresh trajectory object for a registry entry (what the daemon follows)."""
+def trajectory_of(scenario: Scenario | str, cfg=None) -> tr.Trajectory:
+    """A fresh trajectory object for a registry entry (what the daemon follows); ``cfg``
+    gives planned shapes (``limits="rig"``) the rig's limits."""
     spec = get_scenario(scenario).trajectory
-    return tr.build(spec.kind, spec.args)
+    return tr.build(spec.kind, spec.args, cfg)
 
 
 @dataclass
@@ -76,10 +77,12 @@ class RunResult:
 
 def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, loop_factory: Callable | None = None,
-                 progress: Callable[[float, float], None] | None = None) -> RunResult:
+                 progress: Callable[[float, float], None] | None = None,
+                 firmware_kind: str = "python") -> RunResult:
     """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
 
     ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
+    ``firmware_kind``: ``"python"`` (the emulator) or ``"native"`` (the C firmware core).
     """
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
@@ -88,10 +91,10 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     clock = VirtualClock(0.0)
     host_end, device_end = loopback_pair()
     rig = SimulatedRig(cfg, *sc.world.initial, seed=seed)
-    firmware = FirmwareEmulator(cfg, rig, send=device_end.write)
+    firmware = make_firmware(firmware_kind, cfg, rig, send=device_end.write)
     link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
                             opener=lambda url, baud: host_end)
-    loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc), t0=0.0)
+    loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc, cfg), t0=0.0)
     runner = Runner(loop, link, clock, period)
     firmware.boot(0.0)
     kicks = list(sc.kicks)
@@ -125,7 +128,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
 
 def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, config_path: str | None = None,
-                 lead_s: float = 1.0) -> RunResult:
+                 lead_s: float = 1.0, firmware_kind: str = "python") -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
     the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC."""
     sc = get_scenario(scenario)
@@ -138,14 +141,15 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         epoch = clock.now() + lead_s            # scenario t = 0 for both processes
         cmd = [sys.executable, "-m", "balancer_daemon.cli", "simrig", "--link", str(link_path),
                "--scenario", sc.name, "--seed", str(seed), "--truth", str(truth_path),
-               "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0)]
+               "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0),
+               "--firmware", firmware_kind]
         if config_path:
             cmd += ["--config", str(config_path)]
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             _wait_for(link_path, child, clock, timeout_s=15.0)
             link = Link.from_config(cfg.serial, str(link_path), clock=clock)
-            loop = ControlLoop(cfg, trajectory_of(sc), t0=epoch)
+            loop = ControlLoop(cfg, trajectory_of(sc, cfg), t0=epoch)
             records: list = []
             runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=records.append)
             # handshake and level before the scenario starts, then the scored part
@@ -259,12 +263,28 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: str, mode: str, duration, seed):
+def _run(cfg, name: "str | Scenario", mode: str, duration, seed, firmware_kind: str = "python"):
     if mode == "lockstep":
-        long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
-        return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None)
+        long_run = (duration or get_scenario(name).duration_s) >= 60.0
+        return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
+                            firmware_kind=firmware_kind)
     source = cfg.source if cfg.source and os.path.exists(cfg.source) else None
-    return run_realtime(cfg, name, duration, seed, config_path=source)
+    return run_realtime(cfg, name, duration, seed, config_path=source, firmware_kind=firmware_kind)
+
+
+def _sized(cfg, args, text=None):
+    """The scenario of ``args``, resized by its size options (balancer_daemon.sizing); what
+    was resized is said on ``text`` (default stdout)."""
+    from .sizing import size_options, size_scenario
+
+    sc, notes = size_scenario(args.scenario, cfg, **size_options(args))
+    if getattr(args, "mode", "lockstep") == "realtime" and sc.world != get_scenario(args.scenario).world:
+        # the simulated rig in its own process builds the registry's world by name
+        notes.append("realtime: the simulated rig starts the ball where the registry's "
+                     f"{sc.name} does; the daemon first brings it to the start")
+    for n in notes:
+        print(f"  {n}", file=text or sys.stdout)
+    return sc
 
 
 def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):
@@ -299,9 +319,16 @@ def run_scenario_command(cfg, args) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed)
-    metrics = score(cfg, args.scenario, result)
+    from .sim.native_firmware import NativeFirmwareError
+
     text = sys.stderr if "-" in (args.json, args.csv) else sys.stdout  # stdout carries data
+    sc = _sized(cfg, args, text)
+    try:
+        result = _run(cfg, sc, args.mode, args.duration, args.seed,
+                      getattr(args, "firmware", "python"))
+    except NativeFirmwareError as exc:
+        raise UsageError(str(exc)) from None
+    metrics = score(cfg, sc, result)
     print(format_summary(metrics), file=text)
     _outputs(cfg, result, metrics, args.json, args.csv, args.plot)
     for what, path in (("metrics", args.json), ("telemetry", args.csv), ("plot", args.plot)):
