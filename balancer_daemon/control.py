@@ -27,6 +27,7 @@ import math
 import os
 import socket
 import stat
+import sys
 import threading
 from dataclasses import dataclass, field, fields as dc_fields
 from pathlib import Path
@@ -56,6 +57,10 @@ RECV_BYTES = 65536
 SUBSCRIBER_BACKLOG_BYTES = 65536
 #: Unsent bytes (replies) after which a client that never reads is disconnected.
 CLIENT_BACKLOG_BYTES = 1 << 20
+#: The interpreter's thread switch interval while a server runs, s: the workers (``save``'s
+#: YAML round trip, the recorder) hold the GIL at most this long before the loop's thread gets
+#: it back (Python's default, 5 ms, is a whole control period).
+SWITCH_INTERVAL_S = 0.0005
 _NO_LINE = object()
 
 
@@ -691,4 +696,6 @@ def open_control_server(cfg: Config, runner) -> ControlServer | None:
         except OSError as exc:
             log.warning("tune save disabled: cannot read %s: %s", cfg.source, exc)
     log.info("control socket on %s", path)
+    if sys.getswitchinterval() > SWITCH_INTERVAL_S:
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
     return ControlServer(runner, Tuning(cfg), listener, saver=saver, socket_path=path)
