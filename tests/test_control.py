@@ -8,14 +8,15 @@ import re
 import shutil
 import socket
 import stat
+import sys
 
 import pytest
 
 from balancer_daemon import trajectories as tr
 from balancer_daemon.clock import VirtualClock
 from balancer_daemon.config import load_config
-from balancer_daemon.control import (MAX_LINE_BYTES, RECV_BYTES, REQUESTS_PER_TICK, ControlServer,
-                                     _inline, bind_control_socket, open_control_server)
+from balancer_daemon.control import (MAX_LINE_BYTES, RECV_BYTES, REQUESTS_PER_TICK,
+                                     SWITCH_INTERVAL_S, ControlServer, _inline, bind_control_socket, open_control_server)
 from balancer_daemon.link import Link
 from balancer_daemon.loop import ControlLoop
 from balancer_daemon.runner import Runner
@@ -482,7 +483,11 @@ def test_open_control_server_warns_and_goes_on_without_a_socket(cfg, tmp_path, c
 def test_a_real_listener_serves_clients(cfg, tmp_path):
     bench = Bench(cfg)
     cfg = bench.cfg.replace(**{"daemon.control_socket": str(tmp_path / "c.sock")})
+    before = sys.getswitchinterval()
     server = open_control_server(cfg, bench.runner)
+    # the workers give the GIL back to the loop's thread within a fraction of a period
+    assert sys.getswitchinterval() <= SWITCH_INTERVAL_S
+    sys.setswitchinterval(before)
     server.spawn = _inline
     bench.runner.on_tick = server.service
     try:
