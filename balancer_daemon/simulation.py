@@ -310,7 +310,8 @@ def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=Non
         write_or_rescue(str(plot_path), "plot" + Path(plot_path).suffix,
                         lambda p: plot_run(p, result.records, result.truth, title=title,
                                            plate_half_m=cfg.rig.L / 2,
-                                           phi_limit_rad=cfg.limits.phi_max, marks=kicks), say)
+                                           phi_limit_rad=cfg.limits.phi_max, marks=kicks,
+                                           servo_limit_rad=cfg.servo.angle_max_rad), say)
 
 
 def run_scenario_command(cfg, args) -> int:

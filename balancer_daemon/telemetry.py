@@ -150,7 +150,7 @@ def _state_runs(t: Sequence[float], states: Sequence[str]) -> list[tuple[float, 
 
 def plot_run(path: str | Path, records: Sequence, truth: Sequence[tuple[float, float, float]] | None = None,
              title: str = "", plate_half_m: float | None = None, phi_limit_rad: float | None = None,
-             marks: Sequence[tuple[float, str]] = ()) -> Path:
+             marks: Sequence[tuple[float, str]] = (), servo_limit_rad: float | None = None) -> Path:
     """Figure of a run: x and y (true, estimate, reference), servo angles, and the x-y path.
 
     Parameters
@@ -163,7 +163,10 @@ def plot_run(path: str | Path, records: Sequence, truth: Sequence[tuple[float, f
     plate_half_m : float, optional
         Half the plate side, m: the x-y panel is framed on the plate and shows its edge.
     phi_limit_rad : float, optional
-        The commanded angle limit, drawn on the servo panel so saturation shows.
+        The commanded angle limit (``limits.phi_max``), drawn on the servo panel so
+        saturation shows.
+    servo_limit_rad : float, optional
+        The servo's mechanical limit (``servo.angle_max_rad``), drawn too.
     marks : sequence of (t, label)
         Instants marked on the time panels (disturbance kicks), s.
 
@@ -199,11 +202,15 @@ def plot_run(path: str | Path, records: Sequence, truth: Sequence[tuple[float, f
     axes[0].legend(loc="best", fontsize=8, ncol=2)
     axes[2].plot(t, [r.phi_x for r in records], label="phi_x", lw=1.0)
     axes[2].plot(t, [r.phi_y for r in records], label="phi_y", lw=1.0)
-    if phi_limit_rad:
+    limits = [(v, style, label) for v, style, label in
+              ((phi_limit_rad, ":", "command limit"), (servo_limit_rad, "--", "servo limit")) if v]
+    for v, style, label in limits:
         for sign in (1.0, -1.0):
-            axes[2].axhline(sign * phi_limit_rad, color="tab:red", lw=0.8, ls=":",
-                            label="angle limit" if sign > 0 else None)
-        axes[2].set_ylim(-1.15 * phi_limit_rad, 1.15 * phi_limit_rad)
+            axes[2].axhline(sign * v, color="tab:red", lw=0.8, ls=style,
+                            label=label if sign > 0 else None)
+    if limits:
+        top = 1.12 * max(v for v, _, _ in limits)
+        axes[2].set_ylim(-top, top)
     axes[2].set_ylabel("servo angle [rad]")
     axes[2].set_xlabel("t [s]")
     axes[2].grid(alpha=0.3)
@@ -215,8 +222,9 @@ def plot_run(path: str | Path, records: Sequence, truth: Sequence[tuple[float, f
     for tm, label in marks:
         for ax in axes:
             ax.axvline(tm, color="tab:purple", lw=0.9, ls="-.", zorder=1)
-        axes[0].annotate(label, (tm, 1.0), xycoords=("data", "axes fraction"), fontsize=7,
-                         color="tab:purple", ha="left", va="top", rotation=90)
+        axes[0].annotate(label, (tm, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
+                         textcoords="offset points", fontsize=7, color="tab:purple", ha="left",
+                         va="top", rotation=90)
     handles, labels = axes[2].get_legend_handles_labels()
     handles += [Patch(color=STATE_COLOURS[s], alpha=0.5) for s in STATE_COLOURS if s in shaded]
     labels += [s.lower().replace("_", " ") for s in STATE_COLOURS if s in shaded]

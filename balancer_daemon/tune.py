@@ -841,7 +841,8 @@ def run_plot_command(cfg, args) -> int:
     out = args.output or str(Path(args.file).with_suffix(".png"))
     plot_run(out, records, truth, title=f"{Path(args.file).name}: {len(records)} ticks, "
              f"{records[0].t:.2f} to {records[-1].t:.2f} s from its first row",
-             plate_half_m=cfg.rig.L / 2, phi_limit_rad=cfg.limits.phi_max)
+             plate_half_m=cfg.rig.L / 2, phi_limit_rad=cfg.limits.phi_max,
+             servo_limit_rad=cfg.servo.angle_max_rad)
     print(json.dumps({"plot": out}) if args.json else f"plot: {out}")
     return EXIT_OK
 
