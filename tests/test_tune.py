@@ -109,15 +109,24 @@ def test_says_so_when_no_daemon_runs(tmp_path, capsys):
     assert code == 2 and "nobody listens" in err and "Traceback" not in err
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root opens any socket")
-def test_says_so_when_the_socket_is_not_theirs(tmp_path, capsys):
+def test_says_so_when_the_socket_is_not_theirs(tmp_path, capsys, monkeypatch):
+    import balancer_daemon.tune as tune_module
+
+    class Refused(socket.socket):
+        """What a user outside the socket's group meets (root, running the tests, never
+        does): connect() fails with EACCES."""
+
+        def connect(self, _address):
+            raise PermissionError(13, "Permission denied")
+
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     srv.bind(str(tmp_path / "c.sock"))
     srv.listen(1)
-    os.chmod(tmp_path / "c.sock", 0)
+    monkeypatch.setattr(tune_module.socket, "socket", Refused)
     code, _, err = tune(capsys, "tune", "get", "--socket", str(tmp_path / "c.sock"))
     srv.close()
-    assert code == 2 and "permission denied" in err
+    assert code == 2 and "permission denied on" in err and "usermod -aG" in err
+    assert "Traceback" not in err
 
 
 def test_every_command_has_an_example_and_json(capsys):
