@@ -220,3 +220,18 @@ def test_a_venv_the_daemon_user_cannot_reach_is_warned_about(tmp_path):
     assert str(private) in _unreadable_dirs(str(private / "bin" / "balancer"))
     private.chmod(0o755)
     assert str(private) not in _unreadable_dirs(str(private / "bin" / "balancer"))
+
+
+def test_the_installed_unit_lets_tune_save_replace_the_config(tmp_path):
+    """`balancer tune save` writes a temporary file beside /etc/balancer/balancer.yaml and
+    renames it: under ProtectSystem=strict the unit must open that one directory for writing,
+    and tmpfiles must give it to the daemon's group."""
+    from balancer_daemon.install import run_install
+
+    run_install(root=str(tmp_path), user="balancer", exec_cmd="/opt/b/bin/balancer",
+                out=lambda line: None)
+    unit = (tmp_path / "etc/systemd/system/balancer.service").read_text()
+    tmpfiles = (tmp_path / "etc/tmpfiles.d/balancer.conf").read_text()
+    assert "ProtectSystem=strict" in unit
+    assert "ReadWritePaths=/etc/balancer\n" in unit
+    assert "d /etc/balancer 2775 root balancer -" in tmpfiles
