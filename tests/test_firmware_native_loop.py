@@ -68,3 +68,33 @@ def test_sim_command_takes_the_firmware_option(capsys):
     assert "scenario hold" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         cli.main(["simrig", "--firmware", "fpga"])
+
+
+def test_a_library_directory_that_cannot_be_used_is_one_line(tmp_path, monkeypatch):
+    from balancer_daemon.sim.native_firmware import NativeFirmwareError, build_library
+
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("")
+    with pytest.raises(NativeFirmwareError, match="not a directory"):
+        build_library(not_a_dir)
+    monkeypatch.setenv("BALANCER_FW_LIB_DIR", str(not_a_dir / "below"))
+    with pytest.raises(NativeFirmwareError, match="cannot use"):
+        build_library()
+
+
+def test_the_default_cache_refuses_a_directory_others_can_write(tmp_path, monkeypatch):
+    """The cache's name in the shared temporary directory is guessable: a directory planted
+    there (writable by others) must not be where a library is loaded from."""
+    import os
+
+    from balancer_daemon.sim.native_firmware import NativeFirmwareError, build_library
+
+    monkeypatch.delenv("BALANCER_FW_LIB_DIR", raising=False)
+    monkeypatch.setattr("tempfile.gettempdir", lambda: str(tmp_path))
+    planted = tmp_path / f"balancer-fw-{os.getuid()}"
+    planted.mkdir()
+    planted.chmod(0o777)
+    with pytest.raises(NativeFirmwareError, match="others can write"):
+        build_library()
+    planted.chmod(0o700)
+    assert build_library().parent == planted

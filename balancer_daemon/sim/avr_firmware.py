@@ -24,7 +24,8 @@ from typing import Callable
 import firmware_protocol
 from firmware_protocol import ResetCause
 
-from .native_firmware import NativeFirmwareError, _cache_dir, beam_bitmap
+from .native_firmware import (NativeFirmwareError, _cache_dir, beam_bitmap, c_compiler,
+                              compile_library, prepare_dir)
 
 __all__ = ["AvrFirmware", "AvrFirmwareError", "build_image", "build_bridge"]
 
@@ -63,24 +64,18 @@ def build_bridge(out_dir: str | Path | None = None) -> Path:
     if not Path("/usr/include/simavr/sim_avr.h").exists():
         raise AvrFirmwareError("running the AVR image needs simavr: apt-get install simavr "
                                "libsimavr-dev")
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    cc = c_compiler()
     if not cc:
         raise AvrFirmwareError("building the simavr bridge needs a C compiler (gcc or cc)")
-    out = Path(out_dir) if out_dir is not None else _cache_dir()
+    out = prepare_dir(Path(out_dir) if out_dir is not None else _cache_dir(),
+                      private=out_dir is None and "BALANCER_FW_LIB_DIR" not in os.environ,
+                      error=AvrFirmwareError)
     stamp = f"{_BRIDGE_SRC.stat().st_mtime_ns:x}-{_BRIDGE_SRC.stat().st_size:x}"
     lib = out / f"libavrrig-{stamp}.so"
     if lib.exists():
         return lib
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = lib.with_name(f"{lib.name}.{os.getpid()}.tmp")
-    done = subprocess.run([cc, "-std=gnu99", "-O2", "-shared", "-fPIC", str(_BRIDGE_SRC),
-                           "-lsimavr", "-o", str(tmp)], capture_output=True, text=True)
-    if done.returncode != 0:
-        tmp.unlink(missing_ok=True)
-        first = (done.stderr.strip().splitlines() or ["(no message)"])[0]
-        raise AvrFirmwareError(f"building the simavr bridge failed: {first}")
-    os.replace(tmp, lib)
-    return lib
+    args = ["-std=gnu99", "-O2", "-shared", "-fPIC", str(_BRIDGE_SRC), "-lsimavr"]
+    return compile_library(cc, args, lib, "the simavr bridge", error=AvrFirmwareError)
 
 
 def _load(path: Path) -> ctypes.CDLL:

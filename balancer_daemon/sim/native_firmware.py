@@ -62,8 +62,57 @@ def _digest() -> str:
 
 
 def _cache_dir() -> Path:
+    """Where built libraries are kept: ``$BALANCER_FW_LIB_DIR``, else a per-user directory in
+    the temporary directory (checked by :func:`prepare_dir`: a shared ``/tmp`` must not let
+    another user plant a library there that this one would load)."""
     env = os.environ.get("BALANCER_FW_LIB_DIR")
     return Path(env) if env else Path(tempfile.gettempdir()) / f"balancer-fw-{os.getuid()}"
+
+
+def prepare_dir(out: Path, private: bool, error: type[Exception] = NativeFirmwareError) -> Path:
+    """Create ``out`` (mode 0700) if needed; one-line ``error`` if it cannot be used.
+
+    ``private``: the directory must also be this user's and writable by nobody else (the
+    default cache, whose name anyone can guess).
+    """
+    try:
+        out.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = out.stat()
+    except FileExistsError:
+        raise error(f"cannot use {out} for the firmware build: it is not a directory") from None
+    except OSError as exc:
+        raise error(f"cannot use {out} for the firmware build: {exc.strerror or exc} "
+                    "(set BALANCER_FW_LIB_DIR to a directory of yours)") from None
+    if private and (st.st_uid != os.getuid() or st.st_mode & 0o022):
+        raise error(f"{out} belongs to another user or others can write to it: not loading "
+                    "code from it (remove it, or set BALANCER_FW_LIB_DIR)")
+    return out
+
+
+def c_compiler() -> str | None:
+    """The host's C compiler: ``$CC``, else ``gcc``, else ``cc`` (None if there is none)."""
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def compile_library(cc: str, args: list[str], lib: Path, what: str,
+                    error: type[Exception] = NativeFirmwareError) -> Path:
+    """Run ``cc args -o TMP`` and move TMP to ``lib`` atomically (a concurrent build of the same
+    sources is harmless); a failure is one line of ``error`` naming ``what``."""
+    tmp = lib.with_name(f"{lib.name}.{os.getpid()}.tmp")
+    try:
+        done = subprocess.run([cc, *args, "-o", str(tmp)], capture_output=True, text=True)
+    except OSError as exc:
+        raise error(f"cannot run the C compiler {cc}: {exc.strerror or exc}") from None
+    if done.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        first = (done.stderr.strip().splitlines() or ["(no message)"])[0]
+        raise error(f"building {what} failed: {first}")
+    try:
+        os.replace(tmp, lib)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise error(f"cannot store {what} in {lib.parent}: {exc.strerror or exc}") from None
+    return lib
 
 
 def build_library(out_dir: str | Path | None = None) -> Path:
@@ -72,29 +121,20 @@ def build_library(out_dir: str | Path | None = None) -> Path:
     Raises
     ------
     NativeFirmwareError
-        No C compiler (``$CC``, ``gcc`` or ``cc``) on PATH, or the compiler failed.
+        No C compiler (``$CC``, ``gcc`` or ``cc``) on PATH, the compiler failed, or the
+        library directory cannot be used.
     """
-    out = Path(out_dir) if out_dir is not None else _cache_dir()
+    out = prepare_dir(Path(out_dir) if out_dir is not None else _cache_dir(),
+                      private=out_dir is None and "BALANCER_FW_LIB_DIR" not in os.environ)
     lib = out / f"libbalfw-{_digest()}.so"
     if lib.exists():
         return lib
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    cc = c_compiler()
     if not cc:
         raise NativeFirmwareError("the native firmware needs a C compiler (gcc or cc) and none "
                                   "is on PATH: install gcc, or use --firmware python")
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = lib.with_name(f"{lib.name}.{os.getpid()}.tmp")
-    cmd = [cc, *_CFLAGS, "-I", str(C_DIR), *[str(C_DIR / s) for s in _SOURCES], "-o", str(tmp)]
-    try:
-        done = subprocess.run(cmd, capture_output=True, text=True)
-    except OSError as exc:
-        raise NativeFirmwareError(f"cannot run the C compiler {cc}: {exc}") from None
-    if done.returncode != 0:
-        tmp.unlink(missing_ok=True)
-        first = (done.stderr.strip().splitlines() or ["(no message)"])[0]
-        raise NativeFirmwareError(f"building the native firmware failed: {first}")
-    os.replace(tmp, lib)       # atomic: a concurrent build of the same sources is harmless
-    return lib
+    args = [*_CFLAGS, "-I", str(C_DIR), *[str(C_DIR / s) for s in _SOURCES]]
+    return compile_library(cc, args, lib, "the native firmware")
 
 
 class _Config(ctypes.Structure):
