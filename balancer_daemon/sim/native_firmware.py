@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Callable
 
 import firmware_protocol
-from firmware_protocol import ResetCause
+from firmware_protocol import ANGLE_RANGE_URAD, ResetCause
 
 __all__ = ["NativeFirmware", "NativeFirmwareError", "build_library", "load_library",
            "make_firmware", "FIRMWARE_KINDS", "C_DIR", "NATIVE_FIRMWARE_BUILD"]
@@ -191,7 +191,13 @@ def load_library(path: str | Path | None = None) -> ctypes.CDLL:
 
 
 def _us(t: float) -> int:
+    """Seconds -> whole microseconds (the firmware clock)."""
     return round(t * 1e6)
+
+
+def _micro(value: float) -> int:
+    """An SI value in whole millionths: m -> um, rad -> urad, rad/s -> urad/s."""
+    return round(value * 1e6)
 
 
 def beam_bitmap(rig, nbytes: int) -> bytes:
@@ -199,9 +205,11 @@ def beam_bitmap(rig, nbytes: int) -> bytes:
     beams from -x to +x first, then the y beams (the layout of ``bal_grid_measure``)."""
     bits = bytearray(nbytes)
     p, grid = rig.plant, rig.grid
-    half, k_max = 0.5 * grid.plate_size, (grid.beams_x - 1) // 2
+    half = 0.5 * grid.plate_size
     if p.on_plate and -half <= p.x <= half and -half <= p.y <= half:
-        for offset, c in ((0, p.x), (grid.beams_x, p.y)):
+        # beam k of an axis (k = -k_max .. k_max) is bit offset + k + k_max
+        for offset, beams, c in ((0, grid.beams_x, p.x), (grid.beams_x, grid.beams_y, p.y)):
+            k_max = (beams - 1) // 2
             lo, hi = grid.shadowed(c)
             for k in range(lo, hi + 1):
                 i = offset + k + k_max
@@ -247,9 +255,9 @@ class NativeFirmware:
                                       "firmware reads at most 64 beams per axis")
         self._config = _Config(
             firmware_build=firmware_build & 0xFFFF_FFFF,
-            grid_pitch_um=_us(cfg.sensor.pitch_m),
-            servo_angle_max_urad=min(_us(cfg.servo.angle_max_rad), 1_570_796),
-            servo_slew_max_urad_s=_us(cfg.servo.slew_max_rad_s),
+            grid_pitch_um=_micro(cfg.sensor.pitch_m),
+            servo_angle_max_urad=min(_micro(cfg.servo.angle_max_rad), ANGLE_RANGE_URAD),
+            servo_slew_max_urad_s=_micro(cfg.servo.slew_max_rad_s),
             watchdog_us=100_000, scan_period_us=self.scan_period_us,
             scan_rate_mhz=round(cfg.sensor.scan_rate_hz * 1000),
             grid_beams_x=grid.beams_x, grid_beams_y=grid.beams_y, latency_scans=latency)
