@@ -14,6 +14,7 @@ from . import analysis as AN
 from . import model as M
 from . import planner as PL
 from . import trajectories as TR
+from .sim.metrics import step_band_m
 
 __all__ = ["model_report", "format_model_report", "motion_report", "DEFAULT_MOVE_M"]
 
@@ -88,7 +89,7 @@ def motion_report(cfg, move_m: float = DEFAULT_MOVE_M) -> dict:
         "followable": PL.MoveLimits(rl.accel_max_m_s2, min(rl.jerk_follow_m_s3, rl.jerk_max_m_s3)),
         "planned": plan,
     }
-    band = max(0.02 * D, 0.001)
+    band = step_band_m(D)
     move: dict = {"distance_m": D, "band_m": band, "reaction_s": rl.reaction_s}
     for name, lim in sets.items():
         prof = PL.rest_to_rest(0.0, D, lim)
