@@ -9,8 +9,8 @@ same files):
   FTDI latency timer);
 * ``/etc/sysusers.d/balancer.conf`` (the system user, in ``dialout``) and
   ``/etc/tmpfiles.d/balancer.conf`` (its directories);
-* ``/etc/balancer/balancer.yaml``, the reference config, only if there is none: an edited
-  config is never overwritten.
+* ``/etc/balancer/balancer.yaml``, the reference config (or the one ``--config`` names,
+  validated first), only if there is none: an edited config is never overwritten.
 
 ``--root DIR`` stages everything under ``DIR`` (packagers, tests) and runs nothing;
 ``--dry-run`` writes nothing and says what it would write.
@@ -99,8 +99,10 @@ def _exec_path(exec_cmd: str) -> str:
     return shlex.split(exec_cmd)[0]
 
 
-def plan(user: str = DEFAULT_USER, exec_cmd: str | None = None) -> list[InstallFile]:
-    """The files of an installation for ``user``, the unit starting ``exec_cmd``."""
+def plan(user: str = DEFAULT_USER, exec_cmd: str | None = None,
+         config_text: str | None = None) -> list[InstallFile]:
+    """The files of an installation for ``user``, the unit starting ``exec_cmd``; the config
+    is ``config_text`` (default: the packaged reference config)."""
     if not _USER_RE.match(user):
         raise UsageError(f"--user {user!r}: not a valid system user name "
                          "(lower case letters, digits, '_' and '-', at most 31)")
@@ -113,7 +115,8 @@ def plan(user: str = DEFAULT_USER, exec_cmd: str | None = None) -> list[InstallF
         InstallFile(UDEV_PATH, _fill(template("70-balancer.rules"), values)),
         InstallFile(SYSUSERS_PATH, _fill(template("balancer.sysusers"), values)),
         InstallFile(TMPFILES_PATH, _fill(template("balancer.tmpfiles"), values)),
-        InstallFile(CONFIG_PATH, template("balancer.yaml"), mode=0o644, keep_existing=True),
+        InstallFile(CONFIG_PATH, template("balancer.yaml") if config_text is None else config_text,
+                    mode=0o644, keep_existing=True),
     ]
 
 
@@ -136,13 +139,15 @@ def _unreadable_dirs(path: str) -> list[str]:
 
 def run_install(root: str | None = None, user: str = DEFAULT_USER, dry_run: bool = False,
                 exec_cmd: str | None = None, out: Callable[[str], None] = print,
-                runner: Callable[[list[str]], int] | None = None) -> int:
+                runner: Callable[[list[str]], int] | None = None,
+                config_text: str | None = None) -> int:
     """Write the files (under ``root`` if given); print each path and what is left to do.
 
     Returns the exit status.  ``runner`` runs the set-up commands of a real installation
-    (``systemd-sysusers``, ``systemd-tmpfiles``); injected by tests.
+    (``systemd-sysusers``, ``systemd-tmpfiles``); injected by tests.  ``config_text``: the
+    config to install (default: the packaged reference config).
     """
-    files = plan(user, exec_cmd)
+    files = plan(user, exec_cmd, config_text)
     base = Path(root) if root else Path("/")
     verb = "would write" if dry_run else "wrote"
     for f in files:
@@ -197,5 +202,12 @@ def _run_setup(cmd: list[str], out: Callable[[str], None],
 
 
 def run_install_command(args) -> int:
-    """``balancer install [--root DIR] [--user NAME] [--dry-run]``."""
-    return run_install(root=args.root, user=args.user, dry_run=args.dry_run)
+    """``balancer install [--config FILE] [--root DIR] [--user NAME] [--dry-run]``: with
+    ``--config``, that file (once it validates) is the config installed, not the reference."""
+    text = None
+    if getattr(args, "config", None):
+        from .config import load_config
+
+        load_config(args.config)  # a config that does not validate is refused (exit 2)
+        text = Path(args.config).read_text(encoding="utf-8")
+    return run_install(root=args.root, user=args.user, dry_run=args.dry_run, config_text=text)

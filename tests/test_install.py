@@ -220,3 +220,18 @@ def test_a_venv_the_daemon_user_cannot_reach_is_warned_about(tmp_path):
     assert str(private) in _unreadable_dirs(str(private / "bin" / "balancer"))
     private.chmod(0o755)
     assert str(private) not in _unreadable_dirs(str(private / "bin" / "balancer"))
+
+
+def test_install_with_config_installs_that_config_once_it_validates(tmp_path, capsys,
+                                                                    reference_config_path):
+    mine = tmp_path / "mine.yaml"
+    mine.write_text(reference_config_path.read_text().replace("kp: 40.0", "kp: 45.0", 1))
+    assert "kp: 45.0" in mine.read_text()
+    root, _ = _stage(tmp_path, capsys, "--config", str(mine))
+    assert (root / FILES[4]).read_text() == mine.read_text()
+    broken = tmp_path / "broken.yaml"
+    broken.write_text(mine.read_text().replace("kp: 45.0", "kpp: 45.0", 1))
+    other = tmp_path / "other"
+    assert cli.main(["--config", str(broken), "install", "--root", str(other)]) == 2
+    assert "unknown key" in capsys.readouterr().err
+    assert not other.exists()                       # nothing laid out from a broken config
