@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from balancer_daemon.sim.firmware import FIRMWARE_BUILD
+from balancer_daemon.sim.native_firmware import NATIVE_FIRMWARE_BUILD
 from balancer_daemon.simulation import run_lockstep, run_realtime, score
 
 pytestmark = pytest.mark.skipif(
@@ -23,7 +25,8 @@ pytestmark = pytest.mark.skipif(
 def _answered_by_the_image(result) -> bool:
     """IDENTIFY of the AVR image: not the emulator's build, not the native core's."""
     ready = [str(e[1]) for e in result.events if str(e[1]).startswith("ready")]
-    return bool(ready) and "0x51D00001" not in ready[0] and "0x51D0C001" not in ready[0]
+    others = (f"0x{FIRMWARE_BUILD:08X}", f"0x{NATIVE_FIRMWARE_BUILD:08X}")
+    return bool(ready) and not any(build in ready[0] for build in others)
 
 
 def test_lockstep_step_balances_with_the_avr_image(cfg):
@@ -64,8 +67,8 @@ def test_the_image_levels_the_plate_when_the_host_goes_quiet(cfg):
 def test_realtime_over_the_pty_with_the_avr_image(cfg):
     """``balancer simrig --firmware avr``: the daemon over the pty, the image under simavr.
 
-    Slow-marked: simavr runs the MCU only about 3.4 times faster than real time, which leaves
-    a loaded 2-core CI machine too little headroom to keep the rig's real-time schedule."""
+    Slow-marked: simavr runs the MCU only a few times faster than real time, which leaves a
+    loaded 2-core CI machine too little headroom to keep the rig's real-time schedule."""
     result = run_realtime(cfg, "hold", duration_s=1.5, lead_s=0.5, firmware_kind="avr")
     m = score(cfg, "hold", result)
     assert _answered_by_the_image(result)

@@ -49,8 +49,10 @@ def test_c_core_and_emulator_balance_alike(cfg):
     native = score(cfg, "disturbance", run_lockstep(cfg, "disturbance", firmware_kind="native"))
     python = score(cfg, "disturbance", run_lockstep(cfg, "disturbance", firmware_kind="python"))
     assert not native["ball_lost"]
-    assert native["max_deviation_mm"] == pytest.approx(python["max_deviation_mm"], abs=0.05)
-    assert native["steady_state_rms_mm"] == pytest.approx(python["steady_state_rms_mm"], abs=0.05)
+    # the same run to rounding (the C core's angles are whole urad): a figure apart by more
+    # than 1e-6 means the two firmwares behaved differently somewhere
+    for key in ("max_deviation_mm", "steady_state_rms_mm", "max_abs_phi_rad", "kick_resettle_s"):
+        assert native[key] == pytest.approx(python[key], rel=1e-6), key
 
 
 def test_realtime_over_the_pty_with_the_c_core(cfg):
