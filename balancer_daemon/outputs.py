@@ -23,8 +23,8 @@ from typing import Callable, Iterable, Mapping, Sequence
 
 from .errors import UsageError
 
-__all__ = ["check_output", "check_link", "check_out_dir", "image_types", "write_or_rescue",
-           "write_csv_output", "write_json_output", "STDOUT"]
+__all__ = ["check_output", "check_link", "check_out_dir", "check_stdout_once", "image_types",
+           "write_or_rescue", "write_csv_output", "write_json_output", "STDOUT"]
 
 STDOUT = "-"
 #: Where ``balancer simrig`` points its ``--link``: a symlink elsewhere is someone else's.
@@ -116,7 +116,8 @@ def check_stdout_once(options: Mapping[str, str | None]) -> bool:
     """At most one output may be stdout; returns whether one is (then text goes to stderr)."""
     on_stdout = [name for name, value in options.items() if value == STDOUT]
     if len(on_stdout) > 1:
-        raise UsageError(f"only one output can go to stdout, got {' and '.join(on_stdout)} -")
+        raise UsageError("only one output can go to stdout, got "
+                         + " and ".join(f"{name} -" for name in on_stdout))
     return bool(on_stdout)
 
 

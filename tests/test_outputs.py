@@ -44,7 +44,7 @@ def _refused(argv, capsys, needle):
     (["sim", "--plot", "{d}/run.xyz"], "unknown image type '.xyz'"),
     (["sim", "--plot", "{d}/run"], "no image type"),
     (["sim", "--plot", "-"], "cannot go to stdout"),
-    (["sim", "--json", "-", "--csv", "-"], "only one output can go to stdout"),
+    (["sim", "--json", "-", "--csv", "-"], "only one output can go to stdout, got --json - and --csv -"),
     (["simrig", "--truth", "{d}"], "is a directory"),
     (["simrig", "--truth", "-"], "cannot go to stdout"),
     (["simrig", "--link", "{f}"], "refusing to replace it"),
