@@ -16,7 +16,7 @@ from balancer_daemon.sim.firmware import FIRMWARE_BUILD
 from balancer_daemon.sim.native_firmware import NATIVE_FIRMWARE_BUILD
 from balancer_daemon.simulation import run_lockstep, run_realtime, score
 
-pytestmark = pytest.mark.skipif(
+needs_avr = pytest.mark.skipif(
     not (shutil.which("avr-gcc") and Path("/usr/include/simavr/sim_avr.h").exists()
          and (shutil.which("gcc") or shutil.which("cc"))),
     reason="needs gcc-avr + avr-libc and simavr + libsimavr-dev (make firmware-simavr installs them)")
@@ -29,6 +29,7 @@ def _answered_by_the_image(result) -> bool:
     return bool(ready) and not any(build in ready[0] for build in others)
 
 
+@needs_avr
 def test_lockstep_step_balances_with_the_avr_image(cfg):
     result = run_lockstep(cfg, "step", firmware_kind="avr")
     m = score(cfg, "step", result)
@@ -38,6 +39,7 @@ def test_lockstep_step_balances_with_the_avr_image(cfg):
     assert m["overshoot_pct"] < 5.0 and m["steady_state_rms_mm"] < 0.5
 
 
+@needs_avr
 def test_the_image_levels_the_plate_when_the_host_goes_quiet(cfg):
     """The hardware timer's watchdog: after the host's last command, the servo pulses go back
     to level by themselves."""
@@ -63,6 +65,7 @@ def test_the_image_levels_the_plate_when_the_host_goes_quiet(cfg):
     fw.close()
 
 
+@needs_avr
 @pytest.mark.slow
 def test_realtime_over_the_pty_with_the_avr_image(cfg):
     """``balancer simrig --firmware avr``: the daemon over the pty, the image under simavr.
@@ -75,3 +78,31 @@ def test_realtime_over_the_pty_with_the_avr_image(cfg):
     assert result.fell_off_at is None and not m["ball_lost"]
     t, x, y = result.truth[-1]
     assert math.hypot(x, y) < 0.010
+
+
+def test_the_rig_is_read_from_the_header_the_image_is_built_from(cfg):
+    """No copy of rig_config.h in Python: a config that differs from the header is refused,
+    whatever the header says."""
+    from balancer_daemon.sim.avr_firmware import AvrFirmwareError, _check_rig, image_rig
+    from balancer_daemon.sim.rig import SimulatedRig
+
+    h = image_rig()
+    rig = SimulatedRig(cfg)
+    assert h["RIG_GRID_PITCH_UM"] == round(cfg.sensor.pitch_m * 1e6)
+    assert (h["RIG_GRID_BEAMS_X"], h["RIG_GRID_BEAMS_Y"]) == (rig.grid.beams_x, rig.grid.beams_y)
+    _check_rig(cfg, rig, h)                                  # the reference rig fits the image
+    with pytest.raises(AvrFirmwareError, match="slew_max_urad_s = 5000000"):
+        _check_rig(cfg.replace(**{"servo.slew_max_rad_s": 4.0}), rig, h)
+    with pytest.raises(AvrFirmwareError, match="pitch_um = 2600"):
+        _check_rig(cfg, rig, {**h, "RIG_GRID_PITCH_UM": 2600})
+
+
+def test_the_servo_read_back_inverts_the_pulse_of_hw_c():
+    """hw.c: counts = 2 centre + sign angle (2 us_per_rad) / 1e6, truncated; per axis."""
+    from balancer_daemon.sim.avr_firmware import _servo_angle
+
+    for centre, sign in ((1500, 1), (1480, -1)):
+        for angle_urad in (0, 1000, -123_456, 300_000, -300_000):
+            counts = 2 * centre + sign * int(angle_urad * (2 * 637) / 1e6)
+            back = _servo_angle(counts, centre, sign, 637)
+            assert back == pytest.approx(angle_urad / 1e6, abs=1 / (2 * 637))   # one count

@@ -100,3 +100,13 @@ def test_the_default_cache_refuses_a_directory_others_can_write(tmp_path, monkey
         build_library()
     planted.chmod(0o700)
     assert build_library().parent == planted
+
+
+def test_without_the_c_sources_the_native_firmware_is_one_line(tmp_path, monkeypatch):
+    """An installed wheel carries no firmware_protocol/c: say so, no traceback."""
+    from balancer_daemon.sim import native_firmware
+    from balancer_daemon.sim.native_firmware import NativeFirmwareError
+
+    monkeypatch.setattr(native_firmware, "C_DIR", tmp_path / "no-c")
+    with pytest.raises(NativeFirmwareError, match="C sources are not here"):
+        native_firmware.build_library(tmp_path / "lib")

@@ -9,13 +9,16 @@ pulse widths in Timer1's compare registers (D9, D10) and given to the simulated 
 
 What this needs, all Debian packages: ``gcc-avr`` and ``avr-libc`` (the image), ``simavr``
 and ``libsimavr-dev`` (the simulator), ``gcc``.  Missing: :class:`AvrFirmwareError`, one line.
-The image carries its rig (``rig_config.h``): a config that disagrees with it is refused.
+The image carries its rig (``rig_config.h``, read here from the header itself): a config
+whose grid, scan rate, servo angle limit or slew disagrees with it is refused.  The image
+reports every scan at once (``RIG_LATENCY_SCANS``), whatever ``sensor.latency_scans`` says.
 """
 
 from __future__ import annotations
 
 import ctypes
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -36,10 +39,20 @@ _BRIDGE_SRC = _ARDUINO / "simavr" / "avr_rig.c"
 IMAGE = _REPO / "build" / "firmware" / "avr" / "balancer-fw.elf"
 #: How far the MCU runs between two looks at the plant and the servo registers, us.
 STEP_US = 500
-# The image's rig (firmware_protocol/arduino/rig_config.h), and its servo calibration.
-_IMAGE_RIG = dict(beams=41, pitch_um=2500, scan_rate_hz=200.0, angle_max_urad=300_000)
-_SERVO_CENTRE_COUNTS = 3000      # 1500 us in Timer1's 0.5 us counts
-_SERVO_COUNTS_PER_RAD = 2 * 637  # 637 us per rad
+#: The header the image's rig and servo calibration are compiled from.
+RIG_CONFIG_H = _ARDUINO / "rig_config.h"
+_DEFINE = re.compile(r"^\s*#define\s+([A-Z_][A-Z0-9_]*)\s+\(?(-?\d+)[UL]*\)?", re.M)
+
+
+def image_rig(header: Path = RIG_CONFIG_H) -> dict[str, int]:
+    """The integer ``#define``s of ``rig_config.h`` (what the image was built with), read from
+    the header itself so that the check below and the servo read-back cannot drift from it."""
+    try:
+        text = header.read_text()
+    except OSError as exc:
+        raise AvrFirmwareError(f"cannot read the AVR image's rig ({header}: "
+                               f"{exc.strerror or exc}); run from a checkout of the project") from None
+    return {name: int(value) for name, value in _DEFINE.findall(text)}
 
 
 class AvrFirmwareError(NativeFirmwareError):
@@ -92,14 +105,27 @@ def _load(path: Path) -> ctypes.CDLL:
     return lib
 
 
-def _check_rig(cfg, rig) -> None:
-    have = dict(beams=rig.grid.beams_x, pitch_um=round(cfg.sensor.pitch_m * 1e6),
-                scan_rate_hz=float(cfg.sensor.scan_rate_hz),
-                angle_max_urad=round(cfg.servo.angle_max_rad * 1e6))
-    for key, value in _IMAGE_RIG.items():
+def _check_rig(cfg, rig, image: dict[str, int]) -> None:
+    """Refuse a config whose grid, scan rate, servo limit or slew the image does not have."""
+    have = dict(beams=(rig.grid.beams_x, rig.grid.beams_y),
+                pitch_um=round(cfg.sensor.pitch_m * 1e6),
+                scan_period_us=round(1e6 / cfg.sensor.scan_rate_hz),
+                angle_max_urad=round(cfg.servo.angle_max_rad * 1e6),
+                slew_max_urad_s=round(cfg.servo.slew_max_rad_s * 1e6))
+    built = dict(beams=(image["RIG_GRID_BEAMS_X"], image["RIG_GRID_BEAMS_Y"]),
+                 pitch_um=image["RIG_GRID_PITCH_UM"], scan_period_us=image["RIG_SCAN_PERIOD_US"],
+                 angle_max_urad=image["RIG_SERVO_ANGLE_MAX_URAD"],
+                 slew_max_urad_s=image["RIG_SERVO_SLEW_MAX_URAD_S"])
+    for key, value in built.items():
         if have[key] != value:
             raise AvrFirmwareError(f"the AVR image is built for {key} = {value}, the config says "
-                                   f"{have[key]}: change firmware_protocol/arduino/rig_config.h")
+                                   f"{have[key]}: change {RIG_CONFIG_H.relative_to(_REPO)}")
+
+
+def _servo_angle(counts: int, centre_us: int, sign: int, us_per_rad: int) -> float:
+    """The angle (rad) a Timer1 compare value stands for: hw.c's pulse_counts inverted,
+    ``counts = 2 (centre + sign angle us_per_rad)`` in 0.5 us counts."""
+    return sign * (counts - 2 * centre_us) / (2 * us_per_rad)
 
 
 class AvrFirmware:
@@ -115,7 +141,8 @@ class AvrFirmware:
 
     def __init__(self, cfg, rig, send: Callable[[bytes], None], image: Path | None = None,
                  bridge: Path | None = None):
-        _check_rig(cfg, rig)
+        self._rig_h = image_rig()
+        _check_rig(cfg, rig, self._rig_h)
         self.cfg = cfg
         self.rig = rig
         self.send = send
@@ -192,9 +219,10 @@ class AvrFirmware:
         counts = (x.value, y.value)
         if counts != self._counts:
             self._counts = counts
-            # angle = (pulse - centre) / (us per rad), in Timer1's 0.5 us counts
-            self.rig.command_servos((counts[0] - _SERVO_CENTRE_COUNTS) / _SERVO_COUNTS_PER_RAD,
-                                    (counts[1] - _SERVO_CENTRE_COUNTS) / _SERVO_COUNTS_PER_RAD)
+            h = self._rig_h
+            self.rig.command_servos(
+                _servo_angle(counts[0], h["SERVO_X_CENTRE_US"], h["SERVO_X_SIGN"], h["SERVO_US_PER_RAD"]),
+                _servo_angle(counts[1], h["SERVO_Y_CENTRE_US"], h["SERVO_Y_SIGN"], h["SERVO_US_PER_RAD"]))
 
     def _flush(self) -> None:
         n = self.lib.avr_rig_uart_read(self._avr, self._buf, len(self._buf))

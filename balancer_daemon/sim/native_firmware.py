@@ -57,7 +57,13 @@ class NativeFirmwareError(RuntimeError):
 def _digest() -> str:
     h = hashlib.sha256(" ".join(_CFLAGS).encode())
     for name in _SOURCES + _HEADERS:
-        h.update((C_DIR / name).read_bytes())
+        try:
+            h.update((C_DIR / name).read_bytes())
+        except OSError:
+            raise NativeFirmwareError(f"the firmware's C sources are not here ({C_DIR / name} is "
+                                      "missing: an installed wheel does not carry them); run "
+                                      "from a checkout of the project, or use --firmware "
+                                      "python") from None
     return h.hexdigest()[:16]
 
 
