@@ -165,6 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the daemon's system user (default balancer)")
     p.add_argument("--dry-run", action="store_true", help="write nothing; say what would be written")
     p.set_defaults(func=cmd_install)
+
+    from .tune import add_parsers  # tune, level, plot: the control socket's client side
+
+    add_parsers(sub, _add_config, _delegate)
     return parser
 
 
