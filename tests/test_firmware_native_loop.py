@@ -49,8 +49,10 @@ def test_c_core_and_emulator_balance_alike(cfg):
     native = score(cfg, "disturbance", run_lockstep(cfg, "disturbance", firmware_kind="native"))
     python = score(cfg, "disturbance", run_lockstep(cfg, "disturbance", firmware_kind="python"))
     assert not native["ball_lost"]
-    assert native["max_deviation_mm"] == pytest.approx(python["max_deviation_mm"], abs=0.05)
-    assert native["steady_state_rms_mm"] == pytest.approx(python["steady_state_rms_mm"], abs=0.05)
+    # the same run to rounding (the C core's angles are whole urad): a figure apart by more
+    # than 1e-6 means the two firmwares behaved differently somewhere
+    for key in ("max_deviation_mm", "steady_state_rms_mm", "max_abs_phi_rad", "kick_resettle_s"):
+        assert native[key] == pytest.approx(python[key], rel=1e-6), key
 
 
 def test_realtime_over_the_pty_with_the_c_core(cfg):
@@ -68,3 +70,43 @@ def test_sim_command_takes_the_firmware_option(capsys):
     assert "scenario hold" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         cli.main(["simrig", "--firmware", "fpga"])
+
+
+def test_a_library_directory_that_cannot_be_used_is_one_line(tmp_path, monkeypatch):
+    from balancer_daemon.sim.native_firmware import NativeFirmwareError, build_library
+
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("")
+    with pytest.raises(NativeFirmwareError, match="not a directory"):
+        build_library(not_a_dir)
+    monkeypatch.setenv("BALANCER_FW_LIB_DIR", str(not_a_dir / "below"))
+    with pytest.raises(NativeFirmwareError, match="cannot use"):
+        build_library()
+
+
+def test_the_default_cache_refuses_a_directory_others_can_write(tmp_path, monkeypatch):
+    """The cache's name in the shared temporary directory is guessable: a directory planted
+    there (writable by others) must not be where a library is loaded from."""
+    import os
+
+    from balancer_daemon.sim.native_firmware import NativeFirmwareError, build_library
+
+    monkeypatch.delenv("BALANCER_FW_LIB_DIR", raising=False)
+    monkeypatch.setattr("tempfile.gettempdir", lambda: str(tmp_path))
+    planted = tmp_path / f"balancer-fw-{os.getuid()}"
+    planted.mkdir()
+    planted.chmod(0o777)
+    with pytest.raises(NativeFirmwareError, match="others can write"):
+        build_library()
+    planted.chmod(0o700)
+    assert build_library().parent == planted
+
+
+def test_without_the_c_sources_the_native_firmware_is_one_line(tmp_path, monkeypatch):
+    """An installed wheel carries no firmware_protocol/c: say so, no traceback."""
+    from balancer_daemon.sim import native_firmware
+    from balancer_daemon.sim.native_firmware import NativeFirmwareError
+
+    monkeypatch.setattr(native_firmware, "C_DIR", tmp_path / "no-c")
+    with pytest.raises(NativeFirmwareError, match="C sources are not here"):
+        native_firmware.build_library(tmp_path / "lib")
