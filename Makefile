@@ -65,6 +65,7 @@ firmware-lib: $(STAMP)
 firmware-avr:
 	@if ! command -v avr-gcc >/dev/null 2>&1; then \
 	  echo "firmware-avr: avr-gcc missing, installing gcc-avr avr-libc binutils-avr (apt-get)"; \
+	  mkdir -p $(dir $(FW_OUT)); \
 	  ($(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq \
 	    gcc-avr avr-libc binutils-avr) >$(FW_OUT).apt.log 2>&1 || true; \
 	fi; \
@@ -84,6 +85,7 @@ firmware-avr:
 firmware-simavr: $(STAMP) firmware-avr
 	@if [ ! -e /usr/include/simavr/sim_avr.h ]; then \
 	  echo "firmware-simavr: installing simavr libsimavr-dev (apt-get)"; \
+	  mkdir -p $(dir $(FW_OUT)); \
 	  ($(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq \
 	    simavr libsimavr-dev) >$(FW_OUT).simavr-apt.log 2>&1 || true; \
 	fi; \
