@@ -48,7 +48,7 @@ USB_IDS = {"ACM_VENDOR": "2341", "ACM_PRODUCT": "0043", "FTDI_VENDOR": "0403",
 NEXT_COMMANDS = (
     "systemctl daemon-reload",
     "udevadm trigger --subsystem-match=tty --action=add",
-    "systemctl enable --now balancer",
+    "systemctl enable --now --no-block balancer",
 )
 _USER_RE = re.compile(r"^[a-z_][a-z0-9_-]{0,30}$")
 #: A venv under these is behind ProtectHome=yes: the unit makes them read-only instead.

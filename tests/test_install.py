@@ -35,7 +35,7 @@ def test_staged_install_lays_out_every_file(tmp_path, capsys):
     for rel in FILES:
         assert (root / rel).is_file(), rel
         assert f"wrote {root / rel}" in out
-    for cmd in ("systemctl daemon-reload", "udevadm trigger", "systemctl enable --now balancer"):
+    for cmd in ("systemctl daemon-reload", "udevadm trigger", "systemctl enable --now --no-block balancer"):
         assert cmd in out
     unit = (root / FILES[0]).read_text()
     exec_start = re.search(r"^ExecStart=(.*)$", unit, re.M).group(1)
@@ -107,7 +107,7 @@ def test_a_real_install_runs_sysusers_and_tmpfiles(tmp_path, monkeypatch):
     todo = out[out.index("then run:") + 1:]
     assert [t.strip() for t in todo] == ["sudo systemctl daemon-reload",
                                          "sudo udevadm trigger --subsystem-match=tty --action=add",
-                                         "sudo systemctl enable --now balancer"]
+                                         "sudo systemctl enable --now --no-block balancer"]
 
 
 def _exposure(unit: Path) -> float:
@@ -250,3 +250,18 @@ def test_install_with_config_installs_that_config_once_it_validates(tmp_path, ca
     assert cli.main(["--config", str(broken), "install", "--root", str(other)]) == 2
     assert "unknown key" in capsys.readouterr().err
     assert not other.exists()                       # nothing laid out from a broken config
+
+
+def test_an_unplugged_rig_does_not_hold_up_the_boot(tmp_path):
+    """READY=1 waits for the first handshake; a target waits for the units it wants unless they
+    drop the default dependencies, so the unit must, and keep the shutdown ordering itself."""
+    from balancer_daemon.install import NEXT_COMMANDS, run_install
+
+    run_install(root=str(tmp_path), user="balancer", exec_cmd="/opt/b/bin/balancer",
+                out=lambda line: None)
+    unit = (tmp_path / "etc/systemd/system/balancer.service").read_text()
+    for line in ("Type=notify", "DefaultDependencies=no", "Conflicts=shutdown.target",
+                 "Before=shutdown.target", "After=sysinit.target basic.target",
+                 "WantedBy=multi-user.target"):
+        assert line + "\n" in unit
+    assert "systemctl enable --now --no-block balancer" in NEXT_COMMANDS
