@@ -162,7 +162,10 @@ def test_the_wheel_carries_config_protocol_templates_and_licence(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for need in ("balancer_daemon/data/balancer.yaml", "balancer_daemon/data/balancer.service",
                  "balancer_daemon/data/70-balancer.rules", "balancer_daemon/py.typed",
-                 "firmware_protocol/PROTOCOL.md", "firmware_protocol/vectors.json"):
+                 "firmware_protocol/PROTOCOL.md", "firmware_protocol/vectors.json",
+                 # the firmware's sources, which --firmware native|avr compiles
+                 "firmware_protocol/c/bal_fw.c", "firmware_protocol/c/bal_wire.h",
+                 "firmware_protocol/arduino/main.c", "firmware_protocol/arduino/simavr/avr_rig.c"):
         assert need in names, need
     assert any(n.endswith(".dist-info/licenses/LICENSE") or n.endswith(".dist-info/LICENSE")
                for n in names)
