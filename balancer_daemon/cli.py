@@ -57,7 +57,9 @@ def _version() -> str:
 
 
 def _add_firmware(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--firmware", choices=("python", "native", "avr"), default="python",
+    from .sim.native_firmware import FIRMWARE_KINDS
+
+    p.add_argument("--firmware", choices=FIRMWARE_KINDS, default="python",
                    help="the simulated rig's firmware: python (the emulator, default) or native "
                         "(the C firmware core of firmware_protocol/c, built with gcc on first use) or "
                         "avr (the ATmega328P image itself under simavr)")
@@ -137,12 +139,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sizes(p)
     p.add_argument("--target", metavar="X_MM,Y_MM",
                    help="move the ball to this point (mm from the plate centre) by a planned "
-                        "time-optimal move, after catching it at the centre")
+                        "time-optimal move, starting 2 s into the run (the ball is caught at the "
+                        "centre first)")
     p.add_argument("--waypoints", metavar="'X,Y X,Y ...'",
                    help="planned moves through these points (mm), in order")
-    p.add_argument("--dwell-s", type=float, default=1.0, metavar="S",
-                   help="rest at each waypoint (default 1 s)")
-    p.add_argument("--loop", action="store_true", help="go round the waypoints forever")
+    p.add_argument("--dwell-s", type=float, default=None, metavar="S",
+                   help="rest at each waypoint (default 1 s; with --waypoints)")
+    p.add_argument("--loop", action="store_true",
+                   help="go round the waypoints forever (with --waypoints)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("demo", help="the `make demo` job: step and circle over a pty, with plots",

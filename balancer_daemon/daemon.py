@@ -361,6 +361,7 @@ def run_daemon_command(cfg, args) -> int:
     try:
         return _run_service(service, cfg, url, args)
     finally:
+        service.notifier.close()
         _unlock_memory()  # the process goes on (tests, callers): leave it as it was
         for signo, handler in previous.items():
             signal.signal(signo, handler)
@@ -389,17 +390,26 @@ def _trajectory(cfg, args):
     from .trajectories import build
 
     target, points = getattr(args, "target", None), getattr(args, "waypoints", None)
+    dwell_s, loop = getattr(args, "dwell_s", None), bool(getattr(args, "loop", False))
+    sizes = {k: v for k, v in sizing.size_options(args).items() if v is not None}
     if target is not None or points is not None:
         if target is not None and points is not None:
             raise UsageError("give --target or --waypoints, not both")
+        if getattr(args, "scenario", "hold") != "hold" or sizes:
+            raise UsageError("--target/--waypoints plan their own moves: drop --scenario and "
+                             "its size options")
+        if target is not None and (dwell_s is not None or loop):
+            raise UsageError("--dwell-s and --loop go with --waypoints, not --target")
         pts = [sizing.parse_point_mm(target)] if target is not None else sizing.parse_points_mm(points)
-        traj = sizing.waypoint_trajectory(cfg, pts, dwell_s=getattr(args, "dwell_s", 0.0) or 0.0,
-                                          loop=bool(getattr(args, "loop", False)))
-        print(f"balancer: {len(traj.moves)} planned move(s), {traj.duration_s:.2f} s "
-              f"from t = {sizing.START_DELAY_S:g} s", file=sys.stderr)
+        traj = sizing.waypoint_trajectory(cfg, pts, dwell_s=1.0 if dwell_s is None else dwell_s,
+                                          loop=loop)
+        log.info("%d planned move(s), %.2f s from t = %g s", len(traj.moves), traj.duration_s,
+                 sizing.START_DELAY_S)
         return traj
+    if dwell_s is not None or loop:
+        raise UsageError("--dwell-s and --loop go with --waypoints")
     sc, notes = sizing.size_scenario(args.scenario, cfg, **sizing.size_options(args))
     for n in notes:
-        print(f"balancer: {n}", file=sys.stderr)
+        log.warning("%s", n)   # a move slowed to what the rig can follow
     spec = sc.trajectory  # the scenario's reference, without its world
     return build(spec.kind, spec.args, cfg)

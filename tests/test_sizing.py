@@ -96,7 +96,7 @@ def test_waypoints_are_planned_and_checked_on_the_plate(cfg):
 def test_run_builds_the_target_move(cfg):
     from balancer_daemon.daemon import _trajectory
 
-    args = argparse.Namespace(target="20,-10", waypoints=None, dwell_s=1.0, loop=False,
+    args = argparse.Namespace(target="20,-10", waypoints=None, dwell_s=None, loop=False,
                               scenario="hold", amplitude_mm=None, radius_mm=None, side_mm=None,
                               size_mm=None, period_s=None)
     traj = _trajectory(cfg, args)
@@ -105,8 +105,18 @@ def test_run_builds_the_target_move(cfg):
     args.waypoints = "0,0"
     with pytest.raises(UsageError, match="not both"):
         _trajectory(cfg, args)
-    args.target = None
     args.waypoints = None
+    # options that would be silently ignored are refused instead
+    for change, why in (({"scenario": "circle"}, "drop --scenario"),
+                        ({"amplitude_mm": 30.0}, "drop --scenario"),
+                        ({"dwell_s": 0.5}, "with --waypoints, not --target"),
+                        ({"loop": True}, "with --waypoints, not --target")):
+        bad = argparse.Namespace(**{**vars(args), **change})
+        with pytest.raises(UsageError, match=why):
+            _trajectory(cfg, bad)
+    args.target = None
+    with pytest.raises(UsageError, match="go with --waypoints"):
+        _trajectory(cfg, argparse.Namespace(**{**vars(args), "loop": True}))
     args.scenario, args.radius_mm, args.period_s = "circle", 20.0, 2.0
     circ = _trajectory(cfg, args)
     assert isinstance(circ, tr.Circle) and circ.radius_m == pytest.approx(0.02)
