@@ -32,13 +32,13 @@ class MonotonicClock:
         """Block until :meth:`now` >= ``t`` (returns at once if ``t`` is already past)."""
         # time.sleep may return early on some platforms/signals: loop until the deadline.
         while True:
-            remaining = t - time.monotonic()
+            remaining = t - self.now()
             if remaining <= 0.0:
                 return
             time.sleep(remaining)
 
 
-class SinceStartClock:
+class SinceStartClock(MonotonicClock):
     """The monotonic clock counted from this object's creation, seconds: the service makes
     one at start, so every time in its log, telemetry and link events reads as seconds since
     the daemon started."""
@@ -51,14 +51,6 @@ class SinceStartClock:
     def now(self) -> float:
         """Seconds since the clock was made."""
         return time.monotonic() - self._t0
-
-    def sleep_until(self, t: float) -> None:
-        """Block until :meth:`now` >= ``t``."""
-        while True:
-            remaining = t - self.now()
-            if remaining <= 0.0:
-                return
-            time.sleep(remaining)
 
 
 class VirtualClock:

@@ -600,8 +600,8 @@ def plate_rate_accel(x: float, y: float, phi_x: float, phi_y: float, phidot_x: f
         a_y = k (ty'^2 v + tx' ty' cos(ty) u + tx'^2 sin^2(ty) v)
 
     They do not depend on the ball's velocity and are never positive towards the hinges:
-    a fast tilt flings the ball away from the hinge edges (0.2 m/s^2 while the plate turns
-    at the rate a planned move asks for).  The still-plate inverse model leaves them out;
+    a fast tilt flings the ball away from the hinge edges (docs/MOTION.md gives its size on a
+    planned move).  The still-plate inverse model leaves them out;
     a feedforward and a predictor that know the plate rate can put them back.
     """
     kl = p.r_p / p.d

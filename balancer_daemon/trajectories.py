@@ -17,8 +17,8 @@ Shapes
         s(u) = 10 u^3 - 15 u^4 + 6 u^5,   u = (t - t_step) / shape_s in [0, 1],
 
     whose peak acceleration is ``10 / sqrt(3) * D / shape_s^2 ~ 5.77 D / shape_s^2`` for a
-    distance ``D`` (keep it well under the rig's ``g``-limited maximum, ~1.5 m/s^2 on the
-    reference rig: 30 mm needs ``shape_s >= ~0.35 s``).  With ``shape_s = 0`` the reference
+    distance ``D`` (keep it well under the rig's ``g``-limited maximum,
+    :attr:`~balancer_daemon.model.RigLimits.accel_max_m_s2`).  With ``shape_s = 0`` the reference
     jumps (its velocity and acceleration stay 0: a hard step's derivative is not usable).
 ``Circle(radius_m, period_s, cx=0.0, cy=0.0)``
     Counter-clockwise, starting at ``(cx + radius, cy)``.
@@ -422,23 +422,23 @@ def planning_limits(cfg, accel_margin: float = ACCEL_MARGIN, rate_margin: float 
       at the same jerk, at most ``c`` (capped at half of ``A``): a straight diagonal move plans
       its long axis with ``A - k c`` (:meth:`~.planner.MoveLimits.for_straight_move`).
     """
-    from .model import RigLimits, RigParams
+    from .model import RigLimits, RigParams, plate_rate_accel
 
     rl = RigLimits.from_config(cfg)
     p = RigParams.from_config(cfg)
     budget = accel_margin * rl.accel_max_m_s2
-    u_max = 0.5 * p.L + reach_m(cfg)
-    # the plate's rotation rate when the feedforward slews at alpha J: theta' <= (r_p/d) alpha J
-    k_rate = p.r_p / p.d * rl.alpha
     # alpha J + f A = rate_margin * follow_rate  (A <= budget: take the budget, conservative)
     J = (rate_margin * rl.follow_rate_rad_s - rl.friction_rate_per_accel * budget) / rl.alpha
     J = min(J, rate_margin * rl.jerk_max_m_s3)
     if not J > 0.0:
         raise P.PlanError("the servo rate left after the friction feedforward is not positive: "
                           "no move can be planned")
-    # c = 5/7 u_max (k_rate J)^2 <= budget / 2
-    J = min(J, math.sqrt(0.5 * budget / (5.0 / 7.0 * u_max)) / k_rate)
-    c = 5.0 / 7.0 * u_max * (k_rate * J) ** 2
+    # the fling when the feedforward slews at alpha J, at the reach farthest from the hinge:
+    # c = c1 J^2, c1 the fling of a level plate turning at the servo rate alpha (J = 1)
+    c1 = -plate_rate_accel(-reach_m(cfg), 0.0, 0.0, 0.0, rl.alpha, 0.0, p)[0]
+    # c <= budget / 2
+    J = min(J, math.sqrt(0.5 * budget / c1))
+    c = c1 * J * J
     # the cross term 5/7 tx' ty' cos(ty) v is at most c when both axes turn at J
     return P.MoveLimits(budget - c, J, cross_accel_m_s2=min(c, 0.5 * (budget - c)))
 
@@ -619,7 +619,6 @@ class Waypoints(Trajectory):
 
     def __repr__(self) -> str:
         return f"Waypoints({len(self.moves)} moves, duration_s={self.duration_s:.3f}, loop={self.loop})"
-        return f"Square({self.side_m!r}, {self.period_s!r})"
 
 
 def kinds() -> tuple[str, ...]:
