@@ -252,8 +252,10 @@ class Service:
             new = load_config(where)
         except ConfigError as exc:
             log.error("config reload refused, the running config stays: %s", exc)
+            self.notifier.status(f"config reload refused: {exc}")
             return
         self.cfg = apply_reload(self.runner.loop.controller, self.cfg, new, log)
+        self.notifier.status(f"config reloaded from {where.path}")
         if self.control is not None:
             self.control.reloaded(new)   # live tuning = the file again; `save` compares with it
 
