@@ -16,6 +16,11 @@ gets an error, a client that disconnects mid-line is forgotten.
 
 A change is validated whole before anything is applied (the config's own declarations give
 types and bounds, :func:`~.config.override`): a request that fails changes nothing.
+
+This module holds the per-tick slice (:class:`ControlServer`) and the socket's creation; its
+parts are one client's connection (:mod:`.control_clients`), the requests and their dispatch
+(:mod:`.control_requests`), a subscription's stream (:mod:`.control_subscribe`) and the CSV
+recording (:mod:`.control_recording`).
 """
 
 from __future__ import annotations

@@ -9,7 +9,9 @@
   its own);
 * the link's parts stay below it: ``reconnect``, ``link_counters``, ``link_events`` are
   plain Python, ``handshake`` adds the protocol, ``link_port`` and ``link_connection``
-  pyserial; the scenario registry (``sim/scenarios``) is plain data.
+  pyserial; the scenario registry (``sim/scenarios``) is plain data;
+* the control socket's parts (``control_clients``, ``_subscribe``, ``_recording``,
+  ``_requests``) stay below the server: none imports ``control`` or the runner.
 """
 
 from __future__ import annotations
@@ -139,6 +141,13 @@ def test_only_the_clock_reads_time(path):
     ("link_connection", {"serial", "balancer_daemon.link_counters", "balancer_daemon.link_events",
                          "balancer_daemon.link_port", "balancer_daemon.reconnect"}),
     ("sim/scenarios", set()),
+    ("control_clients", set()),
+    ("control_recording", {"balancer_daemon.tuning", "balancer_daemon.loop",
+                           "balancer_daemon.telemetry"}),
+    ("control_subscribe", {"balancer_daemon.control_clients", "balancer_daemon.control_recording",
+                           "balancer_daemon.tuning"}),
+    ("control_requests", {"balancer_daemon.control_clients", "balancer_daemon.control_subscribe",
+                          "balancer_daemon.tuning"}),
 ])
 def test_the_small_parts_stay_small(name, allowed):
     mods = {m for m in imports_of(PKG / f"{name}.py") if top(m) not in STDLIB}
