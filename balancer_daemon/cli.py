@@ -33,6 +33,13 @@ def _add_config(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help=_config_help())
 
 
+def _add_faults(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--faults", metavar="SPEC", default=None,
+                   help="faults of the simulated cable and rig, e.g. corrupt=0.01,drop=0.05,"
+                        "garbage=0.002,disconnect=2.0+0.5,reboot=4.0,lift=6.0+1.0,stall=x@3.0+0.3,"
+                        "latency=0.03@5.0+1.0 (times in s; see balancer_daemon/sim/faults.py)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="balancer",
@@ -72,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON ('-' for stdout)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    _add_faults(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("simrig", help="start the simulated rig on a pseudo-terminal",
@@ -86,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds (default: run until stopped)")
     p.add_argument("--truth", metavar="FILE", help="write the true ball trajectory as CSV on exit")
     p.add_argument("--epoch", type=float, default=None, help=argparse.SUPPRESS)  # CLOCK_MONOTONIC t=0
+    p.add_argument("--stats", metavar="FILE", help="write what the rig saw (latency, faults) as JSON on exit")
+    _add_faults(p)
     p.set_defaults(func=cmd_simrig)
 
     p = sub.add_parser("run", help="run the controller against a rig (real or simulated)",

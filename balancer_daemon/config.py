@@ -196,6 +196,10 @@ class SimConfig:
     plant_rate_hz: float = _key("Hz", "fixed RK4 rate of the plant (a multiple of the control and "
                                 "PWM rates)", default=400.0, above=0)
     seed: int = _key("", "seed of the simulator's random generator", default=0, min=0)
+    emulate_wire: bool = _key("", "deliver the simulated rig's bytes at serial.baudrate (10 bits "
+                              "a byte) instead of at once", default=True)
+    usb_latency_s: float = _key("s", "extra latency of a USB-serial adapter on every delivery "
+                                "(its latency timer), both directions", default=0.0, min=0, max=1.0)
 
 
 @dataclass(frozen=True)

@@ -35,9 +35,7 @@ from .link import Link
 from .loop import ControlLoop
 from .runner import Runner
 from .sim import metrics as M
-from .sim.firmware import FirmwareEmulator
-from .sim.loopback import loopback_pair
-from .sim.rig import SimulatedRig
+from .sim.loopback import LockstepRig
 from .sim.scenarios import STEP_TARGET_M, STEP_TIME_S, WORLDS, World
 
 __all__ = ["Scenario", "SCENARIOS", "RunResult", "run_lockstep", "run_realtime", "score",
@@ -101,6 +99,9 @@ class RunResult:
     fell_off_at: float | None
     events: list = field(default_factory=list)
     transitions: list = field(default_factory=list)
+    link: object = None        # the daemon's link (its counters), after the run
+    sim: object = None         # lock-step: the LockstepRig (firmware, cable, faults)
+    rig_stats: dict = field(default_factory=dict)   # latency as the rig saw it, fault counts
 
     @property
     def realtime_factor(self) -> float:
@@ -111,24 +112,23 @@ class RunResult:
 
 def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, loop_factory: Callable | None = None,
-                 progress: Callable[[float, float], None] | None = None) -> RunResult:
+                 progress: Callable[[float, float], None] | None = None,
+                 faults=None) -> RunResult:
     """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
 
     ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
+    ``faults`` (a :class:`~.sim.faults.FaultPlan`) act on the cable and the rig.
     """
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
     period = 1.0 / cfg.controller.rate_hz
     clock = VirtualClock(0.0)
-    host_end, device_end = loopback_pair()
-    rig = SimulatedRig(cfg, *sc.world.initial, seed=seed)
-    firmware = FirmwareEmulator(cfg, rig, send=device_end.write)
-    link = _make_link(cfg, clock, url="loop://simulated-rig", opener=lambda url, baud: host_end)
+    rig = LockstepRig(cfg, sc.world, clock.now, seed=seed, faults=faults)
+    link = _make_link(cfg, clock, url="loop://simulated-rig", opener=rig.opener)
     loop = (loop_factory or ControlLoop)(cfg, sc.trajectory(), t0=0.0)
     runner = Runner(loop, link, clock, period)
-    firmware.boot(0.0)
-    kicks = list(sc.kicks)
+    rig.boot(0.0)
     records, truth, refs = [], [], []
     n = int(round(duration / period))
     wall0 = time.perf_counter()
@@ -138,20 +138,25 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
         if progress is not None and k and k % progress_every == 0:
             progress(t, duration)
         clock.sleep_until(t)
-        while kicks and kicks[0][0] <= t:
-            t_kick, dvx, dvy = kicks.pop(0)
-            firmware.advance(max(firmware.t, t_kick))
-            rig.kick(dvx, dvy)
-        firmware.advance(t)
+        rig.advance(t)
         rec = runner.tick(t)
-        firmware.receive(device_end.read_all(), t)
-        x, y = rig.truth[0], rig.truth[1]
+        x, y = rig.rig.truth[0], rig.rig.truth[1]
         records.append(rec)
         truth.append((t, x, y))
         refs.append((rec.x_ref, rec.y_ref))
     wall = time.perf_counter() - wall0
-    return RunResult(sc.name, records, truth, refs, n, 0, wall, n * period, rig.fell_off_at,
-                     events=list(runner.events), transitions=list(loop.supervisor.transitions))
+    return RunResult(sc.name, records, truth, refs, n, 0, wall, n * period, rig.rig.fell_off_at,
+                     events=list(runner.events), transitions=list(loop.supervisor.transitions),
+                     link=link, sim=rig, rig_stats=_rig_stats(rig.firmware, rig.injector))
+
+
+def _rig_stats(firmware, injector) -> dict:
+    """What the rig saw: frame-to-command latency, unanswered frames, the faults it made."""
+    out = firmware.latency.summary()
+    if injector is not None:
+        out["faults"] = injector.plan.describe()
+        out["faults_injected"] = dataclasses.asdict(injector.counts)
+    return out
 
 
 def _make_link(cfg, clock, url: str, opener=None):
@@ -168,19 +173,24 @@ def _make_link(cfg, clock, url: str, opener=None):
 
 def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, config_path: str | None = None,
-                 lead_s: float = 1.0) -> RunResult:
+                 lead_s: float = 1.0, faults: str | None = None) -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
-    the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC."""
+    the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC.  ``faults``
+    is a fault SPEC for the rig (see :mod:`.sim.faults`)."""
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
     with tempfile.TemporaryDirectory(prefix="balancer-sim-") as tmp:
         link_path = Path(tmp) / "rig"
         truth_path = Path(tmp) / "truth.csv"
+        stats_path = Path(tmp) / "rig.json"
         epoch = time.monotonic() + lead_s       # scenario t = 0 for both processes
         cmd = [sys.executable, "-m", "balancer_daemon.cli", "simrig", "--link", str(link_path),
                "--scenario", sc.name, "--seed", str(seed), "--truth", str(truth_path),
-               "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0)]
+               "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0),
+               "--stats", str(stats_path)]
+        if faults:
+            cmd += ["--faults", faults]
         if config_path:
             cmd += ["--config", str(config_path)]
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -210,13 +220,15 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         if not truth_path.exists():
             raise RuntimeError("the simulated rig wrote no truth file: " + (err or "").strip()[-500:])
         truth_rows = _read_truth(truth_path, epoch)
+        rig_stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     records = [dataclasses.replace(r, t=r.t - epoch) for r in records[warm:]]  # scenario time
     truth = _resample_truth(truth_rows, [r.t for r in records])
     refs = [(r.x_ref, r.y_ref) for r in records]
     fell = next((float(row[3]) - epoch for row in truth_rows if row[3]), None)
     return RunResult(sc.name, records, truth, refs, stats.ticks, stats.deadline_misses, wall,
                      duration, fell, events=list(runner.events),
-                     transitions=list(loop.supervisor.transitions))
+                     transitions=list(loop.supervisor.transitions), link=link,
+                     rig_stats=rig_stats)
 
 
 def _wait_for(path: Path, child: subprocess.Popen, timeout_s: float) -> None:
@@ -286,6 +298,7 @@ def score(cfg, sc: Scenario | str, result: RunResult) -> dict:
         "deadline_misses": result.deadline_misses,
         "wall_s": round(result.wall_s, 4),
         "realtime_factor": round(result.realtime_factor, 2) if math.isfinite(result.realtime_factor) else None,
+        **result.rig_stats,
     }
     if not t:
         return out
@@ -343,12 +356,16 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: str, mode: str, duration, seed):
+def _run(cfg, name: str, mode: str, duration, seed, faults: str | None = None):
+    from .sim.faults import parse_faults
+
+    plan = parse_faults(faults)          # a bad SPEC is a usage error before anything runs
     if mode == "lockstep":
         long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
-        return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None)
+        return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
+                            faults=plan)
     source = cfg.source if cfg.source and os.path.exists(cfg.source) else None
-    return run_realtime(cfg, name, duration, seed, config_path=source)
+    return run_realtime(cfg, name, duration, seed, config_path=source, faults=faults)
 
 
 def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):
@@ -374,7 +391,8 @@ def run_scenario_command(cfg, args) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed)
+    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed,
+                  getattr(args, "faults", None))
     metrics = score(cfg, args.scenario, result)
     if args.json != "-":
         print(format_summary(metrics))

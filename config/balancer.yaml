@@ -81,6 +81,8 @@ serial:
 sim:
   plant_rate_hz: 400.0      # Hz     plant RK4 rate, a multiple of control/PWM/scan rates (default 400)
   seed: 0                   #        random seed of the simulated rig (default 0)
+  emulate_wire: true        #        bytes take 10/baudrate s each on the simulated line (default true)
+  usb_latency_s: 0.0        # s      USB-serial adapter latency on every delivery (default 0)
 
 daemon:
   log_level: info           #        debug | info | warning | error (default info)

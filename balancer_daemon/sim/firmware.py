@@ -41,6 +41,8 @@ from firmware_protocol import (
     encode,
 )
 
+from .wire import LatencyMeter
+
 __all__ = ["FirmwareEmulator", "FIRMWARE_BUILD", "WATCHDOG_S", "STATUS_PERIOD_S"]
 
 #: Build number the emulator reports (IDENTIFY, BOOT).
@@ -80,6 +82,8 @@ class FirmwareEmulator:
         self.commands_rejected = 0
         self.frames_sent = 0
         self.t = 0.0
+        #: BALL sent -> command arrived, as the rig sees it (survives reboots)
+        self.latency = LatencyMeter()
         self._booted = False
         self.boot_time = 0.0
         self._reset_state()
@@ -113,6 +117,8 @@ class FirmwareEmulator:
         self._send(Boot(reset_cause=cause, firmware_build=FIRMWARE_BUILD))
 
     def _send(self, msg) -> None:
+        if msg.__class__ is Ball:
+            self.latency.ball_sent(self.t)
         self.send(encode(msg, seq=self.seq))
         self.seq = (self.seq + 1) & 0xFFFF
         self.frames_sent += 1
@@ -138,8 +144,10 @@ class FirmwareEmulator:
                 self._next_scan_t = self._first_scan_after(t)
             self._next_status_t = t  # STATUS right after IDENTIFY (7.3)
         elif isinstance(msg, Servo):
+            self.latency.command_arrived(t)
             self._servo(msg, t)
         elif isinstance(msg, Level):
+            self.latency.command_arrived(t)
             self._update_output(t)
             self.level_active = True
             self.armed = False    # LEVEL disarms the watchdog (7.6)
@@ -197,6 +205,11 @@ class FirmwareEmulator:
         for i in (0, 1):
             out[i] += max(-step, min(step, goal[i] - out[i]))
         self.rig.command_servos(out[0], out[1])
+
+    @property
+    def next_event_s(self) -> float:
+        """When the firmware next does something of its own (a scan, a STATUS), s."""
+        return min(self._next_scan_t, self._next_status_t)
 
     def advance(self, t: float) -> None:
         """Run the firmware (scans, watchdog, session, STATUS) and the rig up to time ``t``."""

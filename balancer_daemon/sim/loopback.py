@@ -5,17 +5,29 @@ Each end quacks like the part of ``serial.Serial`` the link uses (``in_waiting``
 drives the simulated rig with no pty, no thread and no clock of its own: the lock-step
 driver decides when bytes move.  ``unplug()`` makes every call on the host end raise
 ``serial.SerialException`` as a pulled USB cable does.
+
+:func:`loopback_pair` is an ideal cable (bytes arrive when written).  :class:`Cable` is a
+timed one: each direction is a :class:`~.wire.Wire` (baud rate, USB latency), bytes are
+delivered when the driver calls :meth:`Cable.deliver_to_host` / :meth:`Cable.take_for_device`
+with a time past their arrival, and an optional
+:class:`~.faults.FaultInjector` drops, corrupts and garbles frames on the way.
 """
 
 from __future__ import annotations
 
+import math
+from typing import Callable
+
 import serial
 
-__all__ = ["LoopbackEnd", "loopback_pair"]
+from .wire import Wire, WireQueue
+
+__all__ = ["LoopbackEnd", "loopback_pair", "Cable"]
 
 
 class LoopbackEnd:
-    """One end of the cable.  ``write`` appends to the peer's receive buffer."""
+    """One end of the cable.  ``write`` appends to the peer's receive buffer (or, on a
+    timed :class:`Cable`, puts the bytes on the line)."""
 
     def __init__(self, name: str):
         self.name = name
@@ -24,6 +36,7 @@ class LoopbackEnd:
         self.is_open = True
         self.unplugged = False
         self.bytes_written = 0
+        self.on_write: Callable[[bytes], None] | None = None   # a timed cable's line
 
     def _check(self) -> None:
         if self.unplugged:
@@ -47,7 +60,9 @@ class LoopbackEnd:
 
     def write(self, data: bytes) -> int:
         self._check()
-        if self.peer is not None and self.peer.is_open and not self.peer.unplugged:
+        if self.on_write is not None:
+            self.on_write(bytes(data))
+        elif self.peer is not None and self.peer.is_open and not self.peer.unplugged:
             self.peer._rx += data
         self.bytes_written += len(data)
         return len(data)
@@ -72,7 +87,195 @@ class LoopbackEnd:
 
 
 def loopback_pair() -> tuple[LoopbackEnd, LoopbackEnd]:
-    """(host end, device end) of a fresh cable."""
+    """(host end, device end) of a fresh ideal cable."""
     host, device = LoopbackEnd("host"), LoopbackEnd("device")
     host.peer, device.peer = device, host
     return host, device
+
+
+class Cable:
+    """A timed cable between the host's link and the firmware emulator.
+
+    Parameters
+    ----------
+    now : callable() -> float
+        The host's clock (a :class:`~balancer_daemon.clock.VirtualClock`'s ``now``): when
+        the host's writes go on the line.
+    baudrate : float or None
+        Line rate (``None``: no baud-rate emulation, bytes take no time).
+    usb_latency_s : float
+        USB-serial adapter latency added to every delivery, both directions, s.
+    faults : FaultInjector, optional
+        Drops, corrupts, garbles frames, adds latency spikes; unplugs the cable.
+
+    Attributes
+    ----------
+    host : LoopbackEnd
+        What the link opens (through :meth:`open`).
+    """
+
+    def __init__(self, now: Callable[[], float], baudrate: float | None = None,
+                 usb_latency_s: float = 0.0, faults=None):
+        self.now = now
+        self.faults = faults
+        extra = faults.extra_latency_s if faults is not None else None
+        self.to_host = WireQueue(Wire(baudrate, usb_latency_s, extra))
+        self.to_device = WireQueue(Wire(baudrate, usb_latency_s, extra))
+        self.host = LoopbackEnd("host")
+        self.host.on_write = self._host_wrote
+        self.unplugged = False
+        self.opens = 0
+
+    # ------------------------------------------------------------------ the host's side
+    def open(self, url: str = "", baudrate: int = 0) -> LoopbackEnd:
+        """The link's opener: the host end, or ``SerialException`` while unplugged (the
+        device node is gone)."""
+        if self.unplugged:
+            raise serial.SerialException(f"could not open port {url}: no such device")
+        self.opens += 1
+        end = LoopbackEnd("host")
+        end.on_write = self._host_wrote
+        self.host = end
+        return end
+
+    def _host_wrote(self, data: bytes) -> None:
+        if self.faults is not None:
+            data = self.faults.frame(data, "to_device")
+        self.to_device.put(self.now(), data)
+
+    def deliver_to_host(self, t: float) -> None:
+        """Hand the host's end every byte that has arrived by ``t``."""
+        data = self.to_host.take(t)
+        if data and not self.unplugged and self.host.is_open:
+            self.host._rx += data
+
+    @property
+    def next_to_host_s(self) -> float:
+        """When the next bytes reach the host (inf: none in flight)."""
+        return self.to_host.next_arrival_s
+
+    # ------------------------------------------------------------------ the device's side
+    def device_write(self, data: bytes, t: float) -> None:
+        """The firmware wrote ``data`` at ``t``."""
+        if self.unplugged:
+            return
+        if self.faults is not None:
+            data = self.faults.frame(data, "to_host")
+        self.to_host.put(t, data)
+
+    def take_for_device(self, t: float) -> list[tuple[float, bytes]]:
+        """``(arrival time, bytes)`` the firmware has received by ``t``, oldest first."""
+        return self.to_device.take_timed(t)
+
+    @property
+    def next_to_device_s(self) -> float:
+        return self.to_device.next_arrival_s
+
+    # ------------------------------------------------------------------ faults
+    def set_unplugged(self, unplugged: bool) -> None:
+        """Pull the cable (every host call raises, bytes in flight are lost) or plug it
+        back (the host must reopen it, as a USB device that re-enumerated)."""
+        self.unplugged = bool(unplugged)
+        if unplugged:
+            self.host.unplug()
+            self.to_host.clear()
+            self.to_device.clear()
+
+    @property
+    def next_event_s(self) -> float:
+        return min(self.next_to_host_s, self.next_to_device_s, math.inf)
+
+
+class LockstepRig:
+    """The simulated rig on the far end of a timed :class:`Cable`, in virtual time.
+
+    Everything below the daemon in one object: rig physics, firmware emulator, the cable
+    (baud rate, USB latency) and the faults.  The lock-step driver moves it with
+    :meth:`advance` and opens its cable with :attr:`opener`; it never reaches inside.
+
+    Parameters
+    ----------
+    cfg : Config
+        The rig's config (``sim.emulate_wire``, ``sim.usb_latency_s``, ``serial.baudrate``).
+    world : World
+        Initial ball state and kicks.
+    now : callable() -> float
+        The host's virtual clock.
+    seed : int, optional
+    faults : FaultPlan, optional
+    """
+
+    def __init__(self, cfg, world, now: Callable[[], float], seed: int | None = None,
+                 faults=None):
+        from .faults import FaultInjector
+        from .firmware import FirmwareEmulator
+        from .rig import SimulatedRig
+
+        seed = cfg.sim.seed if seed is None else int(seed)
+        self.rig = SimulatedRig(cfg, *world.initial, seed=seed)
+        self.injector = None
+        if faults is not None and not faults.empty:
+            self.injector = FaultInjector(faults, seed=seed + 1)
+        baud = cfg.serial.baudrate if cfg.sim.emulate_wire else None
+        self.cable = Cable(now, baud, cfg.sim.usb_latency_s, self.injector)
+        if self.injector is not None:
+            self.injector.on_disconnect = self.cable.set_unplugged
+        self.firmware = FirmwareEmulator(cfg, self.rig, send=self._fw_send)
+        self._kicks = list(world.kicks)
+
+    def _fw_send(self, data: bytes) -> None:
+        self.cable.device_write(data, self.firmware.t)
+
+    @property
+    def opener(self) -> Callable[[str, int], LoopbackEnd]:
+        """The link's ``opener``: the cable's host end (fails while unplugged)."""
+        return self.cable.open
+
+    def boot(self, t: float = 0.0) -> None:
+        self.firmware.boot(t)
+
+    def advance(self, t: float) -> None:
+        """Run rig, firmware, faults and the host's bytes in time order up to ``t``, then
+        hand the host every byte that has reached it by ``t``."""
+        self.advance_firmware(t)
+        self.cable.deliver_to_host(t)
+
+    def advance_firmware(self, t: float) -> None:
+        """Run everything below the host to ``t`` in time order (kicks, faults, the host's
+        bytes arriving), without handing the host any bytes."""
+        fw, cable, inj = self.firmware, self.cable, self.injector
+        while True:
+            t_kick = self._kicks[0][0] if self._kicks else math.inf
+            t_fault = inj.next_event_s if inj is not None else math.inf
+            t_rx = cable.next_to_device_s
+            t_ev = min(t_kick, t_fault, t_rx)
+            if t_ev > t:
+                break
+            fw.advance(max(fw.t, t_ev))
+            if t_ev == t_rx:
+                for arrival, data in cable.take_for_device(t_ev):
+                    fw.receive(data, arrival)
+            elif t_ev == t_fault:
+                inj.apply_until(t_ev, fw)
+            else:
+                _, dvx, dvy = self._kicks.pop(0)
+                self.rig.kick(dvx, dvy)
+        fw.advance(max(fw.t, t))
+
+    def next_to_host_s(self, limit: float) -> float:
+        """When the next bytes reach the host, running the firmware ahead (never past
+        ``limit``, nor past the moment it sends them) to find out; ``limit`` if none by then.
+        """
+        fw, cable = self.firmware, self.cable
+        while cable.next_to_host_s > limit and fw.t < limit:
+            t_next = min(fw.next_event_s, limit, self._next_input_s())
+            self.advance_firmware(t_next)
+            if t_next >= limit:
+                break
+        return min(cable.next_to_host_s, limit)
+
+    def _next_input_s(self) -> float:
+        inj = self.injector
+        return min(self._kicks[0][0] if self._kicks else math.inf,
+                   inj.next_event_s if inj is not None else math.inf,
+                   self.cable.next_to_device_s)

@@ -8,16 +8,22 @@ event (an IR scan) is due.
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import select
 import signal
 import sys
 import time
 import tty
+from dataclasses import asdict
 from pathlib import Path
 
+from ..errors import UsageError
+from .faults import FaultInjector, parse_faults
 from .firmware import FirmwareEmulator
 from .rig import SimulatedRig
+from .wire import Wire, WireQueue
 
 __all__ = ["PtyRig", "open_raw_pty", "run_simrig_command"]
 
@@ -38,28 +44,89 @@ class PtyRig:
     Parameters
     ----------
     cfg : Config
+        The rig's config; ``sim.emulate_wire`` delivers bytes at ``serial.baudrate`` in
+        both directions, ``sim.usb_latency_s`` adds an adapter's latency.
     scenario : World
         Initial ball state and kicks (times relative to ``epoch``).
     epoch : float
         CLOCK_MONOTONIC time of scenario t = 0 (the firmware boots then).
+    seed : int, optional
+    faults : FaultPlan, optional
+        Frame and physics faults; a disconnect closes the pty (and removes ``link``) for
+        its duration, then opens a fresh one (and points ``link`` at it).
+    link : path, optional
+        A symlink kept pointing at the current pty.
     """
 
-    def __init__(self, cfg, scenario, epoch: float, seed: int | None = None):
+    def __init__(self, cfg, scenario, epoch: float, seed: int | None = None, faults=None,
+                 link: str | Path | None = None):
         self.cfg = cfg
         self.scenario = scenario
         self.epoch = epoch
+        self.link = Path(link) if link is not None else None
         self.master, self.slave, self.path = open_raw_pty()
+        self._point_link()
+        seed = cfg.sim.seed if seed is None else int(seed)
         self.rig = SimulatedRig(cfg, *scenario.initial, seed=seed)
         self.firmware = FirmwareEmulator(cfg, self.rig, send=self._write)
+        self.injector = None
+        if faults is not None and not faults.empty:
+            self.injector = FaultInjector(faults, seed=seed + 1, on_disconnect=self._disconnect)
+        extra = self.injector.extra_latency_s if self.injector is not None else None
+        baud = cfg.serial.baudrate if cfg.sim.emulate_wire else None
+        self.to_host = WireQueue(Wire(baud, cfg.sim.usb_latency_s, extra))
+        self.to_device = WireQueue(Wire(baud, cfg.sim.usb_latency_s, extra))
         self.truth: list[tuple[float, float, float]] = []
         self._kicks = list(scenario.kicks)
         self._out = bytearray()
+        self._host_partial = bytearray()
+        self.unplugged = False
         self.stop = False
 
-    def _write(self, data: bytes) -> None:
-        self._out += data
+    # ------------------------------------------------------------------ the pty
+    def _point_link(self) -> None:
+        link = self.link
+        if link is None:
+            return
+        tmp = link.with_name(link.name + ".tmp")
+        try:
+            if tmp.is_symlink() or tmp.exists():
+                tmp.unlink()
+            tmp.symlink_to(self.path)
+            os.replace(tmp, link)
+        except OSError as exc:
+            raise UsageError(f"cannot create --link {link}: {exc.strerror or exc}") from None
 
-    def _flush(self) -> None:
+    def _disconnect(self, gone: bool) -> None:
+        """The device vanishes (pty closed, link removed) or comes back (a new pty)."""
+        if gone:
+            self.unplugged = True
+            self._close_fds()
+            if self.link is not None and self.link.is_symlink():
+                try:
+                    self.link.unlink()
+                except OSError:
+                    pass
+            self._out.clear()
+            self.to_host.clear()
+            self.to_device.clear()
+        else:
+            self.master, self.slave, self.path = open_raw_pty()
+            self._point_link()
+            self.unplugged = False
+
+    def _write(self, data: bytes) -> None:
+        """The firmware sends ``data`` at its time: on the wire (maybe faulted)."""
+        if self.unplugged:
+            return
+        if self.injector is not None:
+            data = self.injector.frame(data, "to_host")
+        self.to_host.put(self.firmware.t, data)
+
+    def _flush(self, t: float) -> None:
+        if self.unplugged:
+            return
+        self._out += self.to_host.take(t)
         while self._out:
             try:
                 n = os.write(self.master, self._out)
@@ -70,46 +137,104 @@ class PtyRig:
                 return
             del self._out[:n]
 
+    # ------------------------------------------------------------------ the loop
+    def _now(self) -> float:
+        return time.monotonic() - self.epoch
+
+    def _due(self) -> float:
+        """The next moment something happens below the host (s, scenario time)."""
+        inj = self.injector
+        return min(self.firmware.next_event_s, self.to_host.next_arrival_s,
+                   self.to_device.next_arrival_s,
+                   self._kicks[0][0] if self._kicks else math.inf,
+                   inj.next_event_s if inj is not None else math.inf)
+
+    def _advance(self, t: float) -> None:
+        """Kicks, faults and the host's bytes in time order, then the firmware to ``t``."""
+        fw, inj = self.firmware, self.injector
+        while True:
+            t_kick = self._kicks[0][0] if self._kicks else math.inf
+            t_fault = inj.next_event_s if inj is not None else math.inf
+            t_rx = self.to_device.next_arrival_s
+            t_ev = min(t_kick, t_fault, t_rx)
+            if t_ev > t:
+                break
+            fw.advance(max(fw.t, t_ev))
+            if t_ev == t_rx:
+                for arrival, data in self.to_device.take_timed(t_ev):
+                    fw.receive(data, max(fw.t, arrival))
+            elif t_ev == t_fault:
+                inj.apply_until(t_ev, fw)
+            else:
+                _, dvx, dvy = self._kicks.pop(0)
+                self.rig.kick(dvx, dvy)
+        fw.advance(max(fw.t, t))
+
+    def _read_host(self) -> None:
+        try:
+            data = os.read(self.master, 4096)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            return  # no reader attached yet (EIO): nothing came
+        if not data:
+            return
+        t = self._now()
+        if self.injector is not None:
+            data = self._faulted_host_bytes(data)
+        if data:
+            self.to_device.put(t, data)
+
+    def _faulted_host_bytes(self, data: bytes) -> bytes:
+        """The host's bytes frame by frame (split after each 0x00) through the injector."""
+        buf = self._host_partial
+        buf += data
+        out = bytearray()
+        while True:
+            i = buf.find(0)
+            if i < 0:
+                break
+            out += self.injector.frame(bytes(buf[:i + 1]), "to_device")
+            del buf[:i + 1]
+        return bytes(out)
+
     def run(self, duration_s: float | None = None) -> None:
         """Serve until ``stop`` is set or ``duration_s`` (from epoch) passes."""
         now = time.monotonic()
         if self.epoch > now:
             time.sleep(self.epoch - now)
         self.firmware.boot(0.0)
-        self._flush()
+        self._flush(0.0)
         period = 1.0 / self.cfg.sensor.scan_rate_hz
         next_truth = 0.0
         while not self.stop:
-            t = time.monotonic() - self.epoch
+            t = self._now()
             if duration_s is not None and t >= duration_s:
                 break
-            while self._kicks and self._kicks[0][0] <= t:
-                tk, dvx, dvy = self._kicks.pop(0)
-                self.firmware.advance(max(self.firmware.t, tk))
-                self.rig.kick(dvx, dvy)
-            self.firmware.advance(t)
+            self._advance(t)
             if t >= next_truth:
                 tx = self.rig.truth
                 self.truth.append((t, tx[0], tx[1]))
                 next_truth = t + 0.001
-            self._flush()
-            wait = max(0.0, min(self.firmware._next_scan_t, next_truth) - (time.monotonic() - self.epoch))
+            self._flush(t)
+            wait = max(0.0, min(self._due(), next_truth) - self._now())
+            if self.unplugged:
+                time.sleep(min(wait, period))
+                continue
             try:
                 ready, _, _ = select.select([self.master], [], [], min(wait, period))
-            except (InterruptedError, OSError):
+            except (InterruptedError, OSError, ValueError):
                 ready = []
             if ready:
-                try:
-                    data = os.read(self.master, 4096)
-                except (BlockingIOError, InterruptedError):
-                    data = b""
-                except OSError:
-                    data = b""  # no reader attached yet (EIO): nothing came
-                if data:
-                    t = time.monotonic() - self.epoch
-                    self.firmware.advance(t)
-                    self.firmware.receive(data, t)
-                    self._flush()
+                self._read_host()
+
+    def stats(self) -> dict:
+        """What the rig saw: latency, unanswered frames, faults injected."""
+        out = self.firmware.latency.summary()
+        if self.injector is not None:
+            out["faults"] = self.injector.plan.describe()
+            out["faults_injected"] = asdict(self.injector.counts)
+        return out
 
     def write_truth(self, path: str | Path) -> None:
         fell = self.rig.fell_off_at
@@ -121,37 +246,41 @@ class PtyRig:
             if fell is not None and not self.truth:
                 fh.write(f"{self.epoch!r},nan,nan,{fell + self.epoch!r}\n")
 
-    def close(self) -> None:
+    def _close_fds(self) -> None:
         for fd in (self.master, self.slave):
             try:
                 os.close(fd)
             except OSError:
                 pass
 
+    def close(self) -> None:
+        if not self.unplugged:
+            self._close_fds()
+        self.unplugged = True
+        if self.link is not None and self.link.is_symlink():
+            try:
+                self.link.unlink()
+            except OSError:
+                pass
+
 
 def run_simrig_command(cfg, args) -> int:
-    """``balancer simrig``: print the pty path, optionally symlink it, serve until stopped."""
-    from ..errors import UsageError
+    """``balancer simrig``: print the pty path, optionally symlink it, serve until stopped;
+    on exit print (and with ``--stats FILE`` write as JSON) what the rig saw."""
     from .scenarios import WORLDS
 
     epoch = getattr(args, "epoch", None)
     epoch = time.monotonic() if epoch is None else float(epoch)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    rig = PtyRig(cfg, WORLDS[args.scenario], epoch, seed=args.seed)
-    link = Path(args.link) if args.link else None
+    plan = parse_faults(getattr(args, "faults", None))
+    rig = PtyRig(cfg, WORLDS[args.scenario], epoch, seed=args.seed, faults=plan, link=args.link)
+    link = rig.link
     try:
-        if link is not None:
-            tmp = link.with_name(link.name + ".tmp")
-            try:
-                if tmp.is_symlink() or tmp.exists():
-                    tmp.unlink()
-                tmp.symlink_to(rig.path)
-                os.replace(tmp, link)
-            except OSError as exc:
-                raise UsageError(f"cannot create --link {link}: {exc.strerror or exc}") from None
         print(f"simulated rig on {rig.path}" + (f" (linked as {link})" if link else ""), flush=True)
         print("connect with: balancer run --port " + str(link or rig.path), flush=True)
+        if not plan.empty:
+            print(f"faults: {plan.describe()}", flush=True)
 
         def _stop(_signo, _frame):
             rig.stop = True
@@ -162,12 +291,12 @@ def run_simrig_command(cfg, args) -> int:
     finally:
         if args.truth:
             rig.write_truth(args.truth)
-        if link is not None and link.is_symlink():
-            try:
-                link.unlink()
-            except OSError:
-                pass
         rig.close()
+    stats = rig.stats()
+    if getattr(args, "stats", None):
+        Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n")
+    print("rig saw: " + ", ".join(f"{k} {v}" for k, v in stats.items()
+                                  if not isinstance(v, dict)), file=sys.stderr)
     fell = rig.rig.fell_off_at
     if fell is not None:
         print(f"the ball fell off the plate at t = {fell:.3f} s", file=sys.stderr)

@@ -41,6 +41,10 @@ from .servo import Servo
 __all__ = ["SimulatedRig"]
 
 
+def _hold_still(h, ua, um, ub) -> None:
+    """The plant step of a ball that is not on the plate."""
+
+
 class SimulatedRig:
     """Two servos + plant + IR grid in lock-step fixed plant steps.
 
@@ -80,13 +84,36 @@ class SimulatedRig:
         self._n = 0                      # steps taken; the plant is at n / rate
         # servo input (phi_x, phi_y, phidot_x, phidot_y) at the plant's time, rates after it
         self._u = (self.servo_x.phi, self.servo_y.phi, 0.0, 0.0)
+        self.ball_lifted = False         # a hand holds the ball off the plate (a fault)
+        self._stalled = {"x": False, "y": False}
 
     # ------------------------------------------------------------------ inputs
 
     def command_servos(self, phi_x: float, phi_y: float) -> None:
-        """The firmware's servo command (rad); each servo latches it at its next PWM edge."""
-        self.servo_x.command(phi_x, self.t)
-        self.servo_y.command(phi_y, self.t)
+        """The firmware's servo command (rad); each servo latches it at its next PWM edge.
+        A stalled servo ignores it."""
+        if not self._stalled["x"]:
+            self.servo_x.command(phi_x, self.t)
+        if not self._stalled["y"]:
+            self.servo_y.command(phi_y, self.t)
+
+    def stall_servo(self, axis: str, stalled: bool) -> None:
+        """Jam servo ``axis`` (``"x"``/``"y"``) at its present angle, or free it (a fault)."""
+        servo = self.servo_x if axis == "x" else self.servo_y
+        if stalled and not self._stalled[axis]:
+            servo.command(servo.phi, self.t)
+        self._stalled[axis] = bool(stalled)
+
+    def lift_ball(self) -> None:
+        """A hand takes the ball off the plate: the grid sees nothing, the ball stays put."""
+        self.ball_lifted = True
+
+    def put_ball(self, x: float, y: float) -> None:
+        """The hand puts the ball back at ``(x, y)`` (m), at rest relative to the plate."""
+        plant = Plant(self.params, x, y)
+        plant.t = self.plant.t
+        self.plant = plant
+        self.ball_lifted = False
 
     def kick(self, dvx: float, dvy: float) -> None:
         """Instantaneous change of the ball's velocity relative to the plate, m/s."""
@@ -99,7 +126,7 @@ class SimulatedRig:
         if t_s < self.t:
             raise ValueError(f"rig time cannot go back: at {self.t!r}, asked for {t_s!r}")
         rate, h = self.rate_hz, self.h
-        sx, sy, step = self.servo_x, self.servo_y, self.plant.step_sampled
+        sx, sy, step = self.servo_x, self.servo_y, self._plant_step()
         n = self._n
         ua = self._u
         # steps ending at or before t_s (a millionth of a step of slack absorbs rounding)
@@ -125,7 +152,7 @@ class SimulatedRig:
         """The step ``[t0, t1]`` in pieces that end where a servo's rate jumps or bends
         (a PWM edge inside the step, the end of a slew segment): RK4 needs a smooth input
         inside each piece.  Returns the input at ``t1``."""
-        sx, sy, step = self.servo_x, self.servo_y, self.plant.step_sampled
+        sx, sy, step = self.servo_x, self.servo_y, self._plant_step()
         ta = t0
         while ta < t1:
             kink = min(sx.next_kink, sy.next_kink)
@@ -139,12 +166,16 @@ class SimulatedRig:
             ta = tb
         return ua
 
+    def _plant_step(self):
+        # a lifted ball is in the hand: the servos move, the ball does not
+        return self.plant.step_sampled if not self.ball_lifted else _hold_still
+
     # ------------------------------------------------------------------ outputs
 
     def scan(self) -> tuple[float, float, bool, int] | None:
         """One IR grid scan of the ball where it truly is now (see :class:`IRGrid`)."""
         p = self.plant
-        return self.grid.scan(p.x, p.y, p.on_plate)
+        return self.grid.scan(p.x, p.y, p.on_plate and not self.ball_lifted)
 
     @property
     def truth(self) -> tuple[float, float, float, float, float, float]:
