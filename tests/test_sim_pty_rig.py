@@ -9,6 +9,7 @@ import time
 import pytest
 
 from balancer_daemon.config import load_config
+from balancer_daemon.sim.faults import parse_faults
 from balancer_daemon.sim.pty_rig import PtyRig, open_raw_pty
 from balancer_daemon.sim.scenarios import World
 from balancer_daemon.simulation import _read_truth
@@ -44,3 +45,39 @@ def test_truth_log_records_the_fall_in_scenario_time(tmp_path):
     rows = _read_truth(path, epoch)
     assert rows[0][3] and float(rows[0][3]) - epoch == pytest.approx(fell, abs=1e-9)
     assert rows[-1][1] > 0.05                            # frozen past the edge
+
+
+def test_pty_rig_delivers_at_the_baud_rate(tmp_path):
+    cfg = load_config("config/balancer.yaml")
+    rig = PtyRig(cfg, World("still", 1.0), time.monotonic())
+    try:
+        rig._write(b"\x55" * 23)                        # a BALL-sized frame at firmware t = 0
+        rig._flush(0.0019)
+        os.set_blocking(rig.slave, False)
+        with pytest.raises(BlockingIOError):
+            os.read(rig.slave, 64)
+        rig._flush(0.0021)                              # 230 bits at 115200 = 2.0 ms
+        assert os.read(rig.slave, 64) == b"\x55" * 23
+    finally:
+        rig.close()
+
+
+def test_pty_rig_disconnect_removes_the_device_and_returns_a_new_one(tmp_path):
+    cfg = load_config("config/balancer.yaml")
+    link = tmp_path / "rig"
+    rig = PtyRig(cfg, World("still", 1.0), time.monotonic(), faults=parse_faults("disconnect=1+1"),
+                 link=link)
+    try:
+        first = os.readlink(link)
+        assert first == rig.path
+        rig._disconnect(True)
+        assert not link.exists() and not link.is_symlink() and rig.unplugged
+        rig._write(b"nobody hears this")
+        assert len(rig.to_host) == 0
+        rig._disconnect(False)
+        assert os.readlink(link) == rig.path and not rig.unplugged
+        os.write(rig.slave, b"hi")
+        assert os.read(rig.master, 8) == b"hi"
+    finally:
+        rig.close()
+    assert not link.is_symlink()

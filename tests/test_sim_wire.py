@@ -1,0 +1,58 @@
+"""The emulated serial line: baud-rate timing, USB latency, order, the latency meter."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from balancer_daemon.sim.wire import LatencyMeter, Wire, WireQueue, frame_time_s
+
+
+def test_a_ball_frame_takes_two_milliseconds_at_115200():
+    assert frame_time_s(23, 115200) == pytest.approx(1.9965e-3, rel=1e-4)
+    w = Wire(115200)
+    assert w.send(1.0, 23) == pytest.approx(1.0 + 230 / 115200)
+
+
+def test_bytes_queue_behind_each_other_and_usb_latency_adds():
+    w = Wire(115200, usb_latency_s=0.001)
+    a = w.send(0.0, 23)
+    b = w.send(0.0005, 23)                 # written while the first is still on the line
+    assert a == pytest.approx(230 / 115200 + 0.001)
+    assert b == pytest.approx(460 / 115200 + 0.001)
+    c = w.send(1.0, 1)                     # an idle line starts at once
+    assert c == pytest.approx(1.0 + 10 / 115200 + 0.001)
+
+
+def test_no_emulation_is_instant_and_a_spike_never_reorders():
+    spike = {"on": True}
+    w = Wire(None, extra_latency=lambda t: 0.03 if spike["on"] else 0.0)
+    assert w.send(0.0, 100) == pytest.approx(0.03)
+    spike["on"] = False
+    assert w.send(0.001, 5) == pytest.approx(0.03)      # does not overtake the delayed one
+    assert w.send(0.05, 5) == pytest.approx(0.05)
+
+
+def test_queue_delivers_in_order_at_arrival():
+    q = WireQueue(Wire(10000))              # 1 ms per byte
+    q.put(0.0, b"ab")
+    q.put(0.0, b"c")
+    assert q.take(0.0019) == b"" and q.next_arrival_s == pytest.approx(0.002)
+    assert q.take(0.0025) == b"ab"
+    assert q.take_timed(1.0) == [(pytest.approx(0.003), b"c")]
+    assert q.next_arrival_s == math.inf and len(q) == 0
+
+
+def test_latency_meter_pairs_each_ball_with_the_first_command_after_it():
+    m = LatencyMeter()
+    m.ball_sent(0.000)
+    m.command_arrived(0.0003)
+    m.command_arrived(0.0004)               # a second command answers nothing new
+    m.ball_sent(0.005)                      # never answered
+    m.ball_sent(0.010)
+    m.command_arrived(0.0112)
+    s = m.summary()
+    assert s["balls_sent"] == 3 and s["frames_unanswered_pct"] == pytest.approx(100 / 3, abs=1e-3)
+    assert s["latency_ms_p50"] == pytest.approx(0.3) and s["latency_ms_max"] == pytest.approx(1.2)
+    assert LatencyMeter().summary()["latency_ms_p99"] is None
