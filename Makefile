@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench clean venv
+.PHONY: demo test test-slow bench bench-all soak clean venv
 
 venv: $(STAMP)
 
@@ -22,8 +22,18 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 
+# one table: loop cost, frame-to-command latency, decoder rate, lock-step speed, closed loop
 bench: $(STAMP)
+	nice -n 10 $(PY) benchmarks/bench.py
+
+# every detailed benchmark (codec, link, loop, simulator physics, closed-loop targets)
+bench-all: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# the daemon against the pty rig in real time with light faults; SOAK_S seconds (default 600)
+SOAK_S ?= 600
+soak: $(STAMP)
+	SOAK_S=$(SOAK_S) $(PY) benchmarks/soak.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

@@ -221,6 +221,7 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
             raise RuntimeError("the simulated rig wrote no truth file: " + (err or "").strip()[-500:])
         truth_rows = _read_truth(truth_path, epoch)
         rig_stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+        rig_stats.pop("fell_off_at_s", None)        # the truth log says it, in the same time
     records = [dataclasses.replace(r, t=r.t - epoch) for r in records[warm:]]  # scenario time
     truth = _resample_truth(truth_rows, [r.t for r in records])
     refs = [(r.x_ref, r.y_ref) for r in records]

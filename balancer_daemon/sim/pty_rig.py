@@ -56,10 +56,13 @@ class PtyRig:
         its duration, then opens a fresh one (and points ``link`` at it).
     link : path, optional
         A symlink kept pointing at the current pty.
+    record_truth : bool
+        Keep the true ball position every millisecond (for :meth:`write_truth`); off for
+        long runs that only need :meth:`stats`.
     """
 
     def __init__(self, cfg, scenario, epoch: float, seed: int | None = None, faults=None,
-                 link: str | Path | None = None):
+                 link: str | Path | None = None, record_truth: bool = True):
         self.cfg = cfg
         self.scenario = scenario
         self.epoch = epoch
@@ -77,6 +80,7 @@ class PtyRig:
         self.to_host = WireQueue(Wire(baud, cfg.sim.usb_latency_s, extra))
         self.to_device = WireQueue(Wire(baud, cfg.sim.usb_latency_s, extra))
         self.truth: list[tuple[float, float, float]] = []
+        self.record_truth = bool(record_truth)
         self._kicks = list(scenario.kicks)
         self._out = bytearray()
         self._host_partial = bytearray()
@@ -212,12 +216,13 @@ class PtyRig:
             if duration_s is not None and t >= duration_s:
                 break
             self._advance(t)
-            if t >= next_truth:
+            if self.record_truth and t >= next_truth:
                 tx = self.rig.truth
                 self.truth.append((t, tx[0], tx[1]))
                 next_truth = t + 0.001
             self._flush(t)
-            wait = max(0.0, min(self._due(), next_truth) - self._now())
+            wake = min(self._due(), next_truth) if self.record_truth else self._due()
+            wait = max(0.0, wake - self._now())
             if self.unplugged:
                 time.sleep(min(wait, period))
                 continue
@@ -231,6 +236,8 @@ class PtyRig:
     def stats(self) -> dict:
         """What the rig saw: latency, unanswered frames, faults injected."""
         out = self.firmware.latency.summary()
+        fell = self.rig.fell_off_at
+        out["fell_off_at_s"] = fell
         if self.injector is not None:
             out["faults"] = self.injector.plan.describe()
             out["faults_injected"] = asdict(self.injector.counts)
@@ -274,7 +281,8 @@ def run_simrig_command(cfg, args) -> int:
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     plan = parse_faults(getattr(args, "faults", None))
-    rig = PtyRig(cfg, WORLDS[args.scenario], epoch, seed=args.seed, faults=plan, link=args.link)
+    rig = PtyRig(cfg, WORLDS[args.scenario], epoch, seed=args.seed, faults=plan, link=args.link,
+                 record_truth=bool(args.truth))
     link = rig.link
     try:
         print(f"simulated rig on {rig.path}" + (f" (linked as {link})" if link else ""), flush=True)
