@@ -113,18 +113,21 @@ class RunResult:
 def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, loop_factory: Callable | None = None,
                  progress: Callable[[float, float], None] | None = None,
-                 faults=None) -> RunResult:
+                 faults=None, record_frames: bool = False) -> RunResult:
     """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
 
     ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
-    ``faults`` (a :class:`~.sim.faults.FaultPlan`) act on the cable and the rig.
+    ``faults`` (a :class:`~.sim.faults.FaultPlan`) act on the cable and the rig;
+    ``record_frames`` keeps what the firmware sent and received (``result.sim.sent`` /
+    ``received``).
     """
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
     period = 1.0 / cfg.controller.rate_hz
     clock = VirtualClock(0.0)
-    rig = LockstepRig(cfg, sc.world, clock.now, seed=seed, faults=faults)
+    rig = LockstepRig(cfg, sc.world, clock.now, seed=seed, faults=faults,
+                      record_frames=record_frames)
     link = _make_link(cfg, clock, url="loop://simulated-rig", opener=rig.opener)
     loop = (loop_factory or ControlLoop)(cfg, sc.trajectory(), t0=0.0)
     runner = Runner(loop, link, clock, period)

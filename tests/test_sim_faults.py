@@ -160,3 +160,167 @@ def test_sim_reports_what_the_rig_saw_and_injected(tmp_path):
     m = json.loads(out.read_text())
     assert m["faults"] == "drop=0.1" and m["faults_injected"]["dropped"] > 10
     assert m["balls_sent"] > 150 and m["latency_ms_p50"] > 0 and m["frames_unanswered_pct"] > 5
+
+
+# --------------------------------------------------------------------------- the daemon under faults
+# Lock-step runs of the daemon's very loop, runner and link against the faulted rig: what
+# the daemon saw is compared with what the firmware really sent and received.
+
+from balancer_daemon.loop import ControlLoop  # noqa: E402
+from balancer_daemon.sim.firmware import WATCHDOG_S  # noqa: E402
+from balancer_daemon.simulation import run_lockstep, score  # noqa: E402
+from firmware_protocol import Level, Servo, Status  # noqa: E402
+
+
+class RecordingLoop(ControlLoop):
+    """The real loop, keeping every frame it was given and every command it returned."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.frames, self.commands = [], []
+
+    def step(self, now, frame):
+        command, record = super().step(now, frame)
+        if frame is not None:
+            self.frames.append(frame)
+        if command is not None:
+            self.commands.append((now, command))
+        return command, record
+
+
+def faulted(cfg, spec, scenario="hold", duration=None, seed=5):
+    loops = []
+
+    def factory(*a, **k):
+        loops.append(RecordingLoop(*a, **k))
+        return loops[-1]
+
+    result = run_lockstep(cfg, scenario, duration, seed=seed, loop_factory=factory,
+                          faults=parse_faults(spec), record_frames=True)
+    return result, loops[0]
+
+
+def _key(m):
+    return (type(m).__name__, m.seq, tuple(getattr(m, f) for f in m.__dataclass_fields__
+                                           if f != "seq"))
+
+
+def assert_clean_view(cfg, result, loop):
+    """No corrupted frame became a measurement or a command; every command was sane."""
+    sent = {_key(m) for _, m in result.sim.sent}
+    assert loop.frames and all(_key(f) in sent for f in loop.frames)
+    issued = {(round(c.phi_x_rad, 6), round(c.phi_y_rad, 6)) for _, c in loop.commands
+              if isinstance(c, Servo)}
+    got = [m for _, m in result.sim.received if isinstance(m, Servo)]
+    assert got and all((round(m.phi_x_rad, 6), round(m.phi_y_rad, 6)) in issued for m in got)
+    lim, slew = cfg.limits.phi_max, cfg.limits.phidot_max
+    prev = None
+    for t, c in loop.commands:
+        if isinstance(c, Level):
+            prev = None
+            continue
+        assert math.isfinite(c.phi_x_rad) and math.isfinite(c.phi_y_rad)
+        assert abs(c.phi_x_rad) <= lim + 1e-9 and abs(c.phi_y_rad) <= lim + 1e-9
+        if prev is not None and t > prev[0]:
+            dt = t - prev[0]
+            assert abs(c.phi_x_rad - prev[1].phi_x_rad) <= slew * dt + 1e-6
+            assert abs(c.phi_y_rad - prev[1].phi_y_rad) <= slew * dt + 1e-6
+        prev = (t, c)
+
+
+def transitions(result, after=0.0):
+    return [(t, to.name, why) for t, _frm, to, why in result.transitions if t >= after]
+
+
+@pytest.fixture(scope="module")
+def clean_hold(cfg_module):
+    return score(cfg_module, "hold", run_lockstep(cfg_module, "hold", seed=5))
+
+
+@pytest.fixture(scope="module")
+def cfg_module():
+    return load_config("config/balancer.yaml")
+
+
+def test_every_fault_at_once_crashes_nothing_and_every_command_is_sane(cfg_module, caplog):
+    caplog.set_level("INFO")
+    result, loop = faulted(cfg_module, FULL, duration=9.0)
+    assert_clean_view(cfg_module, result, loop)
+    c = result.link.counters
+    assert c.crc_errors > 0 and c.seq_gaps > 0 and c.device_errors >= 1
+    assert c.firmware_resets == 1 and c.dropped_total > c.crc_errors     # garbage too
+    reasons = " | ".join(why for _, _, why in transitions(result))
+    for what in ("link down", "firmware reset (BOOT)", "ball lost", "servo fault"):
+        assert what in reasons
+    log = caplog.text
+    for what in ("device_lost", "firmware_reset", "BALL_LOST", "FAULT"):
+        assert what in log
+
+
+def test_corrupt_and_drop_keep_the_ball_on_within_twice_the_clean_rms(cfg_module, clean_hold):
+    result, loop = faulted(cfg_module, "corrupt=0.01,drop=0.05")
+    m = score(cfg_module, "hold", result)
+    assert not m["ball_lost"] and result.fell_off_at is None
+    assert m["steady_state_rms_mm"] <= 2.0 * clean_hold["steady_state_rms_mm"]
+    assert_clean_view(cfg_module, result, loop)
+    c = result.link.counters
+    inj = result.sim.injector.counts
+    assert c.crc_errors > 0 and c.seq_gaps >= inj.by_direction["to_host"] // 2
+    assert result.sim.firmware.bad_frames_rx > 0           # the host's frames were hit too
+
+
+@pytest.mark.parametrize("outage_s", [0.5, pytest.param(4.0, marks=pytest.mark.xfail(
+    strict=True, reason="exponential backoff waits up to reconnect_max_s: new policy pending"))])
+def test_disconnect_the_watchdog_levels_and_the_daemon_resumes_quickly(cfg_module, caplog,
+                                                                       outage_s):
+    caplog.set_level("INFO")
+    result, loop = faulted(cfg_module, f"disconnect=2.0+{outage_s}", duration=3.0 + outage_s)
+    assert_clean_view(cfg_module, result, loop)
+    trips = [t for t, m in result.sim.sent if isinstance(m, Status) and m.watchdog_tripped]
+    # the firmware levels by itself within its watchdog time (+ one scan to notice)
+    assert trips and 2.0 < trips[0] <= 2.0 + WATCHDOG_S + 0.0051
+    back = [t for t, to, _ in transitions(result, after=2.0 + outage_s) if to == "BALANCING"]
+    assert back and back[0] - (2.0 + outage_s) <= 0.3
+    assert result.link.counters.device_errors >= 1
+    assert "device_lost" in caplog.text and "reconnect" in caplog.text
+
+
+def test_reboot_handshakes_again_and_resumes_from_level(cfg_module):
+    result, loop = faulted(cfg_module, "reboot=2.0", duration=3.5)
+    assert_clean_view(cfg_module, result, loop)
+    assert result.link.counters.firmware_resets == 1
+    tr = transitions(result, after=2.0)
+    assert tr[0][1] == "HANDSHAKE" and "firmware reset" in tr[0][2]
+    assert [to for _, to, _ in tr[:3]] == ["HANDSHAKE", "LEVEL", "BALANCING"]
+    first = next(c for t, c in loop.commands if t > tr[0][0] and isinstance(c, Servo))
+    step = cfg_module.limits.phidot_max / cfg_module.controller.rate_hz * 1.5
+    assert abs(first.phi_x_rad) <= step and abs(first.phi_y_rad) <= step   # from level
+    assert not score(cfg_module, "hold", result)["ball_lost"] or result.fell_off_at is None
+
+
+@pytest.mark.xfail(strict=True, reason="an absent ball counts lost_after_missing frames: pending")
+def test_lift_is_ball_lost_within_a_frame_and_balancing_resumes(cfg_module):
+    result, loop = faulted(cfg_module, "lift=2.0+1.0", duration=5.0)
+    assert_clean_view(cfg_module, result, loop)
+    lost = [t for t, to, _ in transitions(result, after=2.0) if to == "BALL_LOST"]
+    absent = [t for t, m in result.sim.sent if t >= 2.0 and getattr(m, "ball_present", True) is False]
+    assert lost and absent and lost[0] - absent[0] <= 1.5 / cfg_module.controller.rate_hz + 0.003
+    back = [t for t, to, _ in transitions(result, after=3.0) if to == "BALANCING"]
+    assert back and back[0] < 3.5
+    assert result.fell_off_at is None
+
+
+def test_a_stalled_servo_is_a_fault_the_daemon_levels_for(cfg_module):
+    result, loop = faulted(cfg_module, "stall=x@2.0+0.3", duration=3.0)
+    assert_clean_view(cfg_module, result, loop)
+    fault = [t for t, to, why in transitions(result, after=2.0) if to == "FAULT"]
+    assert fault and "servo fault" in transitions(result, after=2.0)[0][2]
+    assert fault[0] - 2.0 <= 0.15                     # the next STATUS carries the flag
+    assert all(isinstance(c, Level) for t, c in loop.commands if t > fault[0])
+
+
+def test_a_latency_spike_is_ridden_out(cfg_module):
+    result, loop = faulted(cfg_module, "latency=0.03@2.0+1.0", duration=4.0)
+    assert_clean_view(cfg_module, result, loop)
+    m = score(cfg_module, "hold", result)
+    assert not m["ball_lost"] and result.fell_off_at is None

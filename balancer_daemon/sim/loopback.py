@@ -203,10 +203,22 @@ class LockstepRig:
         The host's virtual clock.
     seed : int, optional
     faults : FaultPlan, optional
+    record_frames : bool
+        Keep every frame the firmware sent (before the faults) and every frame it decoded,
+        as ``(t, message)`` in :attr:`sent` and :attr:`received`: what a test compares the
+        daemon's view with.
+
+    Attributes
+    ----------
+    rig : SimulatedRig
+    firmware : FirmwareEmulator
+    cable : Cable
+    injector : FaultInjector or None
+    sent, received : list of (float, Message) or None
     """
 
     def __init__(self, cfg, world, now: Callable[[], float], seed: int | None = None,
-                 faults=None):
+                 faults=None, record_frames: bool = False):
         from .faults import FaultInjector
         from .firmware import FirmwareEmulator
         from .rig import SimulatedRig
@@ -222,9 +234,23 @@ class LockstepRig:
             self.injector.on_disconnect = self.cable.set_unplugged
         self.firmware = FirmwareEmulator(cfg, self.rig, send=self._fw_send)
         self._kicks = list(world.kicks)
+        self.sent = self.received = None
+        if record_frames:
+            from firmware_protocol import FrameDecoder
+
+            self.sent, self.received = [], []
+            self._sent_decoder, self._received_decoder = FrameDecoder(), FrameDecoder()
 
     def _fw_send(self, data: bytes) -> None:
-        self.cable.device_write(data, self.firmware.t)
+        t = self.firmware.t
+        if self.sent is not None:
+            self.sent += [(t, m) for m in self._sent_decoder.feed(data)]
+        self.cable.device_write(data, t)
+
+    def _fw_receive(self, data: bytes, t: float) -> None:
+        if self.received is not None:
+            self.received += [(t, m) for m in self._received_decoder.feed(data)]
+        self.firmware.receive(data, t)
 
     @property
     def opener(self) -> Callable[[str, int], LoopbackEnd]:
@@ -254,7 +280,7 @@ class LockstepRig:
             fw.advance(max(fw.t, t_ev))
             if t_ev == t_rx:
                 for arrival, data in cable.take_for_device(t_ev):
-                    fw.receive(data, arrival)
+                    self._fw_receive(data, arrival)
             elif t_ev == t_fault:
                 inj.apply_until(t_ev, fw)
             else:
