@@ -56,3 +56,12 @@ def test_latency_meter_pairs_each_ball_with_the_first_command_after_it():
     assert s["balls_sent"] == 3 and s["frames_unanswered_pct"] == pytest.approx(100 / 3, abs=1e-3)
     assert s["latency_ms_p50"] == pytest.approx(0.3) and s["latency_ms_max"] == pytest.approx(1.2)
     assert LatencyMeter().summary()["latency_ms_p99"] is None
+
+
+def test_balls_nobody_is_expected_to_answer_are_not_counted():
+    m = LatencyMeter()
+    m.ball_sent(0.0, expected=False)
+    m.command_arrived(0.001)                # answers nothing: that ball was not pending
+    m.ball_sent(0.005)
+    assert m.summary()["balls_sent"] == 1 and m.summary()["frames_unanswered_pct"] == 100.0
+    assert m.summary()["latency_ms_max"] is None

@@ -84,6 +84,7 @@ class FirmwareEmulator:
         self.t = 0.0
         #: BALL sent -> command arrived, as the rig sees it (survives reboots)
         self.latency = LatencyMeter()
+        self._last_command_t = -math.inf
         self._booted = False
         self.boot_time = 0.0
         self._reset_state()
@@ -118,7 +119,7 @@ class FirmwareEmulator:
 
     def _send(self, msg) -> None:
         if msg.__class__ is Ball:
-            self.latency.ball_sent(self.t)
+            self.latency.ball_sent(self.t, self.t - self._last_command_t <= WATCHDOG_S)
         self.send(encode(msg, seq=self.seq))
         self.seq = (self.seq + 1) & 0xFFFF
         self.frames_sent += 1
@@ -144,10 +145,10 @@ class FirmwareEmulator:
                 self._next_scan_t = self._first_scan_after(t)
             self._next_status_t = t  # STATUS right after IDENTIFY (7.3)
         elif isinstance(msg, Servo):
-            self.latency.command_arrived(t)
+            self._command_arrived(t)
             self._servo(msg, t)
         elif isinstance(msg, Level):
-            self.latency.command_arrived(t)
+            self._command_arrived(t)
             self._update_output(t)
             self.level_active = True
             self.armed = False    # LEVEL disarms the watchdog (7.6)
@@ -155,6 +156,10 @@ class FirmwareEmulator:
             pass  # keeps the session alive only (last_host_frame_t above), not the watchdog
         else:
             self.commands_rejected += 1  # a firmware->host type sent to us: refuse (7.5)
+
+    def _command_arrived(self, t: float) -> None:
+        self.latency.command_arrived(t)
+        self._last_command_t = t
 
     def _on_drop(self, reason: str, frame: bytes) -> None:
         # HELLO is frozen across versions: answer one of another version with our own

@@ -120,7 +120,9 @@ class LatencyMeter:
     The firmware calls :meth:`ball_sent` for every BALL it hands to the line and
     :meth:`command_arrived` for every SERVO (or LEVEL) that reaches it.  A command answers
     the newest BALL sent before it arrived, if that BALL has no answer yet; a BALL that
-    no command answered before the next BALL was sent is *unanswered*.  (SERVO carries no
+    no command answered before the next BALL was sent is *unanswered*.  Only BALLs sent
+    while the host is commanding (``expected``: a command came within the watchdog time)
+    are counted: before the first command and after the host went quiet nobody answers.  (SERVO carries no
     reference to the frame it answers, so a host slower than one scan period is counted
     as answering the newer frame: the figures are meant for hosts that keep up.)
     """
@@ -136,10 +138,11 @@ class LatencyMeter:
         self._pending = False
         self.latencies_s = array("d")
 
-    def ball_sent(self, t: float) -> None:
-        self.balls += 1
-        self._last_ball_t = t
-        self._pending = True
+    def ball_sent(self, t: float, expected: bool = True) -> None:
+        self._pending = expected
+        if expected:
+            self.balls += 1
+            self._last_ball_t = t
 
     def command_arrived(self, t: float) -> None:
         if self._pending:
