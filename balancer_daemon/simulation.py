@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -175,8 +174,8 @@ def _make_link(cfg, clock, url: str, opener=None):
 # --------------------------------------------------------------------------- real time
 
 def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
-                 seed: int | None = None, config_path: str | None = None,
-                 lead_s: float = 1.0, faults: str | None = None) -> RunResult:
+                 seed: int | None = None, lead_s: float = 1.0,
+                 faults: str | None = None) -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
     the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC.  ``faults``
     is a fault SPEC for the rig (see :mod:`.sim.faults`)."""
@@ -194,8 +193,8 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                "--stats", str(stats_path)]
         if faults:
             cmd += ["--faults", faults]
-        if config_path:
-            cmd += ["--config", str(config_path)]
+        # the rig gets this very config (with any in-memory overrides), not a file's
+        cmd += ["--config", str(_write_config(cfg, Path(tmp) / "rig.yaml"))]
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             _wait_for(link_path, child, timeout_s=15.0)
@@ -233,6 +232,23 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                      duration, fell, events=list(runner.events),
                      transitions=list(loop.supervisor.transitions), link=link,
                      rig_stats=rig_stats)
+
+
+def _write_config(cfg, path: Path) -> Path:
+    """``cfg`` as a YAML file that loads back to the same config."""
+    import yaml
+
+    def plain(v):
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        return v
+
+    data = plain(dataclasses.asdict(cfg))
+    data.pop("source", None)
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def _wait_for(path: Path, child: subprocess.Popen, timeout_s: float) -> None:
@@ -368,8 +384,7 @@ def _run(cfg, name: str, mode: str, duration, seed, faults: str | None = None):
         long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
         return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
                             faults=plan)
-    source = cfg.source if cfg.source and os.path.exists(cfg.source) else None
-    return run_realtime(cfg, name, duration, seed, config_path=source, faults=faults)
+    return run_realtime(cfg, name, duration, seed, faults=faults)
 
 
 def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):

@@ -250,10 +250,13 @@ def test_every_fault_at_once_crashes_nothing_and_every_command_is_sane(cfg_modul
     assert c.crc_errors > 0 and c.seq_gaps > 0 and c.device_errors >= 1
     assert c.firmware_resets == 1 and c.dropped_total > c.crc_errors     # garbage too
     reasons = " | ".join(why for _, _, why in transitions(result))
-    for what in ("link down", "firmware reset (BOOT)", "ball lost", "servo fault"):
+    for what in ("link down", "firmware reset (BOOT)", "servo fault"):
         assert what in reasons
+    # the stall (FAULT, levelled with one servo jammed) lets the ball go; the reboot clears
+    # the fault and the ball put back after the lift is balanced again
+    assert transitions(result)[-1][1] == "BALANCING" and transitions(result)[-1][0] > 7.0
     log = caplog.text
-    for what in ("device_lost", "firmware_reset", "BALL_LOST", "FAULT"):
+    for what in ("device_lost", "firmware_reset", "FAULT", "servo fault"):
         assert what in log
 
 

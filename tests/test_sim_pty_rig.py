@@ -49,7 +49,7 @@ def test_truth_log_records_the_fall_in_scenario_time(tmp_path):
 
 def test_pty_rig_delivers_at_the_baud_rate(tmp_path):
     cfg = load_config("config/balancer.yaml")
-    rig = PtyRig(cfg, World("still", 1.0), time.monotonic())
+    rig = PtyRig(cfg, World("still", 1.0), time.monotonic() + 1e3)   # scenario t < 0 for now
     try:
         rig._write(b"\x55" * 23)                        # a BALL-sized frame at firmware t = 0
         rig._flush(0.0019)

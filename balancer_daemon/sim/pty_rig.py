@@ -120,12 +120,16 @@ class PtyRig:
             self.unplugged = False
 
     def _write(self, data: bytes) -> None:
-        """The firmware sends ``data`` at its time: on the wire (maybe faulted)."""
+        """The firmware sends ``data``: on the wire (maybe faulted) now.  A rig process that
+        woke late for a scan sends late, as its clock says: the latency meter counts from
+        then, so the rig's own scheduling is not charged to the host."""
         if self.unplugged:
             return
+        t = max(self.firmware.t, self._now())
+        self.firmware.latency.sent_at(t)
         if self.injector is not None:
             data = self.injector.frame(data, "to_host")
-        self.to_host.put(self.firmware.t, data)
+        self.to_host.put(t, data)
 
     def _flush(self, t: float) -> None:
         if self.unplugged:

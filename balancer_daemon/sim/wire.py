@@ -127,7 +127,7 @@ class LatencyMeter:
     as answering the newer frame: the figures are meant for hosts that keep up.)
     """
 
-    __slots__ = ("balls", "answered", "_last_ball_t", "_pending", "latencies_s")
+    __slots__ = ("balls", "answered", "_last_ball_t", "_pending", "_restamp", "latencies_s")
 
     def __init__(self):
         from array import array
@@ -136,13 +136,23 @@ class LatencyMeter:
         self.answered = 0
         self._last_ball_t = 0.0
         self._pending = False
+        self._restamp = False
         self.latencies_s = array("d")
 
     def ball_sent(self, t: float, expected: bool = True) -> None:
         self._pending = expected
+        self._restamp = expected
         if expected:
             self.balls += 1
             self._last_ball_t = t
+
+    def sent_at(self, t: float) -> None:
+        """The BALL just recorded really left at ``t`` (a real-time rig that woke late for
+        its scan: the rig's own lateness is not the host's)."""
+        if self._restamp:
+            self._restamp = False
+            if t > self._last_ball_t:
+                self._last_ball_t = t
 
     def command_arrived(self, t: float) -> None:
         if self._pending:
