@@ -4,41 +4,74 @@ The loop is pure; this is the small impure shell around it, and it is the same s
 rig, against the simulated rig behind a pty, and in lock-step virtual time: only the clock
 and the link it is given differ.
 
-Per tick: poll the link (it reads what is waiting, never a fixed count), forward link state
-changes to the loop (handshake, up, lost, firmware reset), hand the newest BALL frame to
-``loop.step``, send the command it returns.  ``run`` paces ticks on deadlines and, when the
-host stalls (a stolen CPU), resynchronises instead of bursting to catch up.
+The sensor is the clock: :meth:`Runner.run` blocks on the port (``link.wait_until``) and runs
+one tick per BALL frame, as soon as it is decoded.  If no frame comes within
+:data:`FRAME_TIMEOUT_PERIODS` control periods of the last tick, it ticks anyway (the loop
+predicts and commands, the runner counts a missed frame), so a lost frame never stalls the
+plate and a closed link still runs its timers.  Lock-step drivers follow the same rule with
+:meth:`Runner.service` and :attr:`Runner.due_s`: a virtual clock jumps to the next frame's
+arrival or to the timeout, whichever comes first.
+
+Per tick (:meth:`Runner.tick`), in this order:
+
+1. ``link.poll(now)`` reads what is waiting (never a fixed count);
+2. :meth:`Runner._follow_link`: link events and state changes go to the loop (handshake,
+   up, lost, firmware reset);
+3. :meth:`Runner._dispatch`: each received message goes to its handler by type
+   (:attr:`Runner.handlers`): the newest BALL is kept for the step, STATUS flags become
+   loop faults and log lines;
+4. ``loop.step(now, ball)``, then the command is sent if the link is ready;
+5. the telemetry record goes to ``on_record``.
+
+When the host stalls (a stolen CPU) several frames may wait in one read: the tick uses the
+newest (older ones are history) and counts the others as ``coalesced``; no burst of stale
+ticks follows.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Callable
 
-from firmware_protocol import Ball, Status
+from firmware_protocol import Ball, Message, Status
 
-__all__ = ["Runner", "RunStats", "LATE_TICK_S"]
+from .link import LinkEventKind, LinkState
+
+__all__ = ["Runner", "RunStats", "LATE_TICK_S", "FRAME_TIMEOUT_PERIODS"]
 
 log = logging.getLogger("balancer.runner")
 
-#: A tick that starts more than this after its deadline is a deadline miss.
+#: A timeout tick that starts more than this after it was due is a deadline miss.
 LATE_TICK_S = 0.001
+#: Tick anyway when no BALL frame came for this many control periods since the last tick.
+FRAME_TIMEOUT_PERIODS = 1.5
 
 
 @dataclass
 class RunStats:
-    """Timing of a run, for the note and the benchmark."""
+    """Timing of a run, for the note and the benchmark.
+
+    ``ticks = frame_ticks + timeout_ticks``; ``missed_frames`` counts the timeout ticks
+    while the link was ready (a BALL that should have come did not); ``coalesced`` the
+    BALL frames superseded by a newer one in the same read; ``deadline_misses`` the
+    timeout ticks that started more than :data:`LATE_TICK_S` after they were due
+    (``max_late_s``, ``late_sum_s`` over those ticks).
+    """
 
     ticks: int = 0
+    frame_ticks: int = 0
+    timeout_ticks: int = 0
+    missed_frames: int = 0
+    coalesced: int = 0
     deadline_misses: int = 0
-    resyncs: int = 0
     max_late_s: float = 0.0
     late_sum_s: float = 0.0
 
     @property
     def mean_late_s(self) -> float:
-        return self.late_sum_s / self.ticks if self.ticks else 0.0
+        return self.late_sum_s / self.timeout_ticks if self.timeout_ticks else 0.0
 
 
 class Runner:
@@ -48,8 +81,9 @@ class Runner:
     ----------
     loop : ControlLoop
     link : Link
-        Anything with ``poll(now) -> list[Message]``, ``send(msg)``, ``state`` and
-        ``drain_events()`` (the serial link, over a real port or a loopback cable).
+        Anything with ``poll(now) -> list[Message]``, ``send(msg)``, ``state`` (a
+        :class:`~balancer_daemon.link.LinkState`) and ``drain_events()`` (the serial link,
+        over a real port or a loopback cable).
     clock : MonotonicClock or VirtualClock
         ``now()`` and ``sleep_until(t)``.
     period_s : float
@@ -66,9 +100,18 @@ class Runner:
         self.period_s = period_s
         self.on_record = on_record
         self.stats = RunStats()
+        self.timeout_s = FRAME_TIMEOUT_PERIODS * period_s
+        #: When the next tick is due if no frame comes (None: at once).
+        self.due_s: float | None = None
+        self._balls = 0
         self._link_state = None
         self.events: list[tuple[float, str]] = []
         self.last_status: Status | None = None
+        self._ball: Ball | None = None
+        #: ``{message type: handler(now, msg)}`` for the messages a poll returns; other
+        #: types (IDENTIFY, BOOT) are the link's business and are ignored here.
+        self.handlers: dict[type, Callable[[float, Message], None]] = {
+            Ball: self._on_ball, Status: self._status}
         # the supervisor does no I/O: its transitions are logged here, with their reasons
         loop.supervisor.on_transition = self._log_transition
 
@@ -77,44 +120,96 @@ class Runner:
         log.info("state %s -> %s at %.3f s: %s", frm.name, to.name, t, reason)
 
     # ------------------------------------------------------------------ one tick
+    def service(self, now: float):
+        """Poll; tick if a BALL came, or if the frame timeout (:attr:`due_s`) has passed.
+
+        Returns the tick's telemetry record, or None when there was nothing to tick for
+        (no frame yet, or only STATUS / handshake traffic)."""
+        ball = self._receive(now)
+        due = self.due_s
+        if ball is None:
+            if due is not None and now < due:
+                return None
+            self._count_timeout(now, due)
+        else:
+            self.stats.frame_ticks += 1
+        return self._step(now, ball)
+
     def tick(self, now: float):
-        """Poll, step, send.  Returns the loop's telemetry record."""
+        """Poll, follow the link, dispatch, step, send, whatever came: one unconditional
+        tick.  Returns the loop's telemetry record."""
+        ball = self._receive(now)
+        if ball is not None:
+            self.stats.frame_ticks += 1
+        else:
+            self.stats.timeout_ticks += 1
+        return self._step(now, ball)
+
+    def _receive(self, now: float) -> Ball | None:
         messages = self.link.poll(now)
         self._follow_link(now)
-        ball = None
-        for msg in messages:
-            if isinstance(msg, Ball):
-                ball = msg
-            elif isinstance(msg, Status):
-                self._status(now, msg)
+        return self._dispatch(now, messages)
+
+    def _step(self, now: float, ball: Ball | None):
+        self.stats.ticks += 1
+        self.due_s = now + self.timeout_s
         command, record = self.loop.step(now, ball)
-        if command is not None and self._ready():
+        if command is not None and self.link.state is LinkState.READY:
             self.link.send(command)
         if self.on_record is not None:
             self.on_record(record)
         return record
 
-    def _ready(self) -> bool:
-        return _state_name(self.link.state) == "ready"
+    def _count_timeout(self, now: float, due: float | None) -> None:
+        s = self.stats
+        s.timeout_ticks += 1
+        if due is None:
+            return                          # the first tick: nothing was due yet
+        if self.link.state is LinkState.READY:
+            s.missed_frames += 1
+        late = now - due
+        if late > 0.0:
+            s.late_sum_s += late
+            if late > s.max_late_s:
+                s.max_late_s = late
+            if late > LATE_TICK_S:
+                s.deadline_misses += 1
+
+    def _dispatch(self, now: float, messages) -> Ball | None:
+        """Each message to its handler; returns the newest BALL of this poll (or None)."""
+        self._ball = None
+        self._balls = 0
+        handlers = self.handlers
+        for msg in messages:
+            handler = handlers.get(type(msg))
+            if handler is not None:
+                handler(now, msg)
+        if self._balls > 1:
+            self.stats.coalesced += self._balls - 1
+        return self._ball
+
+    def _on_ball(self, now: float, msg: Ball) -> None:
+        self._ball = msg  # only the newest counts: older ones are already history
+        self._balls += 1
 
     def _follow_link(self, now: float) -> None:
         for event in self.link.drain_events():
             text = str(event)
             self.events.append((now, text))
             log.info("link: %s", text)
-            if _event_kind(event) == "firmware_reset":
+            if event.kind == LinkEventKind.FIRMWARE_RESET:
                 self.loop.firmware_reset(now)
-        state = _state_name(self.link.state)
-        if state == self._link_state:
+        state = self.link.state
+        if state is self._link_state:
             return
         previous, self._link_state = self._link_state, state
         self.last_status = None  # a new session's flags are news again (a fault that persists)
-        if state == "ready":
+        if state is LinkState.READY:
             self.loop.link_up(now)
-        elif state == "handshaking":
+        elif state is LinkState.HANDSHAKING:
             self.loop.link_handshaking(now)
         elif previous is not None:
-            self.loop.link_down(now, f"link {state}")
+            self.loop.link_down(now, f"link {state.value}")
 
     def _status(self, now: float, msg: Status) -> None:
         prev, self.last_status = self.last_status, msg
@@ -124,44 +219,23 @@ class Runner:
             self.events.append((now, "firmware watchdog tripped: plate levelled by the rig"))
             log.warning("firmware watchdog tripped")
 
-    # ------------------------------------------------------------------ paced run
-    def run(self, duration_s: float | None = None, should_stop: Callable[[], bool] | None = None) -> RunStats:
-        """Tick at ``period_s`` on deadlines until ``duration_s`` passes or ``should_stop()``."""
-        start = self.clock.now()
-        deadline = start
+    # ------------------------------------------------------------------ the run
+    def run(self, duration_s: float | None = None,
+            should_stop: Callable[[], bool] | None = None) -> RunStats:
+        """Tick on every BALL frame (and on the frame timeout) until ``duration_s`` passes
+        or ``should_stop()``.  Blocks in ``link.wait_until`` between ticks."""
+        clock, link = self.clock, self.link
+        start = clock.now()
+        end = start + duration_s if duration_s is not None else math.inf
         while True:
             if should_stop is not None and should_stop():
                 break
-            now = self.clock.now()
-            if duration_s is not None and now - start >= duration_s:
+            now = clock.now()
+            if now >= end:
                 break
-            self.clock.sleep_until(deadline)
-            now = self.clock.now()
-            late = now - deadline
-            self._count(late)
-            self.tick(now)
-            deadline += self.period_s
-            if now - deadline > self.period_s:
-                # We fell more than a whole period behind (the host stole the CPU): start
-                # afresh from now rather than firing a burst of stale ticks.
-                self.stats.resyncs += 1
-                deadline = now + self.period_s
+            due = self.due_s
+            if due is None or due > now:
+                link.wait_until(min(end, due if due is not None else now))
+                now = clock.now()
+            self.service(now)
         return self.stats
-
-    def _count(self, late: float) -> None:
-        s = self.stats
-        s.ticks += 1
-        late = max(0.0, late)
-        s.late_sum_s += late
-        s.max_late_s = max(s.max_late_s, late)
-        if late > LATE_TICK_S:
-            s.deadline_misses += 1
-
-
-def _state_name(state) -> str:
-    name = getattr(state, "value", state)
-    return str(getattr(state, "name", name) if not isinstance(name, str) else name).lower()
-
-
-def _event_kind(event) -> str:
-    return str(getattr(event, "kind", event)).lower()

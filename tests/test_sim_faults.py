@@ -272,8 +272,7 @@ def test_corrupt_and_drop_keep_the_ball_on_within_twice_the_clean_rms(cfg_module
     assert result.sim.firmware.bad_frames_rx > 0           # the host's frames were hit too
 
 
-@pytest.mark.parametrize("outage_s", [0.5, pytest.param(4.0, marks=pytest.mark.xfail(
-    strict=True, reason="exponential backoff waits up to reconnect_max_s: new policy pending"))])
+@pytest.mark.parametrize("outage_s", [0.5, 4.0])
 def test_disconnect_the_watchdog_levels_and_the_daemon_resumes_quickly(cfg_module, caplog,
                                                                        outage_s):
     caplog.set_level("INFO")

@@ -8,11 +8,10 @@ import time
 
 import pytest
 
-from balancer_daemon.config import load_config
 from balancer_daemon.sim.faults import parse_faults
 from balancer_daemon.sim.pty_rig import PtyRig, open_raw_pty
 from balancer_daemon.sim.scenarios import World
-from balancer_daemon.simulation import _read_truth
+from balancer_daemon.telemetry import read_truth as _read_truth
 
 
 def test_pty_is_raw_on_both_ends():
@@ -29,8 +28,7 @@ def test_pty_is_raw_on_both_ends():
         os.close(slave)
 
 
-def test_truth_log_records_the_fall_in_scenario_time(tmp_path):
-    cfg = load_config("config/balancer.yaml")
+def test_truth_log_records_the_fall_in_scenario_time(tmp_path, cfg):
     world = World("roll-off", 1.0, initial=(0.049, 0.0, 0.5, 0.0))    # 1 mm from the edge, 0.5 m/s
     epoch = time.monotonic()
     rig = PtyRig(cfg, world, epoch)
@@ -47,8 +45,7 @@ def test_truth_log_records_the_fall_in_scenario_time(tmp_path):
     assert rows[-1][1] > 0.05                            # frozen past the edge
 
 
-def test_pty_rig_delivers_at_the_baud_rate(tmp_path):
-    cfg = load_config("config/balancer.yaml")
+def test_pty_rig_delivers_at_the_baud_rate(tmp_path, cfg):
     rig = PtyRig(cfg, World("still", 1.0), time.monotonic() + 1e3)   # scenario t < 0 for now
     try:
         rig._write(b"\x55" * 23)                        # a BALL-sized frame at firmware t = 0
@@ -62,8 +59,7 @@ def test_pty_rig_delivers_at_the_baud_rate(tmp_path):
         rig.close()
 
 
-def test_pty_rig_disconnect_removes_the_device_and_returns_a_new_one(tmp_path):
-    cfg = load_config("config/balancer.yaml")
+def test_pty_rig_disconnect_removes_the_device_and_returns_a_new_one(tmp_path, cfg):
     link = tmp_path / "rig"
     rig = PtyRig(cfg, World("still", 1.0), time.monotonic(), faults=parse_faults("disconnect=1+1"),
                  link=link)

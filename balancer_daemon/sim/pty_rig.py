@@ -278,15 +278,15 @@ class PtyRig:
 def run_simrig_command(cfg, args) -> int:
     """``balancer simrig``: print the pty path, optionally symlink it, serve until stopped;
     on exit print (and with ``--stats FILE`` write as JSON) what the rig saw."""
-    from .scenarios import WORLDS
+    from .scenarios import get_scenario
 
     epoch = getattr(args, "epoch", None)
     epoch = time.monotonic() if epoch is None else float(epoch)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     plan = parse_faults(getattr(args, "faults", None))
-    rig = PtyRig(cfg, WORLDS[args.scenario], epoch, seed=args.seed, faults=plan, link=args.link,
-                 record_truth=bool(args.truth))
+    rig = PtyRig(cfg, get_scenario(args.scenario).world, epoch, seed=args.seed, faults=plan,
+                 link=args.link, record_truth=bool(args.truth))
     link = rig.link
     try:
         print(f"simulated rig on {rig.path}" + (f" (linked as {link})" if link else ""), flush=True)
