@@ -32,14 +32,14 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 from firmware_protocol import Ball, Message, Status
 
 from .link import LinkEventKind, LinkState
 
-__all__ = ["Runner", "RunStats", "LATE_TICK_S", "FRAME_TIMEOUT_PERIODS"]
+__all__ = ["Runner", "RunStats", "ResponseHistogram", "LATE_TICK_S", "FRAME_TIMEOUT_PERIODS"]
 
 log = logging.getLogger("balancer.runner")
 
@@ -47,6 +47,42 @@ log = logging.getLogger("balancer.runner")
 LATE_TICK_S = 0.001
 #: Tick anyway when no BALL frame came for this many control periods since the last tick.
 FRAME_TIMEOUT_PERIODS = 1.5
+
+
+class ResponseHistogram:
+    """Constant-memory histogram of durations (s): 10 us bins up to 20 ms, one overflow.
+
+    What :meth:`Runner.run` measures per frame tick: from the port turning readable to the
+    command written (the host's own part of the frame-to-command latency).
+    """
+
+    BIN_S = 1e-5
+    BINS = 2000
+
+    __slots__ = ("counts", "n", "max_s")
+
+    def __init__(self):
+        self.counts = [0] * (self.BINS + 1)
+        self.n = 0
+        self.max_s = 0.0
+
+    def add(self, d: float) -> None:
+        k = int(d / self.BIN_S) if d > 0.0 else 0
+        self.counts[k if k < self.BINS else self.BINS] += 1
+        self.n += 1
+        if d > self.max_s:
+            self.max_s = d
+
+    def quantile(self, q: float) -> float | None:
+        """The upper edge of the bin holding the ``q`` quantile, s (None when empty)."""
+        if not self.n:
+            return None
+        rank, seen = math.ceil(q * self.n), 0
+        for k, c in enumerate(self.counts):
+            seen += c
+            if seen >= rank:
+                return self.max_s if k == self.BINS else min((k + 1) * self.BIN_S, self.max_s)
+        return self.max_s
 
 
 @dataclass
@@ -57,7 +93,8 @@ class RunStats:
     while the link was ready (a BALL that should have come did not); ``coalesced`` the
     BALL frames superseded by a newer one in the same read; ``deadline_misses`` the
     timeout ticks that started more than :data:`LATE_TICK_S` after they were due
-    (``max_late_s``, ``late_sum_s`` over those ticks).
+    (``max_late_s``, ``late_sum_s`` over those ticks); ``response`` the host's part of
+    each frame tick of :meth:`Runner.run` (port readable -> command written).
     """
 
     ticks: int = 0
@@ -68,6 +105,7 @@ class RunStats:
     deadline_misses: int = 0
     max_late_s: float = 0.0
     late_sum_s: float = 0.0
+    response: ResponseHistogram = field(default_factory=ResponseHistogram)
 
     @property
     def mean_late_s(self) -> float:
@@ -237,5 +275,8 @@ class Runner:
             if due is None or due > now:
                 link.wait_until(min(end, due if due is not None else now))
                 now = clock.now()
+            frames = self.stats.frame_ticks
             self.service(now)
+            if self.stats.frame_ticks != frames:
+                self.stats.response.add(clock.now() - now)
         return self.stats

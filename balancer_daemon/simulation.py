@@ -280,6 +280,11 @@ def score(cfg, sc: Scenario | str, result: RunResult) -> dict:
     if rs is not None:
         out["frame_ticks"], out["timeout_ticks"] = rs.frame_ticks, rs.timeout_ticks
         out["coalesced_frames"] = rs.coalesced
+        h = rs.response
+        if h.n:     # real time: the host's own part (port readable -> command written)
+            out["host_response_ms_p50"] = round(h.quantile(0.5) * 1e3, 3)
+            out["host_response_ms_p99"] = round(h.quantile(0.99) * 1e3, 3)
+            out["host_response_ms_max"] = round(h.max_s * 1e3, 3)
     return out
 
 

@@ -49,6 +49,15 @@ def row(name: str, value, target: str = "", ok: bool | None = None) -> None:
     ROWS.append((name, shown, target, verdict))
 
 
+def scheduling() -> str:
+    try:
+        policy = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO",
+                  os.SCHED_RR: "SCHED_RR"}.get(os.sched_getscheduler(0), "?")
+        return f"{policy} priority {os.sched_getparam(0).sched_priority}"
+    except (AttributeError, OSError):
+        return "?"
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -60,7 +69,7 @@ def machine() -> str:
         pass
     load = " ".join(Path("/proc/loadavg").read_text().split()[:3]) if Path("/proc/loadavg").exists() else "?"
     return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"load average {load}")
+            f"load average {load}, scheduling {scheduling()}")
 
 
 def loop_cost(cfg) -> None:
@@ -124,6 +133,9 @@ def latency(cfg, seconds: float) -> None:
     row("frame-to-command p99.9, ms (pty, wire off)", m.get("latency_ms_p999"))
     row("frame-to-command max, ms (pty, wire off)", mx, "<= 5", mx is not None and mx <= 5)
     row("frames unanswered, % (pty, wire off)", un, "<= 0.5", un is not None and un <= 0.5)
+    row("host part p50 / p99 / max, ms (readable -> sent)",
+        f"{m.get('host_response_ms_p50')} / {m.get('host_response_ms_p99')} / "
+        f"{m.get('host_response_ms_max')}")
     row("deadline misses / ticks (pty, wire off)", f"{m['deadline_misses']} / {m['ticks']}")
 
 
@@ -131,17 +143,23 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--realtime-s", type=float, default=10.0, help="seconds of each real-time run")
     ap.add_argument("--quick", action="store_true", help="skip the real-time runs")
+    ap.add_argument("--latency-only", action="store_true",
+                    help="only the frame-to-command latency run (e.g. under chrt -f 10, which "
+                         "is how a rig's daemon would run: see the README)")
     args = ap.parse_args()
     cfg = load_config(CONFIG)
     started = machine()
-    loop_cost(cfg)
-    decoder_rate()
-    lockstep_speed(cfg)
-    if not args.quick:
+    if args.latency_only:
         latency(cfg, args.realtime_s)
-    closed_loop(cfg, "lockstep", args.realtime_s)
-    if not args.quick:
-        closed_loop(cfg, "realtime", args.realtime_s)
+    else:
+        loop_cost(cfg)
+        decoder_rate()
+        lockstep_speed(cfg)
+        if not args.quick:
+            latency(cfg, args.realtime_s)
+        closed_loop(cfg, "lockstep", args.realtime_s)
+        if not args.quick:
+            closed_loop(cfg, "realtime", args.realtime_s)
     print(f"machine: {started}")
     print(f"| {'figure':<46} | {'value':>12} | {'target':<7} | {'':<6} |")
     print(f"| {'-' * 46} | {'-' * 12}:| {'-' * 7} | {'-' * 6} |")

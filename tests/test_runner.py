@@ -218,3 +218,23 @@ def test_supervisor_transitions_are_logged_with_their_reason(caplog, cfg, clock)
     lines = [rec.getMessage() for rec in caplog.records if rec.getMessage().startswith("state ")]
     assert lines[0].startswith("state DISCONNECTED -> HANDSHAKE at 0.000 s: ")
     assert lines[1].startswith("state HANDSHAKE -> LEVEL at 0.005 s: ")
+
+
+def test_response_histogram_quantiles_in_constant_memory():
+    from balancer_daemon.runner import ResponseHistogram
+
+    h = ResponseHistogram()
+    assert h.quantile(0.5) is None
+    for d in [0.0001] * 98 + [0.0005, 0.05]:
+        h.add(d)
+    assert h.n == 100 and len(h.counts) == ResponseHistogram.BINS + 1
+    assert h.quantile(0.5) == pytest.approx(0.00011)     # the bin's upper edge
+    assert h.quantile(0.99) == pytest.approx(0.00051) and h.max_s == 0.05
+    assert h.quantile(1.0) == 0.05                       # beyond the bins: the largest seen
+
+
+def test_run_measures_the_hosts_part_of_each_frame_tick(clock):
+    link, loop = FramedLink(clock, [0.001 + 0.005 * k for k in range(10)]), FakeLoop()
+    stats = Runner(loop, link, clock, 0.005).run(duration_s=0.05)
+    assert stats.response.n == stats.frame_ticks == 10   # virtual time: no time passes
+    assert stats.response.max_s == 0.0
