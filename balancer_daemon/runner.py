@@ -121,11 +121,13 @@ class Runner:
     link : Link
         Anything with ``poll(now) -> list[Message]``, ``send(msg)``, ``state`` (a
         :class:`~balancer_daemon.link.LinkState`) and ``drain_events()`` (the serial link,
-        over a real port or a loopback cable).
+        over a real port or a loopback cable); :meth:`run` also needs
+        ``wait_until(deadline)`` (block until bytes wait or the clock reaches it).
     clock : MonotonicClock or VirtualClock
-        ``now()`` and ``sleep_until(t)``.
+        ``now()`` (the link's ``wait_until`` does the waiting).
     period_s : float
-        Control period (1 / controller.rate_hz).
+        Control period (1 / controller.rate_hz): the frame timeout is
+        :data:`FRAME_TIMEOUT_PERIODS` of it.
     on_record : callable(record), optional
         Receives every telemetry record (a ring buffer's ``append``).
     """

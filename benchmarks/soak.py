@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from balancer_daemon.config import load_config  # noqa: E402
 from balancer_daemon.daemon import build_runner  # noqa: E402
-from balancer_daemon.simulation import SCENARIOS  # noqa: E402
+from balancer_daemon.simulation import SCENARIOS, trajectory_of  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 LIGHT_FAULTS = "corrupt=0.002,drop=0.005,garbage=0.001"
@@ -79,7 +79,7 @@ def main() -> int:
                 if child.poll() is not None or time.monotonic() > deadline:
                     raise RuntimeError("simrig did not start: " + (child.stderr.read() or ""))
                 time.sleep(0.01)
-            runner, _buffer = build_runner(cfg, str(link_path), SCENARIOS[args.scenario].trajectory())
+            runner, _buffer = build_runner(cfg, str(link_path), trajectory_of(args.scenario))
             try:
                 runner.run(warmup_s)
                 rss0 = rss_mb()

@@ -58,6 +58,34 @@ def test_latency_meter_pairs_each_ball_with_the_first_command_after_it():
     assert LatencyMeter().summary()["latency_ms_p99"] is None
 
 
+def test_on_a_slow_line_a_command_answers_the_ball_the_host_had_when_it_left():
+    # BALL 2.0 ms on the line, SERVO 1.5 ms: a host answering each frame within 2 ms gets
+    # latencies above the scan period, still paired with the right frame
+    m = LatencyMeter(command_transit_s=0.0015)
+    for k in range(4):
+        t = 0.005 * k
+        m.ball_sent(t)
+        m.delivered_at(t + 0.002)
+        if k == 1:
+            continue                                   # the host missed this one
+        m.command_arrived(t + 0.002 + 0.0019 + 0.0015)  # left 1.9 ms after it arrived
+    m.ball_sent(0.020)
+    m.lost()                                           # dropped on the line: unanswerable
+    m.command_arrived(0.0232)                          # a timeout tick's command: no new ball
+    s = m.summary()
+    assert s["balls_sent"] == 5 and s["frames_unanswered_pct"] == pytest.approx(40.0)
+    assert s["latency_ms_p50"] == pytest.approx(5.4) and s["latency_ms_max"] == pytest.approx(5.4)
+
+
+def test_a_rig_late_for_its_scan_restamps_the_ball_when_it_really_left():
+    m = LatencyMeter()
+    m.ball_sent(0.010)
+    m.sent_at(0.013)                         # the rig process woke 3 ms late
+    m.delivered_at(0.013)
+    m.command_arrived(0.0133)
+    assert m.summary()["latency_ms_max"] == pytest.approx(0.3)
+
+
 def test_balls_nobody_is_expected_to_answer_are_not_counted():
     m = LatencyMeter()
     m.ball_sent(0.0, expected=False)

@@ -20,7 +20,7 @@ from typing import Callable
 
 import serial
 
-from .wire import Wire, WireQueue
+from .wire import Wire, WireQueue, command_transit_s
 
 __all__ = ["LoopbackEnd", "loopback_pair", "Cable"]
 
@@ -155,13 +155,13 @@ class Cable:
         return self.to_host.next_arrival_s
 
     # ------------------------------------------------------------------ the device's side
-    def device_write(self, data: bytes, t: float) -> None:
-        """The firmware wrote ``data`` at ``t``."""
+    def device_write(self, data: bytes, t: float) -> float | None:
+        """The firmware wrote ``data`` at ``t``: when it reaches the host (None: never)."""
         if self.unplugged:
-            return
+            return None
         if self.faults is not None:
             data = self.faults.frame(data, "to_host")
-        self.to_host.put(t, data)
+        return self.to_host.put(t, data)
 
     def take_for_device(self, t: float) -> list[tuple[float, bytes]]:
         """``(arrival time, bytes)`` the firmware has received by ``t``, oldest first."""
@@ -233,6 +233,7 @@ class LockstepRig:
         if self.injector is not None:
             self.injector.on_disconnect = self.cable.set_unplugged
         self.firmware = FirmwareEmulator(cfg, self.rig, send=self._fw_send)
+        self.firmware.latency.command_transit_s = command_transit_s(self.cable.to_device.wire)
         self._kicks = list(world.kicks)
         self.sent = self.received = None
         if record_frames:
@@ -245,7 +246,12 @@ class LockstepRig:
         t = self.firmware.t
         if self.sent is not None:
             self.sent += [(t, m) for m in self._sent_decoder.feed(data)]
-        self.cable.device_write(data, t)
+        arrival = self.cable.device_write(data, t)
+        meter = self.firmware.latency
+        if arrival is None:
+            meter.lost()
+        else:
+            meter.delivered_at(arrival)
 
     def _fw_receive(self, data: bytes, t: float) -> None:
         if self.received is not None:

@@ -23,7 +23,7 @@ from ..errors import UsageError
 from .faults import FaultInjector, parse_faults
 from .firmware import FirmwareEmulator
 from .rig import SimulatedRig
-from .wire import Wire, WireQueue
+from .wire import Wire, WireQueue, command_transit_s
 
 __all__ = ["PtyRig", "open_raw_pty", "run_simrig_command"]
 
@@ -79,6 +79,7 @@ class PtyRig:
         baud = cfg.serial.baudrate if cfg.sim.emulate_wire else None
         self.to_host = WireQueue(Wire(baud, cfg.sim.usb_latency_s, extra))
         self.to_device = WireQueue(Wire(baud, cfg.sim.usb_latency_s, extra))
+        self.firmware.latency.command_transit_s = command_transit_s(self.to_device.wire)
         self.truth: list[tuple[float, float, float]] = []
         self.record_truth = bool(record_truth)
         self._kicks = list(scenario.kicks)
@@ -124,12 +125,18 @@ class PtyRig:
         woke late for a scan sends late, as its clock says: the latency meter counts from
         then, so the rig's own scheduling is not charged to the host."""
         if self.unplugged:
+            self.firmware.latency.lost()
             return
         t = max(self.firmware.t, self._now())
-        self.firmware.latency.sent_at(t)
+        meter = self.firmware.latency
+        meter.sent_at(t)
         if self.injector is not None:
             data = self.injector.frame(data, "to_host")
-        self.to_host.put(t, data)
+        arrival = self.to_host.put(t, data)
+        if arrival is None:
+            meter.lost()
+        else:
+            meter.delivered_at(arrival)
 
     def _flush(self, t: float) -> None:
         if self.unplugged:

@@ -18,7 +18,8 @@ import heapq
 import math
 from typing import Callable
 
-__all__ = ["Wire", "WireQueue", "LatencyMeter", "BITS_PER_BYTE", "frame_time_s"]
+__all__ = ["Wire", "WireQueue", "LatencyMeter", "BITS_PER_BYTE", "frame_time_s",
+           "command_transit_s"]
 
 #: 8N1: start bit, 8 data bits, stop bit.
 BITS_PER_BYTE = 10
@@ -78,12 +79,13 @@ class WireQueue:
         self._heap: list[tuple[float, int, bytes]] = []
         self._n = 0
 
-    def put(self, t: float, data: bytes) -> float:
-        """Send ``data`` at ``t``; return its arrival time."""
+    def put(self, t: float, data: bytes) -> float | None:
+        """Send ``data`` at ``t``; return its arrival time (None for no bytes)."""
+        if not data:
+            return None
         arrival = self.wire.send(t, len(data))
-        if data:
-            heapq.heappush(self._heap, (arrival, self._n, data))
-            self._n += 1
+        heapq.heappush(self._heap, (arrival, self._n, data))
+        self._n += 1
         return arrival
 
     def take(self, t: float) -> bytes:
@@ -118,47 +120,74 @@ class LatencyMeter:
     """Frame-to-command latency as the rig sees it.
 
     The firmware calls :meth:`ball_sent` for every BALL it hands to the line and
-    :meth:`command_arrived` for every SERVO (or LEVEL) that reaches it.  A command answers
-    the newest BALL sent before it arrived, if that BALL has no answer yet; a BALL that
-    no command answered before the next BALL was sent is *unanswered*.  Only BALLs sent
-    while the host is commanding (``expected``: a command came within the watchdog time)
-    are counted: before the first command and after the host went quiet nobody answers.  (SERVO carries no
-    reference to the frame it answers, so a host slower than one scan period is counted
-    as answering the newer frame: the figures are meant for hosts that keep up.)
+    :meth:`command_arrived` for every SERVO (or LEVEL) that reaches it; the transport says
+    when each BALL reached the host (:meth:`delivered_at`, or :meth:`lost`).  A command
+    answers the newest BALL that had reached the host before the command left it (its
+    arrival minus ``command_transit_s``, the line's time for a SERVO), if that BALL has no
+    answer yet; its latency is the command's arrival minus the BALL's sending.  BALL frames
+    no command answered are *unanswered*.  Only BALLs sent while the host is commanding
+    (``expected``: a command came within the watchdog time) count: before the first command
+    and after the host went quiet nobody answers.
+
+    Parameters
+    ----------
+    command_transit_s : float
+        Time a SERVO frame takes on the line (0 when the line is not emulated), s.
     """
 
-    __slots__ = ("balls", "answered", "_last_ball_t", "_pending", "_restamp", "latencies_s")
+    #: BALL frames still open for an answer (older ones can no longer be the newest).
+    WINDOW = 16
 
-    def __init__(self):
+    __slots__ = ("balls", "answered", "command_transit_s", "_recent", "_last", "latencies_s")
+
+    def __init__(self, command_transit_s: float = 0.0):
         from array import array
+        from collections import deque
 
         self.balls = 0
         self.answered = 0
-        self._last_ball_t = 0.0
-        self._pending = False
-        self._restamp = False
+        self.command_transit_s = float(command_transit_s)
+        self._recent: deque = deque(maxlen=self.WINDOW)   # [t_sent, t_delivered, answered]
+        self._last: list | None = None                    # the BALL just sent
         self.latencies_s = array("d")
 
     def ball_sent(self, t: float, expected: bool = True) -> None:
-        self._pending = expected
-        self._restamp = expected
-        if expected:
-            self.balls += 1
-            self._last_ball_t = t
+        if not expected:
+            self._last = None
+            return
+        self.balls += 1
+        self._last = [t, t, False]          # delivered when sent, unless the line says later
+        self._recent.append(self._last)
 
     def sent_at(self, t: float) -> None:
-        """The BALL just recorded really left at ``t`` (a real-time rig that woke late for
-        its scan: the rig's own lateness is not the host's)."""
-        if self._restamp:
-            self._restamp = False
-            if t > self._last_ball_t:
-                self._last_ball_t = t
+        """The BALL just sent really left at ``t`` (a real-time rig that woke late for its
+        scan: the rig's own lateness is not the host's)."""
+        e = self._last
+        if e is not None and t > e[0]:
+            e[0] = t
+            e[1] = max(e[1], t)
+
+    def delivered_at(self, t: float) -> None:
+        """The BALL just sent reaches the host at ``t``."""
+        if self._last is not None:
+            self._last[1] = t
+            self._last = None
+
+    def lost(self) -> None:
+        """The BALL just sent never reaches the host (dropped, unplugged)."""
+        if self._last is not None:
+            self._last[1] = math.inf
+            self._last = None
 
     def command_arrived(self, t: float) -> None:
-        if self._pending:
-            self._pending = False
-            self.answered += 1
-            self.latencies_s.append(t - self._last_ball_t)
+        left = t - self.command_transit_s + 1e-9      # when it left the host (float slack)
+        for e in reversed(self._recent):
+            if e[1] <= left:
+                if not e[2]:
+                    e[2] = True
+                    self.answered += 1
+                    self.latencies_s.append(t - e[0])
+                return
 
     def summary(self) -> dict:
         """``latency_ms_p50/p99/p999/max``, ``frames_unanswered_pct``, ``balls_sent`` (None
@@ -178,3 +207,10 @@ class LatencyMeter:
                 "frames_unanswered_pct": (round(100.0 * unanswered / self.balls, 4)
                                           if self.balls else None),
                 "balls_sent": self.balls}
+
+
+def command_transit_s(wire: Wire) -> float:
+    """The time a SERVO frame spends on ``wire`` (its bytes and the adapter's latency), s."""
+    from firmware_protocol import Servo, encode
+
+    return len(encode(Servo(0.0, 0.0))) * wire.byte_s + wire.usb_latency_s
