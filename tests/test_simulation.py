@@ -121,7 +121,9 @@ def test_realtime_over_a_pty(cfg):
     result = run_realtime(cfg, "hold", duration_s=1.5, lead_s=0.5)
     m = score(cfg, "hold", result)
     assert result.fell_off_at is None and not m["ball_lost"]
-    assert 250 <= m["ticks"] <= 1.5 * cfg.sensor.scan_rate_hz + 10    # a tick per frame
+    # a tick per frame, plus at most one timeout tick per 1.5 periods without one (load)
+    assert 250 <= m["frame_ticks"] <= 1.5 * cfg.sensor.scan_rate_hz + 1
+    assert m["timeout_ticks"] <= 1.5 * cfg.controller.rate_hz / 1.5 + 1
     # the ball released 25 mm out was caught and brought in
     t, x, y = result.truth[-1]
     assert math.hypot(x, y) < 0.010
