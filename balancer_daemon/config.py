@@ -147,7 +147,8 @@ class EstimatorConfig:
     measurement_model: str = _key("", "'cell': a reading means 'the ball is in this grid cell' "
                                   "(truncated Gaussian); 'gaussian': variance pitch^2/12",
                                   default="cell", choices=("cell", "gaussian"))
-    lost_after_missing: int = _key("frames", "consecutive missing/absent frames that mean ball lost",
+    lost_after_missing: int = _key("frames", "consecutive missing (NaN, gaps) frames that mean ball "
+                                   "lost (a frame with no ball at all while tracking: at once)",
                                    default=10, min=1)
     lost_after_rejected: int = _key("frames", "consecutive gated-out frames that mean ball lost",
                                     default=8, min=1)

@@ -56,7 +56,7 @@ estimator:
   gate_sigma: 5.0              # 1     Mahalanobis outlier gate (default 5)
   dead_time_s: 0.015           # s     sensor latency + mean PWM wait predicted across (default 0.015)
   measurement_model: cell      #       cell (ball is in this grid cell) | gaussian (default cell)
-  lost_after_missing: 10       # frames missing/absent frames before "ball lost" (default 10)
+  lost_after_missing: 10       # frames missing (NaN, gap) frames before "ball lost"; no ball seen: at once (default 10)
   lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)
 
 controller:

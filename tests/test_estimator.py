@@ -284,7 +284,16 @@ def test_inconsistent_outliers_mean_ball_lost():
     assert est.outliers == CFG.estimator.lost_after_rejected
 
 
-def test_ball_absent_frames_mean_ball_lost_after_the_configured_count():
+def test_a_ball_absent_frame_while_tracking_is_ball_lost_at_once():
+    est = BallEstimator(CFG)
+    for k in range(20):
+        est.process(k * SCAN + 0.005, Ball(k * 5000, 0.001, 0.0, True, 16))
+    assert est.acquired and not est.lost
+    assert est.process(20 * SCAN + 0.005, Ball(20 * 5000, 0.0, 0.0, False, 0)) == FrameStatus.MISSING
+    assert est.lost and "absent" in est.lost_reason and est.missing == 1
+
+
+def test_nan_frames_mean_ball_lost_after_the_configured_count():
     est = BallEstimator(CFG)
     for k in range(20):
         est.process(k * SCAN + 0.005, Ball(k * 5000, 0.001, 0.0, True, 16))
@@ -292,8 +301,8 @@ def test_ball_absent_frames_mean_ball_lost_after_the_configured_count():
     for j in range(n):
         k = 20 + j
         assert not est.lost
-        assert est.process(k * SCAN + 0.005, Ball(k * 5000, 0.0, 0.0, False, 0)) == FrameStatus.MISSING
-    assert est.lost and "absent" in est.lost_reason
+        assert est.process(k * SCAN + 0.005, Ball(k * 5000, math.nan, 0.0, True, 16)) == FrameStatus.MISSING
+    assert est.lost and "NaN" in est.lost_reason
     assert est.missing == n
 
 

@@ -300,7 +300,6 @@ def test_reboot_handshakes_again_and_resumes_from_level(cfg_module):
     assert not score(cfg_module, "hold", result)["ball_lost"] or result.fell_off_at is None
 
 
-@pytest.mark.xfail(strict=True, reason="an absent ball counts lost_after_missing frames: pending")
 def test_lift_is_ball_lost_within_a_frame_and_balancing_resumes(cfg_module):
     result, loop = faulted(cfg_module, "lift=2.0+1.0", duration=5.0)
     assert_clean_view(cfg_module, result, loop)

@@ -328,7 +328,11 @@ class BallEstimator:
         if not usable:
             # a frame without a ball: predict-only
             self._skip()
-            return self._missing("ball absent" if not present else "NaN position")
+            if not present:
+                # the grid sees no ball at all while tracking (lifted off, fallen off): lost
+                # at once, not after a run of such frames
+                return self._missing("ball absent (the grid sees no ball)", absent=True)
+            return self._missing("NaN position")
         self.z_x, self.z_y = zx, zy
         t = t_new
         # ---- gate:  y = z - H x,  S = H P H' + R  (on the rolling centre xi = x + r theta)
@@ -417,8 +421,8 @@ class BallEstimator:
         self.status = _REJECTED
         return self.status
 
-    def _missing(self, why: str) -> FrameStatus:
-        self.track.missing_frame(why, self.initialized)
+    def _missing(self, why: str, absent: bool = False) -> FrameStatus:
+        self.track.missing_frame(why, self.initialized, absent)
         self.z_x = self.z_y = math.nan
         self.status = _MISSING
         return self.status

@@ -7,9 +7,10 @@ lost.
 * Re-acquisition: if :data:`REACQUIRE_FRAMES` consecutive rejected frames agree with each
   other (one plausible constant-velocity line: a ball really moving there, e.g. after a
   kick or a hand moving it), the filter restarts on them instead of ignoring the ball.
-* Ball loss: a frame saying ``ball_present = False`` or carrying a NaN, or frames stopping,
-  for ``lost_after_missing`` frames in a row, or ``lost_after_rejected`` rejected frames
-  in a row.
+* Ball loss: while tracking, a frame saying ``ball_present = False`` (the grid sees no ball:
+  lifted or fallen off) at once; frames carrying a NaN, or frames stopping, for
+  ``lost_after_missing`` frames in a row; or ``lost_after_rejected`` rejected frames in a
+  row.
 * Acquisition: :data:`ACQUIRE_FRAMES` accepted frames in a row since the filter started.
 """
 
@@ -139,12 +140,17 @@ class TrackPolicy:
         self.late += 1
         self.missing += 1
 
-    def missing_frame(self, why: str, tracking: bool) -> None:
-        """A frame without a usable ball (``why`` says how); ``tracking``: the filter runs."""
+    def missing_frame(self, why: str, tracking: bool, absent: bool = False) -> None:
+        """A frame without a usable ball (``why`` says how); ``tracking``: the filter runs;
+        ``absent``: the sensor reported no ball at all, which while tracking is a loss at
+        once (a ball lifted or fallen off is not coming back by itself; a NaN or a gap in
+        the timeline is counted up to ``lost_after_missing``)."""
         self.missing += 1
         self.consecutive_missing += 1
         self.consistent_frames = 0
-        if tracking and self.consecutive_missing >= self.lost_after_missing:
+        if tracking and absent:
+            self._lose(why)
+        elif tracking and self.consecutive_missing >= self.lost_after_missing:
             self._lose(f"{why}: {self.consecutive_missing} frames in a row")
 
     def silence(self, now: float, tracking: bool) -> None:
