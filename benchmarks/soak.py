@@ -127,6 +127,8 @@ def main() -> int:
         ("latency p50, ms", rig.get("latency_ms_p50")), ("latency p99, ms", rig.get("latency_ms_p99")),
         ("latency p99.9, ms", rig.get("latency_ms_p999")), ("latency max, ms", rig.get("latency_ms_max")),
         ("ticks / deadline misses", f"{ticks} / {misses}"),
+        ("rig process: latest wake-up, ms / stalls > 20 ms",
+         f"{rig.get('rig_late_ms_max')} / {rig.get('rig_stalls_over_20ms')}"),
         ("faults injected", json.dumps(rig.get("faults_injected", {}))),
         ("RSS start / end, MB", f"{rss0:.2f} / {rss1:.2f}"),
         ("ball fell off", rig.get("fell_off_at_s")),

@@ -87,6 +87,10 @@ class PtyRig:
         self._host_partial = bytearray()
         self.unplugged = False
         self.stop = False
+        #: How late the rig process woke from its waits (the host starving the simulated
+        #: firmware, which a real microcontroller would not be): largest, and how many > 20 ms.
+        self.late_max_s = 0.0
+        self.stalls_over_20ms = 0
 
     # ------------------------------------------------------------------ the pty
     def _point_link(self) -> None:
@@ -237,16 +241,27 @@ class PtyRig:
             if self.unplugged:
                 time.sleep(min(wait, period))
                 continue
+            timeout = min(wait, period)
             try:
-                ready, _, _ = select.select([self.master], [], [], min(wait, period))
+                ready, _, _ = select.select([self.master], [], [], timeout)
             except (InterruptedError, OSError, ValueError):
                 ready = []
             if ready:
                 self._read_host()
+            else:
+                self._count_late(self._now() - (t + timeout))
+
+    def _count_late(self, late: float) -> None:
+        if late > self.late_max_s:
+            self.late_max_s = late
+        if late > 0.020:
+            self.stalls_over_20ms += 1
 
     def stats(self) -> dict:
-        """What the rig saw: latency, unanswered frames, faults injected."""
+        """What the rig saw: latency, unanswered frames, faults injected, its own lateness."""
         out = self.firmware.latency.summary()
+        out["rig_late_ms_max"] = round(self.late_max_s * 1e3, 3)
+        out["rig_stalls_over_20ms"] = self.stalls_over_20ms
         fell = self.rig.fell_off_at
         out["fell_off_at_s"] = fell
         if self.injector is not None:
