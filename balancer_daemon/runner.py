@@ -47,6 +47,8 @@ log = logging.getLogger("balancer.runner")
 LATE_TICK_S = 0.001
 #: Tick anyway when no BALL frame came for this many control periods since the last tick.
 FRAME_TIMEOUT_PERIODS = 1.5
+#: A gap of this many timeout ticks in a row (while ready) is logged when frames resume.
+GAP_LOG_TICKS = 2
 
 
 class ResponseHistogram:
@@ -144,6 +146,8 @@ class Runner:
         #: When the next tick is due if no frame comes (None: at once).
         self.due_s: float | None = None
         self._balls = 0
+        self._missed_run = 0                  # timeout ticks in a row while ready
+        self._last_frame_s: float | None = None
         self._link_state = None
         self.events: list[tuple[float, str]] = []
         self.last_status: Status | None = None
@@ -173,7 +177,19 @@ class Runner:
             self._count_timeout(now, due)
         else:
             self.stats.frame_ticks += 1
+            self._frames_resumed(now)
         return self._step(now, ball)
+
+    def _frames_resumed(self, now: float) -> None:
+        """A BALL after timeout ticks: say how long the frames stopped (once per gap)."""
+        missed = self._missed_run
+        if missed >= GAP_LOG_TICKS and self._last_frame_s is not None:
+            self.events.append((now, f"BALL frames resumed after {(now - self._last_frame_s) * 1e3:.0f} ms "
+                                     f"({missed} timeout ticks)"))
+            log.warning("BALL frames resumed after %.0f ms (%d timeout ticks)",
+                        (now - self._last_frame_s) * 1e3, missed)
+        self._missed_run = 0
+        self._last_frame_s = now
 
     def tick(self, now: float):
         """Poll, follow the link, dispatch, step, send, whatever came: one unconditional
@@ -207,6 +223,7 @@ class Runner:
             return                          # the first tick: nothing was due yet
         if self.link.state is LinkState.READY:
             s.missed_frames += 1
+            self._missed_run += 1
         late = now - due
         if late > 0.0:
             s.late_sum_s += late

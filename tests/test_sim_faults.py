@@ -320,8 +320,14 @@ def test_a_stalled_servo_is_a_fault_the_daemon_levels_for(cfg_module):
     assert all(isinstance(c, Level) for t, c in loop.commands if t > fault[0])
 
 
-def test_a_latency_spike_is_ridden_out(cfg_module):
+def test_a_latency_spike_is_ridden_out_and_shows_as_a_frame_gap(cfg_module, caplog):
+    caplog.set_level("INFO")
     result, loop = faulted(cfg_module, "latency=0.03@2.0+1.0", duration=4.0)
     assert_clean_view(cfg_module, result, loop)
     m = score(cfg_module, "hold", result)
     assert not m["ball_lost"] and result.fell_off_at is None
+    # the runner ticked on its timeout while the frames were held up, and said so
+    assert result.run_stats.missed_frames >= 3 and m["timeout_ticks"] >= 3
+    gaps = [text for t, text in result.events if "resumed after" in text]
+    assert gaps and 2.0 < [t for t, text in result.events if "resumed after" in text][0] < 2.1
+    assert "BALL frames resumed after" in caplog.text
