@@ -15,6 +15,7 @@ from typing import Callable, Sequence
 
 from .config import DEFAULT_CONFIG_SEARCH, ConfigError, load_config
 from .errors import UsageError
+from .logs import LOG_LEVELS, level_from_args, setup_logging, under_systemd
 from .sim.scenarios import scenario_names
 
 EXIT_OK = 0
@@ -23,13 +24,43 @@ EXIT_USAGE = 2
 
 
 def _config_help() -> str:
-    where = " then ".join(str(p) for p in DEFAULT_CONFIG_SEARCH)
+    where = " then the packaged reference config ".join(str(p) for p in DEFAULT_CONFIG_SEARCH)
     return ("YAML config file (default: $BALANCER_CONFIG, else the first that exists of "
             f"{where})")
 
 
+def _add_global(p: argparse.ArgumentParser, top: bool) -> None:
+    """The options every command takes, before or after its name (``balancer --config X
+    model`` = ``balancer model --config X``).  On the subcommands they default to
+    SUPPRESS, so an option given before the name is not reset by the subparser."""
+    d = {} if top else {"default": argparse.SUPPRESS}
+    p.add_argument("--config", metavar="FILE", help=_config_help(), **({"default": None} if top else d))
+    p.add_argument("-v", "--verbose", action="count", help="log more (debug); overrides "
+                   "daemon.log_level", **({"default": 0} if top else d))
+    p.add_argument("-q", "--quiet", action="count", help="log less (warnings and errors "
+                   "only; -qq: errors only)", **({"default": 0} if top else d))
+    p.add_argument("--log-level", choices=LOG_LEVELS, help="log level, overriding "
+                   "daemon.log_level, -v and -q", **({"default": None} if top else d))
+
+
 def _add_config(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="FILE", help=_config_help())
+    _add_global(p, top=False)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("balancer")
+    except PackageNotFoundError:  # a source tree nobody installed
+        return "unknown (not installed)"
+
+
+def _add_firmware(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--firmware", choices=("python", "native", "avr"), default="python",
+                   help="the simulated rig's firmware: python (the emulator, default) or native "
+                        "(the C firmware core of firmware_protocol/c, built with gcc on first use) or "
+                        "avr (the ATmega328P image itself under simavr)")
 
 
 def _add_faults(p: argparse.ArgumentParser) -> None:
@@ -45,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Real-time servo controller for a 2-D ball-balancer rig, and its simulated rig.",
         epilog="Config lookup: " + _config_help() + ".",
     )
+    parser.add_argument("--version", action="version", version=f"balancer {_version()}")
+    _add_global(parser, top=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -52,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Print the physics model of the configured rig.")
     _add_config(p)
     p.add_argument("--json", action="store_true", help="print one JSON object (SI floats)")
+    p.add_argument("--move-mm", type=float, default=30.0, metavar="MM",
+                   help="length of the rest-to-rest move whose least time is shown (default 30)")
     p.set_defaults(func=cmd_model)
 
     p = sub.add_parser("design", help="propose PID gains from a settling time and overshoot",
@@ -78,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON ('-' for stdout)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    _add_sizes(p)
+    _add_firmware(p)
     _add_faults(p)
     p.set_defaults(func=cmd_sim)
 
@@ -95,6 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epoch", type=float, default=None, help=argparse.SUPPRESS)  # CLOCK_MONOTONIC t=0
     p.add_argument("--stats", metavar="FILE", help="write what the rig saw (latency, faults) as JSON on exit")
     _add_faults(p)
+    _add_firmware(p)
     p.set_defaults(func=cmd_simrig)
 
     p = sub.add_parser("run", help="run the controller against a rig (real or simulated)",
@@ -106,6 +144,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", choices=scenario_names(), default="hold",
                    help="reference trajectory to follow (default hold = centre)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV on exit")
+    _add_sizes(p)
+    p.add_argument("--target", metavar="X_MM,Y_MM",
+                   help="move the ball to this point (mm from the plate centre) by a planned "
+                        "time-optimal move, after catching it at the centre")
+    p.add_argument("--waypoints", metavar="'X,Y X,Y ...'",
+                   help="planned moves through these points (mm), in order")
+    p.add_argument("--dwell-s", type=float, default=1.0, metavar="S",
+                   help="rest at each waypoint (default 1 s)")
+    p.add_argument("--loop", action="store_true", help="go round the waypoints forever")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("demo", help="the `make demo` job: step and circle over a pty, with plots",
@@ -116,7 +163,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="seconds per scenario (default: 4 for step, 5 for circle)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("install", help="install the systemd unit, udev rule, user and config",
+                       description="Write what the rig needs to run the daemon under systemd: "
+                                   "the unit (starting this balancer), a udev rule for "
+                                   "/dev/balancer, a sysusers.d and a tmpfiles.d file, and "
+                                   "/etc/balancer/balancer.yaml if there is none.")
+    _add_config(p)
+    p.add_argument("--root", metavar="DIR", help="stage everything under DIR (packagers, tests)")
+    p.add_argument("--user", default="balancer", metavar="NAME",
+                   help="the daemon's system user (default balancer)")
+    p.add_argument("--dry-run", action="store_true", help="write nothing; say what would be written")
+    p.set_defaults(func=cmd_install)
     return parser
+
+
+def _add_sizes(p: argparse.ArgumentParser) -> None:
+    """The scenario size options (balancer_daemon.sizing checks them against the rig)."""
+    g = p.add_argument_group("scenario size (checked against the plate and the rig's limits)")
+    g.add_argument("--amplitude-mm", type=float, metavar="MM",
+                   help="step: a planned step of this length, from -MM/2 to +MM/2 along x")
+    g.add_argument("--radius-mm", type=float, metavar="MM", help="circle: radius")
+    g.add_argument("--side-mm", type=float, metavar="MM", help="square: side")
+    g.add_argument("--size-mm", type=float, metavar="MM", help="figure8: half-width")
+    g.add_argument("--period-s", type=float, metavar="S", help="circle, square, figure8: period")
 
 
 # --------------------------------------------------------------------------- commands
@@ -125,11 +195,19 @@ def _load(args) -> "object":
     return load_config(args.config)
 
 
+def cmd_install(args) -> int:
+    from .install import run_install_command
+
+    return run_install_command(args)
+
+
 def cmd_model(args) -> int:
     cfg = _load(args)
     from .report import format_model_report, model_report
 
-    report = model_report(cfg)
+    if not (args.move_mm > 0 and args.move_mm < 1e6):
+        raise UsageError(f"--move-mm must be a length > 0 mm, got {args.move_mm}")
+    report = model_report(cfg, move_m=args.move_mm * 1e-3)
     if args.json:
         print(json.dumps(report, indent=2, sort_keys=True))
     else:
@@ -161,12 +239,30 @@ def _jsonable(obj):
         return str(obj)
 
 
+def _check_outputs(args) -> None:
+    """Every output path, before any work (a bad one is a usage error, not a lost run)."""
+    from .outputs import check_link, check_out_dir, check_output, check_stdout_once
+
+    get = lambda name: getattr(args, name, None)  # noqa: E731
+    streams = {"--json": get("json") if isinstance(get("json"), str) else None,
+               "--csv": get("csv")}
+    check_stdout_once(streams)
+    for option, value in streams.items():
+        check_output(option, value)
+    check_output("--plot", get("plot"), stdout_ok=False, image=True)
+    check_output("--truth", get("truth"), stdout_ok=False)
+    check_link("--link", get("link"))
+    if get("out") is not None:
+        check_out_dir("--out", get("out"))
+
+
 def _delegate(module: str, function: str) -> Callable[[argparse.Namespace], int]:
     """A command that loads the config, then imports its implementation (startup stays quick
     and a bad config is reported before anything heavy is imported)."""
 
     def command(args) -> int:
         cfg = _load(args)
+        _check_outputs(args)
         impl = getattr(importlib.import_module(module, __package__), function)
         return impl(cfg, args)
 
@@ -182,17 +278,24 @@ cmd_demo = _delegate(".simulation", "run_demo_command")
 
 # --------------------------------------------------------------------------- entry point
 
+def _say_error(text: str) -> None:
+    """One line on stderr; under systemd with the journal's error priority (<3>)."""
+    prefix = "<3>" if under_systemd() else ""
+    print(f"{prefix}balancer: {text}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
+    setup_logging(level_from_args(args.verbose, args.quiet, args.log_level))
     try:
         return func(args)
     except ConfigError as exc:
-        print(f"balancer: config error: {exc}", file=sys.stderr)
+        _say_error(f"config error: {exc}")
         return EXIT_USAGE
     except UsageError as exc:
-        print(f"balancer: {exc}", file=sys.stderr)
+        _say_error(str(exc))
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("balancer: interrupted", file=sys.stderr)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 
-__all__ = ["MonotonicClock", "VirtualClock"]
+__all__ = ["MonotonicClock", "SinceStartClock", "VirtualClock"]
 
 
 class MonotonicClock:
@@ -33,6 +33,29 @@ class MonotonicClock:
         # time.sleep may return early on some platforms/signals: loop until the deadline.
         while True:
             remaining = t - time.monotonic()
+            if remaining <= 0.0:
+                return
+            time.sleep(remaining)
+
+
+class SinceStartClock:
+    """The monotonic clock counted from this object's creation, seconds: the service makes
+    one at start, so every time in its log, telemetry and link events reads as seconds since
+    the daemon started."""
+
+    __slots__ = ("_t0",)
+
+    def __init__(self) -> None:
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        """Seconds since the clock was made."""
+        return time.monotonic() - self._t0
+
+    def sleep_until(self, t: float) -> None:
+        """Block until :meth:`now` >= ``t``."""
+        while True:
+            remaining = t - self.now()
             if remaining <= 0.0:
                 return
             time.sleep(remaining)

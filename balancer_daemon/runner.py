@@ -47,8 +47,9 @@ log = logging.getLogger("balancer.runner")
 LATE_TICK_S = 0.001
 #: Tick anyway when no BALL frame came for this many control periods since the last tick.
 FRAME_TIMEOUT_PERIODS = 1.5
-#: A gap of this many timeout ticks in a row (while ready) is logged when frames resume.
-GAP_LOG_TICKS = 2
+#: A gap of this many timeout ticks in a row (while ready) is logged when frames resume
+#: (two in a row are common with a lossy sensor: not news).
+GAP_LOG_TICKS = 3
 
 
 class ResponseHistogram:
@@ -186,7 +187,7 @@ class Runner:
         if missed >= GAP_LOG_TICKS and self._last_frame_s is not None:
             self.events.append((now, f"BALL frames resumed after {(now - self._last_frame_s) * 1e3:.0f} ms "
                                      f"({missed} timeout ticks)"))
-            log.warning("BALL frames resumed after %.0f ms (%d timeout ticks)",
+            log.info("BALL frames resumed after %.0f ms (%d timeout ticks)",
                         (now - self._last_frame_s) * 1e3, missed)
         self._missed_run = 0
         self._last_frame_s = now

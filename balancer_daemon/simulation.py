@@ -41,10 +41,13 @@ from .telemetry import read_truth
 __all__ = ["Scenario", "SCENARIOS", "RunResult", "run_lockstep", "run_realtime", "score",
            "trajectory_of", "run_scenario_command", "run_demo_command", "format_summary"]
 
-def trajectory_of(scenario: Scenario | str) -> tr.Trajectory:
-    """A fresh trajectory object for a registry entry (what the daemon follows)."""
+
+
+def trajectory_of(scenario: Scenario | str, cfg=None) -> tr.Trajectory:
+    """A fresh trajectory object for a registry entry (what the daemon follows); ``cfg``
+    gives planned shapes (``limits="rig"``) the rig's limits."""
     spec = get_scenario(scenario).trajectory
-    return tr.build(spec.kind, spec.args)
+    return tr.build(spec.kind, spec.args, cfg)
 
 
 @dataclass
@@ -75,7 +78,8 @@ class RunResult:
 def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, loop_factory: Callable | None = None,
                  progress: Callable[[float, float], None] | None = None,
-                 faults=None, record_frames: bool = False) -> RunResult:
+                 firmware_kind: str = "python", faults=None,
+                 record_frames: bool = False) -> RunResult:
     """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
 
     The sensor is the clock here too: the virtual clock jumps to the moment the next bytes
@@ -84,6 +88,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     BALL frame (:meth:`Runner.service`), exactly as :meth:`Runner.run` does in real time.
 
     ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
+    ``firmware_kind``: ``"python"`` (the emulator) or ``"native"`` (the C firmware core).
     ``faults`` (a :class:`~.sim.faults.FaultPlan`) act on the cable and the rig;
     ``record_frames`` keeps what the firmware sent and received (``result.sim.sent`` /
     ``received``).
@@ -94,9 +99,9 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     period = 1.0 / cfg.controller.rate_hz
     clock = VirtualClock(0.0)
     rig = LockstepRig(cfg, sc.world, clock.now, seed=seed, faults=faults,
-                      record_frames=record_frames)
+                      record_frames=record_frames, firmware_kind=firmware_kind)
     link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock, opener=rig.opener)
-    loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc), t0=0.0)
+    loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc, cfg), t0=0.0)
     runner = Runner(loop, link, clock, period)
     rig.boot(0.0)
     records, truth, refs = [], [], []
@@ -143,10 +148,10 @@ def _rig_stats(firmware, injector) -> dict:
 
 def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, lead_s: float = 1.0,
-                 faults: str | None = None) -> RunResult:
+                 firmware_kind: str = "python", faults: str | None = None) -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
-    the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC.  ``faults``
-    is a fault SPEC for the rig (see :mod:`.sim.faults`)."""
+    the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC.  The rig gets
+    this very ``cfg``; ``faults`` is a fault SPEC for it (see :mod:`.sim.faults`)."""
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
@@ -159,16 +164,16 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         cmd = [sys.executable, "-m", "balancer_daemon.cli", "simrig", "--link", str(link_path),
                "--scenario", sc.name, "--seed", str(seed), "--truth", str(truth_path),
                "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0),
-               "--stats", str(stats_path)]
+               "--firmware", firmware_kind, "--stats", str(stats_path),
+               # the rig gets this very config (with any in-memory overrides), not a file's
+               "--config", str(_write_config(cfg, Path(tmp) / "rig.yaml"))]
         if faults:
             cmd += ["--faults", faults]
-        # the rig gets this very config (with any in-memory overrides), not a file's
-        cmd += ["--config", str(_write_config(cfg, Path(tmp) / "rig.yaml"))]
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             _wait_for(link_path, child, clock, timeout_s=15.0)
             link = Link.from_config(cfg.serial, str(link_path), clock=clock)
-            loop = ControlLoop(cfg, trajectory_of(sc), t0=epoch)
+            loop = ControlLoop(cfg, trajectory_of(sc, cfg), t0=epoch)
             records: list = []
             runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=records.append)
             # handshake and level before the scenario starts, then the scored part
@@ -213,8 +218,9 @@ def _write_config(cfg, path: Path) -> Path:
             return [plain(x) for x in v]
         return v
 
-    data = plain(dataclasses.asdict(cfg))
-    data.pop("source", None)
+    # the config's sections only (not where it came from)
+    data = {f.name: plain(dataclasses.asdict(getattr(cfg, f.name)))
+            for f in dataclasses.fields(cfg) if dataclasses.is_dataclass(getattr(cfg, f.name))}
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
 
@@ -312,32 +318,52 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: str, mode: str, duration, seed, faults: str | None = None):
+def _run(cfg, name: "str | Scenario", mode: str, duration, seed, firmware_kind: str = "python",
+         faults: str | None = None):
     from .sim.faults import parse_faults
 
     plan = parse_faults(faults)          # a bad SPEC is a usage error before anything runs
     if mode == "lockstep":
-        long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
+        long_run = (duration or get_scenario(name).duration_s) >= 60.0
         return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
-                            faults=plan)
-    return run_realtime(cfg, name, duration, seed, faults=faults)
+                            firmware_kind=firmware_kind, faults=plan)
+    return run_realtime(cfg, name, duration, seed, firmware_kind=firmware_kind, faults=faults)
+
+
+def _sized(cfg, args, text=None):
+    """The scenario of ``args``, resized by its size options (balancer_daemon.sizing); what
+    was resized is said on ``text`` (default stdout)."""
+    from .sizing import size_options, size_scenario
+
+    sc, notes = size_scenario(args.scenario, cfg, **size_options(args))
+    if getattr(args, "mode", "lockstep") == "realtime" and sc.world != get_scenario(args.scenario).world:
+        # the simulated rig in its own process builds the registry's world by name
+        notes.append("realtime: the simulated rig starts the ball where the registry's "
+                     f"{sc.name} does; the daemon first brings it to the start")
+    for n in notes:
+        print(f"  {n}", file=text or sys.stdout)
+    return sc
 
 
 def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):
-    from .telemetry import plot_run, write_csv
+    """Write what was asked for ('-': stdout); a path that fails now rescues its data into
+    the temporary directory and says where (the paths were checked before the run)."""
+    from .outputs import write_csv_output, write_json_output, write_or_rescue
+    from .telemetry import plot_run
 
-    if json_path == "-":
-        print(json.dumps(metrics, indent=2))
-    elif json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(metrics, indent=2) + "\n")
+    def say(line: str) -> None:
+        print(f"balancer: {line}", file=sys.stderr)
+
+    if json_path:
+        write_json_output(str(json_path), metrics, say)
     if csv_path:
         extra = [{"x_true": s[1], "y_true": s[2]} for s in result.truth]
-        write_csv(csv_path, result.records, extra)
+        write_csv_output(str(csv_path), result.records, say, extra)
     if plot_path:
-        plot_run(plot_path, result.records, result.truth,
-                 title=f"{result.scenario}: " + format_summary(metrics).splitlines()[0].split(": ", 1)[1],
-                 plate_half_m=cfg.rig.L / 2)
+        title = f"{result.scenario}: " + format_summary(metrics).splitlines()[0].split(": ", 1)[1]
+        write_or_rescue(str(plot_path), "plot" + Path(plot_path).suffix,
+                        lambda p: plot_run(p, result.records, result.truth, title=title,
+                                           plate_half_m=cfg.rig.L / 2), say)
 
 
 def run_scenario_command(cfg, args) -> int:
@@ -346,15 +372,21 @@ def run_scenario_command(cfg, args) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed,
-                  getattr(args, "faults", None))
-    metrics = score(cfg, args.scenario, result)
-    if args.json != "-":
-        print(format_summary(metrics))
+    from .sim.native_firmware import NativeFirmwareError
+
+    text = sys.stderr if "-" in (args.json, args.csv) else sys.stdout  # stdout carries data
+    sc = _sized(cfg, args, text)
+    try:
+        result = _run(cfg, sc, args.mode, args.duration, args.seed,
+                      getattr(args, "firmware", "python"), getattr(args, "faults", None))
+    except NativeFirmwareError as exc:
+        raise UsageError(str(exc)) from None
+    metrics = score(cfg, sc, result)
+    print(format_summary(metrics), file=text)
     _outputs(cfg, result, metrics, args.json, args.csv, args.plot)
     for what, path in (("metrics", args.json), ("telemetry", args.csv), ("plot", args.plot)):
         if path and path != "-":
-            print(f"  {what}: {path}")
+            print(f"  {what}: {path}", file=text)
     return 0
 
 

@@ -58,6 +58,7 @@ estimator:
   measurement_model: cell      #       cell (ball is in this grid cell) | gaussian (default cell)
   lost_after_missing: 10       # frames missing (NaN, gap) frames before "ball lost"; no ball seen: at once (default 10)
   lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)
+  plate_rate_model: true       #        the turning plate flings the ball from its hinge (default true)
 
 controller:
   rate_hz: 200.0            # Hz     control rate (default 200)
@@ -70,7 +71,7 @@ controller:
   feedforward: true         #        inverse-model feedforward on/off (default true)
 
 serial:
-  url: /dev/ttyACM0         #        pyserial URL or device path (default /dev/ttyACM0)
+  url: /dev/balancer        #        device path (the udev rule's name) or pyserial URL (default /dev/balancer)
   baudrate: 115200          # baud   (default 115200)
   link_lost_after_s: 0.2    # s      silence before the link counts as lost (default 0.2)
   handshake_timeout_s: 0.5  # s      HELLO resend interval (default 0.5)

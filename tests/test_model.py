@@ -26,17 +26,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from balancer_daemon import model as M
-from balancer_daemon.config import load_config
 from balancer_daemon.model import RigParams
-
-from pathlib import Path
-
-REFERENCE = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 
 
 @pytest.fixture(scope="module")
-def ref() -> RigParams:
-    return RigParams.from_config(load_config(REFERENCE))
+def ref(cfg) -> RigParams:
+    return RigParams.from_config(cfg)
 
 
 def random_rig(rng: random.Random) -> RigParams:
@@ -550,8 +545,95 @@ def test_reference_rig_coefficients(ref):
     assert abs(m.alpha - 0.16055) < 1e-5
 
 
-def test_two_dimensional_friction_acts_along_the_velocity():
-    m = M.InverseModel.from_params(RigParams.from_config(load_config()))
+# --------------------------------------------------------------------------- motion limits
+
+def test_rig_limits_against_hand_values(cfg):
+    rl = M.RigLimits.from_config(cfg)
+    # theta_max = atan(0.08 * 0.25 / 0.09); a_max = 5/7 g sin(theta_max)
+    th = math.atan(0.02 / 0.09)
+    assert rl.theta_max_rad == pytest.approx(th, rel=1e-15)
+    assert rl.accel_max_m_s2 == pytest.approx(5 / 7 * 9.81 * 0.02 / math.hypot(0.02, 0.09), rel=1e-14)
+    assert rl.accel_max_m_s2 == pytest.approx(1.52006, abs=1e-5)
+    # at level: 5/7 g (r_p/d) phidot = 9.81 * 5/7 * 8/9 * 5 = 9.81 * 200/63
+    assert rl.jerk_level_m_s3 == pytest.approx(9.81 * 200 / 63, rel=1e-14)
+    assert rl.jerk_max_m_s3 == pytest.approx(9.81 * 200 / 63 * (0.09 / math.hypot(0.02, 0.09)) ** 3,
+                                             rel=1e-14)
+    # T = tau = 20 ms: follow_rate = slew (1 - 1/e)
+    assert rl.follow_rate_rad_s == pytest.approx(5.0 * (1 - math.exp(-1)), rel=1e-14)
+    assert rl.jerk_follow_m_s3 == pytest.approx(rl.follow_rate_rad_s / (7 * 0.09 / (5 * 9.81 * 0.08)))
+    assert rl.servo_lag_s == 0.02 and rl.pwm_wait_s == 0.01 and rl.sensor_latency_s == 0.005
+    assert rl.dead_time_s == pytest.approx(0.0175) and rl.reaction_s == pytest.approx(0.0325)
+
+
+def test_jerk_limit_is_the_slew_through_the_exact_linkage(cfg):
+    """j = d/dt (5/7 g sin theta(phi)) at the slew: the cos^3 law against the chain rule."""
+    p = M.RigParams.from_config(cfg)
+    rl = M.RigLimits.from_config(cfg)
+    for phi in (0.0, 0.1, cfg.limits.phi_max):
+        th = M.tilt_from_servo(phi, p)
+        j = 5 / 7 * p.g * math.cos(th) * M.tilt_rate(phi, rl.slew_rad_s, p)
+        assert j == pytest.approx(rl.jerk_level_m_s3 * math.cos(th) ** 3, rel=1e-12)
+        assert j >= rl.jerk_max_m_s3 * (1 - 1e-12)
+
+
+def test_follow_rate_is_where_the_lagged_staircase_first_needs_the_slew(cfg):
+    """Simulate the lag driven by a PWM staircase of a ramp at follow_rate: its largest rate
+    (just after an edge, in the periodic regime) is the slew."""
+    rl = M.RigLimits.from_config(cfg)
+    T, tau, w = 1 / cfg.servo.pwm_rate_hz, cfg.servo.time_constant_s, rl.follow_rate_rad_s
+    phi, peak = 0.0, 0.0
+    for k in range(1, 400):
+        target = w * k * T                     # latched at the edge k T
+        peak = max(peak, (target - phi) / tau)
+        phi = target - (target - phi) * math.exp(-T / tau)
+    assert peak == pytest.approx(rl.slew_rad_s, rel=1e-9)
+
+
+def test_plate_rate_accel_is_the_centrifugal_terms_of_the_2d_model(ref):
+    from balancer_daemon import analysis as AN
+
+    p = ref
+    rng = random.Random(5)
+    for _ in range(20):
+        x, y = rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05)
+        phx, phy, rx, ry = (rng.uniform(-0.25, 0.25), rng.uniform(-0.25, 0.25),
+                            rng.uniform(-5, 5), rng.uniform(-5, 5))
+        tilts = (M.tilt_from_servo(phx, p), M.tilt_rate(phx, rx, p), 0.0,
+                 M.tilt_from_servo(phy, p), M.tilt_rate(phy, ry, p), 0.0)
+        terms = AN.accel_terms_2d(x, y, 0.0, 0.0, 0.0, tilts, p)
+        want_x = terms["x"]["centrifugal"] + terms["x"]["cross_centrifugal"]
+        want_y = (terms["y"]["centrifugal"] + terms["y"]["cross_centrifugal"]
+                  + terms["y"]["centrifugal_coupling"])
+        ax, ay = M.plate_rate_accel(x, y, phx, phy, rx, ry, p)
+        assert ax == pytest.approx(want_x, rel=1e-12, abs=1e-15)
+        assert ay == pytest.approx(want_y, rel=1e-12, abs=1e-15)
+    # on the x axis alone: 5/7 u theta'^2 <= 0 (away from the hinge at x = +L/2)
+    ax, ay = M.plate_rate_accel(0.0, 0.0, 0.1, 0.0, 3.0, 0.0, p)
+    assert ax == pytest.approx(5 / 7 * (-0.05) * M.tilt_rate(0.1, 3.0, p) ** 2) and ay == 0.0
+
+
+def test_feedforward_accel_inverts_the_plate_rate_and_the_large_angle(ref):
+    p = ref
+    im = M.InverseModel.from_params(p)
+    p0 = p.without_friction()
+    # level plate, no jerk: the exact inverse only (tan vs sin)
+    fx, fy = M.feedforward_accel(0.0, 0.0, 1.2, -0.5, 0.0, 0.0, p, im)
+    assert im.alpha * fx == pytest.approx(M.inverse_model_exact(1.2, 0.0, p0), rel=1e-12)
+    assert im.alpha * fy == pytest.approx(M.inverse_model_exact(-0.5, 0.0, p0), rel=1e-12)
+    assert fx > 1.2                        # sin < tan: the exact model asks for more tilt
+    # with jerk: the angle asked gives a + (what the rotation takes away) on a still plate
+    x, y, ax, ay, jx, jy = 0.01, -0.02, 0.8, 0.3, 15.0, -10.0
+    fx, fy = M.feedforward_accel(x, y, ax, ay, jx, jy, p, im)
+    cx, cy = M.plate_rate_accel(x, y, im.alpha * ax, im.alpha * ay, im.alpha * jx, im.alpha * jy, p)
+    assert M.forward_model_exact(im.alpha * fx, 0.0, p0) == pytest.approx(ax - cx, rel=1e-12)
+    assert M.forward_model_exact(im.alpha * fy, 0.0, p0) == pytest.approx(ay - cy, rel=1e-12)
+    # one axis turning: the fling is away from the hinge, so ask for more towards it
+    cx, _ = M.plate_rate_accel(x, y, im.alpha * ax, 0.0, im.alpha * jx, 0.0, p)
+    assert cx < 0.0 and M.feedforward_accel(x, y, ax, 0.0, jx, 0.0, p, im)[0] > ax - cx > ax
+
+
+def test_two_dimensional_friction_acts_along_the_velocity(ref):
+    m = M.InverseModel.from_params(ref)
     # one axis: the 1-D model exactly
     for v in (0.05, -0.003, 1e-5):
         assert M.friction_phi_2d(v, 0.0, m)[0] == pytest.approx(m.friction_phi(v), rel=1e-12)
@@ -565,10 +647,10 @@ def test_two_dimensional_friction_acts_along_the_velocity():
 
 @settings(max_examples=200, derandomize=True, deadline=None)
 @given(phi=st.floats(-1.2, 1.2), phid=st.floats(-10, 10))
-def test_the_linkage_helpers_are_the_formula(phi, phid):
+def test_the_linkage_helpers_are_the_formula(ref, phi, phid):
     """``linkage_tilt`` is atan(r_p phi / d) and its rate, bit for bit; ``linkage_sin_cos``
     the sine, cosine and slope of that tilt without a trig call."""
-    p = RigParams.from_config(load_config())
+    p = ref
     rp, d = p.r_p, p.d
     th, thd = M.linkage_tilt(phi, phid, rp, d)
     assert th == math.atan(rp * phi / d)

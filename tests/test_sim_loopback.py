@@ -54,14 +54,14 @@ def test_timed_cable_delivers_at_the_baud_rate_both_ways():
     cable.device_write(b"x" * 23, 0.0)
     cable.deliver_to_host(0.0019)
     assert host.in_waiting == 0
-    assert cable.next_to_host_s == pytest.approx(230 / 115200)
+    assert cable.next_to_host_s == pytest.approx(230 / 115200, abs=1e-6)
     cable.deliver_to_host(0.0021)
     assert host.read_all() == b"x" * 23
     clock.sleep_until(0.01)
     host.write(b"abc")
     assert cable.take_for_device(0.01) == []
     [(t, data)] = cable.take_for_device(0.011)
-    assert data == b"abc" and t == pytest.approx(0.01 + 30 / 115200)
+    assert data == b"abc" and t == pytest.approx(0.01 + 30 / 115200, abs=1e-6)
 
 
 def test_unplugged_cable_cannot_be_opened_and_loses_what_was_in_flight():

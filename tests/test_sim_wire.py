@@ -12,17 +12,17 @@ from balancer_daemon.sim.wire import LatencyMeter, Wire, WireQueue, frame_time_s
 def test_a_ball_frame_takes_two_milliseconds_at_115200():
     assert frame_time_s(23, 115200) == pytest.approx(1.9965e-3, rel=1e-4)
     w = Wire(115200)
-    assert w.send(1.0, 23) == pytest.approx(1.0 + 230 / 115200)
+    assert w.send(1.0, 23) == pytest.approx(1.0 + 230 / 115200, abs=1e-6)   # on a whole us
 
 
 def test_bytes_queue_behind_each_other_and_usb_latency_adds():
     w = Wire(115200, usb_latency_s=0.001)
     a = w.send(0.0, 23)
     b = w.send(0.0005, 23)                 # written while the first is still on the line
-    assert a == pytest.approx(230 / 115200 + 0.001)
-    assert b == pytest.approx(460 / 115200 + 0.001)
+    assert a == pytest.approx(230 / 115200 + 0.001, abs=1e-6)
+    assert b == pytest.approx(460 / 115200 + 0.001, abs=1e-6)
     c = w.send(1.0, 1)                     # an idle line starts at once
-    assert c == pytest.approx(1.0 + 10 / 115200 + 0.001)
+    assert c == pytest.approx(1.0 + 10 / 115200 + 0.001, abs=1e-6)
 
 
 def test_no_emulation_is_instant_and_a_spike_never_reorders():
@@ -93,3 +93,9 @@ def test_balls_nobody_is_expected_to_answer_are_not_counted():
     m.ball_sent(0.005)
     assert m.summary()["balls_sent"] == 1 and m.summary()["frames_unanswered_pct"] == 100.0
     assert m.summary()["latency_ms_max"] is None
+
+
+def test_arrivals_fall_on_whole_microseconds():
+    w = Wire(115200)
+    t = w.send(0.0, 17)                      # 1475.69 us on the line
+    assert t == 0.001476 and round(t * 1e6) == t * 1e6

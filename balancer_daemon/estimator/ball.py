@@ -10,11 +10,14 @@ exactly, so between two instants
 
     xi_k+1 = F xi_k + B u_k + w_k,   F = [[1, dt], [0, 1]],  B = [[dt^2/2], [dt]]
     u_k    = forward_model(mean servo angle over the step, x'_k)            (m/s^2)
+             + plate_rate_accel(x_k, servo angle, its rate)        (plate_rate_model)
     w_k ~ N(0, Q),  Q = Q_discrete_white_noise(2, dt, process_accel_std^2)
     z_k + r_ball theta_k = H xi_k + v_k,   H = [1, 0],  R = pitch^2/12 + measurement_std^2
 
 with friction (:func:`~balancer_daemon.model.friction_phi_2d`) acting along the 2-D velocity
-relative to the plate.  The servo angle in effect comes from the
+relative to the plate, and (``estimator.plate_rate_model``) the turning plate flinging the
+ball away from its hinge (:func:`~balancer_daemon.model.plate_rate_accel`, centrifugal,
+with the servo model's rate over ``PLATE_RATE_WINDOW_S``; docs/MOTION.md §5).  The servo angle in effect comes from the
 :class:`~.servo_model.ServoCommandModel` fed by :meth:`BallEstimator.command`, so the
 estimate does not lag behind a moving plate: the filter only has to correct what the model
 gets wrong (``Q``).
@@ -49,9 +52,10 @@ Units: SI (m, m/s, m/s^2, s, rad).  No numpy on this path.
 from __future__ import annotations
 
 import math
+from collections import deque
 from operator import attrgetter
 
-from ..model import InverseModel, RigParams, friction_phi_2d
+from ..model import InverseModel, RigParams, friction_phi_2d, plate_rate_accel
 from .kalman import AxisKalman, both_finite, measurement_variance
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
 from .predictor import DeadTimePredictor
@@ -76,6 +80,10 @@ MANEUVER_SIGMA = math.inf
 #: Assumed age of a manoeuvre when it is first noticed, s: on a 2.5 mm grid a kicked ball
 #: shows up at the next beam boundary, on average about three scans after the kick.
 MANEUVER_AGE_S = 0.015
+#: The servo-angle model's rate in the plate's rotation term (``estimator.plate_rate_model``)
+#: is its secant over this window, s: the 200 Hz command jitter, which the 50 Hz PWM never
+#: passes on to the plate, must not add a spurious ``theta'^2``.
+PLATE_RATE_WINDOW_S = 0.010
 #: Gap in the sensor timeline beyond which the filter restarts from the new frame.
 MAX_GAP_S = 0.25
 #: Standard deviation of the velocity when the filter starts on a first frame, m/s.
@@ -177,6 +185,9 @@ class BallEstimator:
                                  self.scan_period_s)
         self.clock = SensorClock(tm.latency_s)
         self.servo = ServoCommandModel(tm.servo_tau_s)
+        # the turning plate flings the ball from its hinge (model.plate_rate_accel): the servo
+        # model's recent angles (t, phi_x, phi_y) give its rate; None when not modelled
+        self._angle_hist = deque() if bool(getattr(est, "plate_rate_model", True)) else None
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
         self.kx = AxisKalman(self.R)
         self.ky = AxisKalman(self.R)
@@ -195,6 +206,8 @@ class BallEstimator:
         (link down, firmware reset)."""
         self.clock.reset()
         self.servo.reset()
+        if self._angle_hist is not None:
+            self._angle_hist.clear()
         self._roll_now()
         self.reset()
 
@@ -379,17 +392,41 @@ class BallEstimator:
         kx, ky = self.kx, self.ky
         # friction acts on the velocity relative to the plate, x' = xi' - r theta'
         fx, fy = friction_phi_2d(kx.vel - self._oxd, ky.vel - self._oyd, self.model)
+        cx = cy = 0.0
+        if self._angle_hist is not None:
+            cx, cy = self._plate_rate(kx.pos - self._ox, ky.pos - self._oy)
         mx, my = self._advance_servo(t1)
-        # u = forward_model(mean angle, x'): the acceleration of xi the model expects (m/s^2)
+        # u = forward_model(mean angle, x') + plate_rate_accel: the acceleration of xi the
+        # model expects (m/s^2)
         ainv = self._ainv
-        ux = (mx - fx) * ainv
-        uy = (my - fy) * ainv
+        ux = (mx - fx) * ainv + cx
+        uy = (my - fy) * ainv + cy
         kx.predict(dt, ux, self.accel_var)
         ky.predict(dt, uy, self.accel_var)
         self.t_filter = t1
         if self.trace is not None:
             self.trace.append(("predict", dt, ux, uy, self.accel_var,
                                (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
+
+    @property
+    def plate_rate_model(self) -> bool:
+        """The process model includes the plate's rotation (``estimator.plate_rate_model``)."""
+        return self._angle_hist is not None
+
+    def _plate_rate(self, x: float, y: float) -> tuple[float, float]:
+        """``model.plate_rate_accel`` at the ball ``(x, y)`` (m) and the servo model's present
+        angles, their rate the secant over ``PLATE_RATE_WINDOW_S`` (m/s^2)."""
+        t, s = self.t_filter, self.servo
+        px, py = s.px, s.py
+        hist = self._angle_hist
+        hist.append((t, px, py))
+        while len(hist) > 1 and hist[0][0] < t - PLATE_RATE_WINDOW_S - 1e-9:
+            hist.popleft()
+        t0, qx, qy = hist[0]
+        span = t - t0
+        if not span > 0.0:
+            return 0.0, 0.0
+        return plate_rate_accel(x, y, px, py, (px - qx) / span, (py - qy) / span, self.params)
 
     def _skip(self) -> None:
         self.kx.skip_update()

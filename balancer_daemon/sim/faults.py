@@ -252,7 +252,10 @@ class FaultInjector:
         firmware.rig.stall_servo(axis, True)
 
     def _stall_detected(self, t, firmware, axis) -> None:
-        firmware.servo_fault = True  # PROTOCOL.md 6.4: driver not responding; latched to reset
+        try:
+            firmware.servo_fault = True  # PROTOCOL.md 6.4: driver not responding; latched
+        except AttributeError:
+            pass  # a firmware with no such hook (the C core, the AVR image): it just jams
 
     def _unstall(self, t, firmware, axis) -> None:
         firmware.rig.stall_servo(axis, False)

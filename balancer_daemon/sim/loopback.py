@@ -207,6 +207,8 @@ class LockstepRig:
         Keep every frame the firmware sent (before the faults) and every frame it decoded,
         as ``(t, message)`` in :attr:`sent` and :attr:`received`: what a test compares the
         daemon's view with.
+    firmware_kind : str
+        ``"python"`` (the emulator, with the latency meter), ``"native"`` or ``"avr"``.
 
     Attributes
     ----------
@@ -218,10 +220,11 @@ class LockstepRig:
     """
 
     def __init__(self, cfg, world, now: Callable[[], float], seed: int | None = None,
-                 faults=None, record_frames: bool = False):
+                 faults=None, record_frames: bool = False, firmware_kind: str = "python"):
         from .faults import FaultInjector
-        from .firmware import FirmwareEmulator
+        from .native_firmware import make_firmware
         from .rig import SimulatedRig
+        from .wire import LatencyMeter
 
         seed = cfg.sim.seed if seed is None else int(seed)
         self.rig = SimulatedRig(cfg, *world.initial, seed=seed)
@@ -232,7 +235,9 @@ class LockstepRig:
         self.cable = Cable(now, baud, cfg.sim.usb_latency_s, self.injector)
         if self.injector is not None:
             self.injector.on_disconnect = self.cable.set_unplugged
-        self.firmware = FirmwareEmulator(cfg, self.rig, send=self._fw_send)
+        self.firmware = make_firmware(firmware_kind, cfg, self.rig, send=self._fw_send)
+        if getattr(self.firmware, "latency", None) is None:
+            self.firmware.latency = LatencyMeter()      # fed by the transport only
         self.firmware.latency.command_transit_s = command_transit_s(self.cable.to_device.wire)
         self._kicks = list(world.kicks)
         self.sent = self.received = None
@@ -300,7 +305,7 @@ class LockstepRig:
         """
         fw, cable = self.firmware, self.cable
         while cable.next_to_host_s > limit and fw.t < limit:
-            t_next = min(fw.next_event_s, limit, self._next_input_s())
+            t_next = min(_next_event_s(fw), limit, self._next_input_s())
             self.advance_firmware(t_next)
             if t_next >= limit:
                 break
@@ -311,3 +316,10 @@ class LockstepRig:
         return min(self._kicks[0][0] if self._kicks else math.inf,
                    inj.next_event_s if inj is not None else math.inf,
                    self.cable.next_to_device_s)
+
+
+def _next_event_s(fw) -> float:
+    """When a firmware next sends on its own: its next scan (a STATUS it is due to send
+    comes out at the next call that passes its time: the emulator, the C core and the AVR
+    image are all stopped at the same instants, so they run alike)."""
+    return fw._next_scan_t

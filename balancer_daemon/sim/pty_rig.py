@@ -21,9 +21,9 @@ from pathlib import Path
 
 from ..errors import UsageError
 from .faults import FaultInjector, parse_faults
-from .firmware import FirmwareEmulator
+from .native_firmware import make_firmware
 from .rig import SimulatedRig
-from .wire import Wire, WireQueue, command_transit_s
+from .wire import LatencyMeter, Wire, WireQueue, command_transit_s
 
 __all__ = ["PtyRig", "open_raw_pty", "run_simrig_command"]
 
@@ -59,10 +59,14 @@ class PtyRig:
     record_truth : bool
         Keep the true ball position every millisecond (for :meth:`write_truth`); off for
         long runs that only need :meth:`stats`.
+    firmware : str
+        ``"python"`` (the emulator), ``"native"`` (the C firmware core through ctypes) or
+        ``"avr"``; the latency meter is the emulator's (the others report none).
     """
 
     def __init__(self, cfg, scenario, epoch: float, seed: int | None = None, faults=None,
-                 link: str | Path | None = None, record_truth: bool = True):
+                 link: str | Path | None = None, record_truth: bool = True,
+                 firmware: str = "python"):
         self.cfg = cfg
         self.scenario = scenario
         self.epoch = epoch
@@ -71,7 +75,9 @@ class PtyRig:
         self._point_link()
         seed = cfg.sim.seed if seed is None else int(seed)
         self.rig = SimulatedRig(cfg, *scenario.initial, seed=seed)
-        self.firmware = FirmwareEmulator(cfg, self.rig, send=self._write)
+        self.firmware = make_firmware(firmware, cfg, self.rig, send=self._write)
+        if getattr(self.firmware, "latency", None) is None:
+            self.firmware.latency = LatencyMeter()      # fed by nobody: no figures
         self.injector = None
         if faults is not None and not faults.empty:
             self.injector = FaultInjector(faults, seed=seed + 1, on_disconnect=self._disconnect)
@@ -111,11 +117,7 @@ class PtyRig:
         if gone:
             self.unplugged = True
             self._close_fds()
-            if self.link is not None and self.link.is_symlink():
-                try:
-                    self.link.unlink()
-                except OSError:
-                    pass
+            self._unlink()
             self._out.clear()
             self.to_host.clear()
             self.to_device.clear()
@@ -163,7 +165,9 @@ class PtyRig:
     def _due(self) -> float:
         """The next moment something happens below the host (s, scenario time)."""
         inj = self.injector
-        return min(self.firmware.next_event_s, self.to_host.next_arrival_s,
+        fw = self.firmware
+        fw_next = getattr(fw, "next_event_s", None)
+        return min(fw._next_scan_t if fw_next is None else fw_next, self.to_host.next_arrival_s,
                    self.to_device.next_arrival_s,
                    self._kicks[0][0] if self._kicks else math.inf,
                    inj.next_event_s if inj is not None else math.inf)
@@ -290,9 +294,13 @@ class PtyRig:
         if not self.unplugged:
             self._close_fds()
         self.unplugged = True
-        if self.link is not None and self.link.is_symlink():
-            try:
-                self.link.unlink()
+        self._unlink()
+
+    def _unlink(self) -> None:
+        link = self.link
+        if link is not None and link.is_symlink() and os.readlink(link) == self.path:
+            try:  # only our own link: the command line refused to replace anything else
+                link.unlink()
             except OSError:
                 pass
 
@@ -306,21 +314,34 @@ def run_simrig_command(cfg, args) -> int:
     epoch = time.monotonic() if epoch is None else float(epoch)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
+    from .native_firmware import NativeFirmwareError
+
     plan = parse_faults(getattr(args, "faults", None))
-    rig = PtyRig(cfg, get_scenario(args.scenario).world, epoch, seed=args.seed, faults=plan,
-                 link=args.link, record_truth=bool(args.truth))
+    rigs: list = []
+    stopping: list = []
+
+    def _stop(_signo, _frame):
+        stopping.append(_signo)
+        for r in rigs:
+            r.stop = True
+
+    # before the link exists: a SIGTERM the moment it appears still removes it at exit
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        rig = PtyRig(cfg, get_scenario(args.scenario).world, epoch, seed=args.seed, faults=plan,
+                     link=args.link, record_truth=bool(args.truth),
+                     firmware=getattr(args, "firmware", "python"))
+    except NativeFirmwareError as exc:
+        raise UsageError(str(exc)) from None
+    rigs.append(rig)
+    rig.stop = bool(stopping)
     link = rig.link
     try:
         print(f"simulated rig on {rig.path}" + (f" (linked as {link})" if link else ""), flush=True)
         print("connect with: balancer run --port " + str(link or rig.path), flush=True)
         if not plan.empty:
             print(f"faults: {plan.describe()}", flush=True)
-
-        def _stop(_signo, _frame):
-            rig.stop = True
-
-        signal.signal(signal.SIGTERM, _stop)
-        signal.signal(signal.SIGINT, _stop)
         rig.run(args.duration)
     finally:
         if args.truth:

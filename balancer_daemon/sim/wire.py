@@ -67,6 +67,9 @@ class Wire:
             arrival += self.extra_latency(t)
         if arrival < self._last_arrival:
             arrival = self._last_arrival
+        # on a whole microsecond (rounded up): the firmware's clock counts microseconds
+        # (PROTOCOL.md 7.0), so every firmware, emulated or native, sees the same instant
+        arrival = math.ceil(arrival * 1e6 - 1e-6) / 1e6
         self._last_arrival = arrival
         return arrival
 
