@@ -36,6 +36,7 @@ from pathlib import Path
 
 from .clock import SinceStartClock
 from .config import ConfigError, ConfigLocation, load_config
+from .control import open_control_server
 from .link import Link, LinkEventKind, ProtocolMismatch, open_serial
 from .logs import apply_config_level
 from .loop import ControlLoop
@@ -143,6 +144,7 @@ class Service:
         self.runner: Runner | None = None
         self.buffer: TelemetryBuffer | None = None
         self.watchdog: WatchdogFeeder | None = None
+        self.control = None      # the control socket's server (docs/CONTROL.md), if any
 
     # ------------------------------------------------------------------ signals
     def install_signals(self) -> dict:
@@ -206,6 +208,9 @@ class Service:
 
         sup.on_transition = on_transition
         self.runner, self.buffer = runner, buffer
+        self.control = open_control_server(self.cfg, runner)   # live tuning, or None
+        if self.control is not None:
+            runner.on_tick = self.control.service                # a slice after every tick
         return runner
 
     def _on_link_event(self, event) -> None:
@@ -247,8 +252,12 @@ class Service:
             new = load_config(where)
         except ConfigError as exc:
             log.error("config reload refused, the running config stays: %s", exc)
+            self.notifier.status(f"config reload refused: {exc}")
             return
         self.cfg = apply_reload(self.runner.loop.controller, self.cfg, new, log)
+        self.notifier.status(f"config reloaded from {where.path}")
+        if self.control is not None:
+            self.control.reloaded(new)   # live tuning = the file again; `save` compares with it
 
     def run(self, duration_s: float | None) -> int:
         """Probe, then run the loop until stopped or ``duration_s`` (from now) passed."""
@@ -275,6 +284,8 @@ class Service:
         finally:
             self.notifier.stopping(f"stopping: {runner.loop.supervisor.state.name}")
             runner.link.level_and_close()  # LEVEL first: never leave the plate tilted
+            if self.control is not None:
+                self.control.close()
         self._summary()
         if code == 0 and not self.reached_rig and not self.stop_requested:
             return self._never_reached(duration_s)
@@ -353,6 +364,7 @@ def run_daemon_command(cfg, args) -> int:
     try:
         return _run_service(service, cfg, url, args)
     finally:
+        service.notifier.close()
         _unlock_memory()  # the process goes on (tests, callers): leave it as it was
         for signo, handler in previous.items():
             signal.signal(signo, handler)
@@ -381,17 +393,26 @@ def _trajectory(cfg, args):
     from .trajectories import build
 
     target, points = getattr(args, "target", None), getattr(args, "waypoints", None)
+    dwell_s, loop = getattr(args, "dwell_s", None), bool(getattr(args, "loop", False))
+    sizes = {k: v for k, v in sizing.size_options(args).items() if v is not None}
     if target is not None or points is not None:
         if target is not None and points is not None:
             raise UsageError("give --target or --waypoints, not both")
+        if getattr(args, "scenario", "hold") != "hold" or sizes:
+            raise UsageError("--target/--waypoints plan their own moves: drop --scenario and "
+                             "its size options")
+        if target is not None and (dwell_s is not None or loop):
+            raise UsageError("--dwell-s and --loop go with --waypoints, not --target")
         pts = [sizing.parse_point_mm(target)] if target is not None else sizing.parse_points_mm(points)
-        traj = sizing.waypoint_trajectory(cfg, pts, dwell_s=getattr(args, "dwell_s", 0.0) or 0.0,
-                                          loop=bool(getattr(args, "loop", False)))
-        print(f"balancer: {len(traj.moves)} planned move(s), {traj.duration_s:.2f} s "
-              f"from t = {sizing.START_DELAY_S:g} s", file=sys.stderr)
+        traj = sizing.waypoint_trajectory(cfg, pts, dwell_s=1.0 if dwell_s is None else dwell_s,
+                                          loop=loop)
+        log.info("%d planned move(s), %.2f s from t = %g s", len(traj.moves), traj.duration_s,
+                 sizing.START_DELAY_S)
         return traj
+    if dwell_s is not None or loop:
+        raise UsageError("--dwell-s and --loop go with --waypoints")
     sc, notes = sizing.size_scenario(args.scenario, cfg, **sizing.size_options(args))
     for n in notes:
-        print(f"balancer: {n}", file=sys.stderr)
+        log.warning("%s", n)   # a move slowed to what the rig can follow
     spec = sc.trajectory  # the scenario's reference, without its world
     return build(spec.kind, spec.args, cfg)

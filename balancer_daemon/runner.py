@@ -133,15 +133,20 @@ class Runner:
         :data:`FRAME_TIMEOUT_PERIODS` of it.
     on_record : callable(record), optional
         Receives every telemetry record (a ring buffer's ``append``).
+    on_tick : callable(now, record), optional
+        Called at the end of every tick, after the command went out: the control socket's
+        ``ControlServer.service`` (what it changes applies from the next tick on).
     """
 
     def __init__(self, loop, link, clock, period_s: float,
-                 on_record: Callable[[object], None] | None = None):
+                 on_record: Callable[[object], None] | None = None,
+                 on_tick: Callable[[float, object], None] | None = None):
         self.loop = loop
         self.link = link
         self.clock = clock
         self.period_s = period_s
         self.on_record = on_record
+        self.on_tick = on_tick
         self.stats = RunStats()
         self.timeout_s = FRAME_TIMEOUT_PERIODS * period_s
         #: When the next tick is due if no frame comes (None: at once).
@@ -185,10 +190,10 @@ class Runner:
         """A BALL after timeout ticks: say how long the frames stopped (once per gap)."""
         missed = self._missed_run
         if missed >= GAP_LOG_TICKS and self._last_frame_s is not None:
-            self.events.append((now, f"BALL frames resumed after {(now - self._last_frame_s) * 1e3:.0f} ms "
+            gap_ms = (now - self._last_frame_s) * 1e3
+            self.events.append((now, f"BALL frames resumed after {gap_ms:.0f} ms "
                                      f"({missed} timeout ticks)"))
-            log.info("BALL frames resumed after %.0f ms (%d timeout ticks)",
-                        (now - self._last_frame_s) * 1e3, missed)
+            log.info("BALL frames resumed after %.0f ms (%d timeout ticks)", gap_ms, missed)
         self._missed_run = 0
         self._last_frame_s = now
 
@@ -215,6 +220,8 @@ class Runner:
             self.link.send(command)
         if self.on_record is not None:
             self.on_record(record)
+        if self.on_tick is not None:
+            self.on_tick(now, record)
         return record
 
     def _count_timeout(self, now: float, due: float | None) -> None:

@@ -360,10 +360,16 @@ def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=Non
         extra = [{"x_true": s[1], "y_true": s[2]} for s in result.truth]
         write_csv_output(str(csv_path), result.records, say, extra)
     if plot_path:
-        title = f"{result.scenario}: " + format_summary(metrics).splitlines()[0].split(": ", 1)[1]
+        from .telemetry import describe_metrics
+
+        kicks = [(tk, f"kick {math.hypot(dvx, dvy):.2f} m/s") for tk, dvx, dvy in
+                 SCENARIOS[result.scenario].kicks] if result.scenario in SCENARIOS else []
+        title = f"{result.scenario} (simulated): {describe_metrics(metrics)}"
         write_or_rescue(str(plot_path), "plot" + Path(plot_path).suffix,
                         lambda p: plot_run(p, result.records, result.truth, title=title,
-                                           plate_half_m=cfg.rig.L / 2), say)
+                                           plate_half_m=cfg.rig.L / 2,
+                                           phi_limit_rad=cfg.limits.phi_max, marks=kicks,
+                                           servo_limit_rad=cfg.servo.angle_max_rad), say)
 
 
 def run_scenario_command(cfg, args) -> int:
