@@ -184,6 +184,7 @@ class Runner:
         else:
             self.stats.frame_ticks += 1
             self._frames_resumed(now)
+        self.stats.ticks += 1
         return self._step(now, ball)
 
     def _frames_resumed(self, now: float) -> None:
@@ -199,13 +200,9 @@ class Runner:
 
     def tick(self, now: float):
         """Poll, follow the link, dispatch, step, send, whatever came: one unconditional
-        tick.  Returns the loop's telemetry record."""
-        ball = self._receive(now)
-        if ball is not None:
-            self.stats.frame_ticks += 1
-        else:
-            self.stats.timeout_ticks += 1
-        return self._step(now, ball)
+        tick (not counted in :attr:`stats`, which times the run).  Returns the loop's
+        telemetry record."""
+        return self._step(now, self._receive(now))
 
     def _receive(self, now: float) -> Ball | None:
         messages = self.link.poll(now)
@@ -213,7 +210,6 @@ class Runner:
         return self._dispatch(now, messages)
 
     def _step(self, now: float, ball: Ball | None):
-        self.stats.ticks += 1
         self.due_s = now + self.timeout_s
         command, record = self.loop.step(now, ball)
         if command is not None and self.link.state is LinkState.READY:
