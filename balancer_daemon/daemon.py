@@ -300,10 +300,11 @@ class Service:
     def _summary(self) -> None:
         runner = self.runner
         stats, sup, c = runner.stats, runner.loop.supervisor, runner.link.counters
-        log.info("stopped after %d ticks in state %s: %d deadline misses, late by %.3f ms on "
-                 "average, %.3f ms at most, %d resyncs", stats.ticks, sup.state.name,
-                 stats.deadline_misses, stats.mean_late_s * 1e3, stats.max_late_s * 1e3,
-                 stats.resyncs)
+        log.info("stopped after %d ticks in state %s (%d on a frame, %d on the timeout, %d "
+                 "frames missed, %d coalesced): %d deadline misses, late by %.3f ms on average, "
+                 "%.3f ms at most", stats.ticks, sup.state.name, stats.frame_ticks,
+                 stats.timeout_ticks, stats.missed_frames, stats.coalesced,
+                 stats.deadline_misses, stats.mean_late_s * 1e3, stats.max_late_s * 1e3)
         log.info("link: %d frames received, %d sent, %d CRC errors, %d sequence gaps, "
                  "%d reconnects, %d link losses, %d firmware resets", c.frames_rx, c.frames_tx,
                  c.crc_errors, c.seq_gaps, max(0, c.opens - 1), c.link_losses, c.firmware_resets)

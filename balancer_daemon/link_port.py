@@ -69,7 +69,7 @@ class LinkPort:
         Sequence number of the next frame written (u16, from 0 on each connection).
     """
 
-    __slots__ = ("_port", "counters", "tx_seq", "_tx_resync", "_can_query_out")
+    __slots__ = ("_port", "counters", "tx_seq", "_tx_resync", "_can_query_out", "readable")
 
     def __init__(self, port: SerialLike, counters: LinkCounters):
         self._port = port
@@ -77,12 +77,33 @@ class LinkPort:
         self.tx_seq = 0
         self._tx_resync = True  # a leading 0x00 ends whatever the firmware half-received
         self._can_query_out = hasattr(type(port), "out_waiting")
+        #: A wait said the descriptor is readable: with nothing waiting that is a hang-up.
+        self.readable = False
+
+    def fileno(self) -> int | None:
+        """The port's file descriptor to wait on, or None (a URL handler without one)."""
+        try:
+            fd = self._port.fileno()
+        except (AttributeError, OSError, ValueError, NotImplementedError):
+            return None
+        return fd if isinstance(fd, int) and fd >= 0 else None
 
     def read(self) -> bytes:
-        """What is waiting (at most ``MAX_READ_BYTES``), at once.  Raises ``IO_ERRORS``."""
+        """What is waiting (at most ``MAX_READ_BYTES``), at once.  Raises ``IO_ERRORS``.
+
+        When a wait reported the descriptor readable but nothing is waiting, the device
+        hung up (a pty whose master closed, a USB device gone): a one-byte read then
+        raises, as it should, instead of the loop waking for nothing until the next write
+        fails."""
         port = self._port
         waiting = port.in_waiting
-        data = port.read(min(waiting, MAX_READ_BYTES)) if waiting else b""
+        if waiting:
+            data = port.read(min(waiting, MAX_READ_BYTES))
+        elif self.readable:
+            data = port.read(1)
+        else:
+            data = b""
+        self.readable = False
         self.counters.bytes_rx += len(data)
         return data
 

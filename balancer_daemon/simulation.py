@@ -18,8 +18,8 @@ Two ways to connect, both through the link code the rig uses:
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -34,17 +34,13 @@ from .link import Link
 from .loop import ControlLoop
 from .runner import Runner
 from .sim import metrics as M
-from .sim.native_firmware import make_firmware
-from .sim.loopback import loopback_pair
-from .sim.rig import SimulatedRig
+from .sim.loopback import LockstepRig
 from .sim.scenarios import SCENARIOS, Scenario, get_scenario
 from .telemetry import read_truth
 
 __all__ = ["Scenario", "SCENARIOS", "RunResult", "run_lockstep", "run_realtime", "score",
            "trajectory_of", "run_scenario_command", "run_demo_command", "format_summary"]
 
-#: Host ticks happen this long after the firmware's scan instants (transit + scheduling).
-TICK_PHASE_S = 0.0005
 
 
 def trajectory_of(scenario: Scenario | str, cfg=None) -> tr.Trajectory:
@@ -67,6 +63,10 @@ class RunResult:
     fell_off_at: float | None
     events: list = field(default_factory=list)
     transitions: list = field(default_factory=list)
+    link: object = None        # the daemon's link (its counters), after the run
+    sim: object = None         # lock-step: the LockstepRig (firmware, cable, faults)
+    rig_stats: dict = field(default_factory=dict)   # latency as the rig saw it, fault counts
+    run_stats: object = None   # the runner's RunStats (frame / timeout ticks, coalesced)
 
     @property
     def realtime_factor(self) -> float:
@@ -78,73 +78,97 @@ class RunResult:
 def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, loop_factory: Callable | None = None,
                  progress: Callable[[float, float], None] | None = None,
-                 firmware_kind: str = "python") -> RunResult:
+                 firmware_kind: str = "python", faults=None,
+                 record_frames: bool = False) -> RunResult:
     """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
+
+    The sensor is the clock here too: the virtual clock jumps to the moment the next bytes
+    reach the host (the line's baud rate and latency included, see :mod:`.sim.wire`) or
+    to the runner's frame timeout, whichever comes first, and the runner ticks on each
+    BALL frame (:meth:`Runner.service`), exactly as :meth:`Runner.run` does in real time.
 
     ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
     ``firmware_kind``: ``"python"`` (the emulator) or ``"native"`` (the C firmware core).
+    ``faults`` (a :class:`~.sim.faults.FaultPlan`) act on the cable and the rig;
+    ``record_frames`` keeps what the firmware sent and received (``result.sim.sent`` /
+    ``received``).
     """
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
     period = 1.0 / cfg.controller.rate_hz
     clock = VirtualClock(0.0)
-    host_end, device_end = loopback_pair()
-    rig = SimulatedRig(cfg, *sc.world.initial, seed=seed)
-    firmware = make_firmware(firmware_kind, cfg, rig, send=device_end.write)
-    link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
-                            opener=lambda url, baud: host_end)
+    rig = LockstepRig(cfg, sc.world, clock.now, seed=seed, faults=faults,
+                      record_frames=record_frames, firmware_kind=firmware_kind)
+    link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock, opener=rig.opener)
     loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc, cfg), t0=0.0)
     runner = Runner(loop, link, clock, period)
-    firmware.boot(0.0)
-    kicks = list(sc.kicks)
+    rig.boot(0.0)
     records, truth, refs = [], [], []
-    n = int(round(duration / period))
     wall_clock = MonotonicClock()
     wall0 = wall_clock.now()
-    progress_every = max(1, int(round(10.0 / period)))
-    for k in range(n):
-        t = k * period + TICK_PHASE_S
-        if progress is not None and k and k % progress_every == 0:
+    next_progress = 10.0
+    t = 0.0
+    while True:
+        due = runner.due_s if runner.due_s is not None else t
+        t = rig.next_to_host_s(limit=min(due, duration))
+        if t >= duration:
+            break
+        if progress is not None and t >= next_progress:
             progress(t, duration)
+            next_progress += 10.0
         clock.sleep_until(t)
-        while kicks and kicks[0][0] <= t:
-            t_kick, dvx, dvy = kicks.pop(0)
-            firmware.advance(max(firmware.t, t_kick))
-            rig.kick(dvx, dvy)
-        firmware.advance(t)
-        rec = runner.tick(t)
-        firmware.receive(device_end.read_all(), t)
-        x, y = rig.truth[0], rig.truth[1]
+        rig.advance(t)
+        rec = runner.service(t)
+        if rec is None:
+            continue
+        x, y = rig.rig.truth[0], rig.rig.truth[1]
         records.append(rec)
         truth.append((t, x, y))
         refs.append((rec.x_ref, rec.y_ref))
+    rig.advance_firmware(duration)
     wall = wall_clock.now() - wall0
-    return RunResult(sc.name, records, truth, refs, n, 0, wall, n * period, rig.fell_off_at,
-                     events=list(runner.events), transitions=list(loop.supervisor.transitions))
+    return RunResult(sc.name, records, truth, refs, runner.stats.ticks,
+                     runner.stats.deadline_misses, wall, duration, rig.rig.fell_off_at,
+                     events=list(runner.events), transitions=list(loop.supervisor.transitions),
+                     link=link, sim=rig, rig_stats=_rig_stats(rig.firmware, rig.injector),
+                     run_stats=runner.stats)
+
+
+def _rig_stats(firmware, injector) -> dict:
+    """What the rig saw: frame-to-command latency, unanswered frames, the faults it made."""
+    out = firmware.latency.summary()
+    if injector is not None:
+        out["faults"] = injector.plan.describe()
+        out["faults_injected"] = dataclasses.asdict(injector.counts)
+    return out
 
 
 # --------------------------------------------------------------------------- real time
 
 def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
-                 seed: int | None = None, config_path: str | None = None,
-                 lead_s: float = 1.0, firmware_kind: str = "python") -> RunResult:
+                 seed: int | None = None, lead_s: float = 1.0,
+                 firmware_kind: str = "python", faults: str | None = None) -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
-    the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC."""
+    the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC.  The rig gets
+    this very ``cfg``; ``faults`` is a fault SPEC for it (see :mod:`.sim.faults`)."""
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
     with tempfile.TemporaryDirectory(prefix="balancer-sim-") as tmp:
         link_path = Path(tmp) / "rig"
         truth_path = Path(tmp) / "truth.csv"
+        stats_path = Path(tmp) / "rig.json"
         clock = MonotonicClock()
         epoch = clock.now() + lead_s            # scenario t = 0 for both processes
         cmd = [sys.executable, "-m", "balancer_daemon.cli", "simrig", "--link", str(link_path),
                "--scenario", sc.name, "--seed", str(seed), "--truth", str(truth_path),
                "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0),
-               "--firmware", firmware_kind]
-        if config_path:
-            cmd += ["--config", str(config_path)]
+               "--firmware", firmware_kind, "--stats", str(stats_path),
+               # the rig gets this very config (with any in-memory overrides), not a file's
+               "--config", str(_write_config(cfg, Path(tmp) / "rig.yaml"))]
+        if faults:
+            cmd += ["--faults", faults]
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             _wait_for(link_path, child, clock, timeout_s=15.0)
@@ -159,7 +183,7 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
             wall0 = clock.now()
             stats = runner.run(duration_s=duration)
             wall = clock.now() - wall0
-            link.close()
+            link.level_and_close()
         finally:
             if child.poll() is None:
                 child.send_signal(signal.SIGTERM)
@@ -171,13 +195,34 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         if not truth_path.exists():
             raise RuntimeError("the simulated rig wrote no truth file: " + (err or "").strip()[-500:])
         truth_rows = read_truth(truth_path, epoch)
+        rig_stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+        rig_stats.pop("fell_off_at_s", None)        # the truth log says it, in the same time
     records = [dataclasses.replace(r, t=r.t - epoch) for r in records[warm:]]  # scenario time
     truth = _resample_truth(truth_rows, [r.t for r in records])
     refs = [(r.x_ref, r.y_ref) for r in records]
     fell = next((float(row[3]) - epoch for row in truth_rows if row[3]), None)
     return RunResult(sc.name, records, truth, refs, stats.ticks, stats.deadline_misses, wall,
                      duration, fell, events=list(runner.events),
-                     transitions=list(loop.supervisor.transitions))
+                     transitions=list(loop.supervisor.transitions), link=link,
+                     rig_stats=rig_stats, run_stats=stats)
+
+
+def _write_config(cfg, path: Path) -> Path:
+    """``cfg`` as a YAML file that loads back to the same config."""
+    import yaml
+
+    def plain(v):
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        return v
+
+    # the config's sections only (not where it came from)
+    data = {f.name: plain(dataclasses.asdict(getattr(cfg, f.name)))
+            for f in dataclasses.fields(cfg) if dataclasses.is_dataclass(getattr(cfg, f.name))}
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def _wait_for(path: Path, child: subprocess.Popen, clock: MonotonicClock, timeout_s: float) -> None:
@@ -236,6 +281,16 @@ def score(cfg, sc: Scenario | str, result: RunResult) -> dict:
         "realtime_factor": round(result.realtime_factor, 2) if math.isfinite(result.realtime_factor) else None,
     }
     out.update(M.score_truth(sc, result.truth, result.refs))
+    out.update(result.rig_stats)
+    rs = result.run_stats
+    if rs is not None:
+        out["frame_ticks"], out["timeout_ticks"] = rs.frame_ticks, rs.timeout_ticks
+        out["coalesced_frames"] = rs.coalesced
+        h = rs.response
+        if h.n:     # real time: the host's own part (port readable -> command written)
+            out["host_response_ms_p50"] = round(h.quantile(0.5) * 1e3, 3)
+            out["host_response_ms_p99"] = round(h.quantile(0.99) * 1e3, 3)
+            out["host_response_ms_max"] = round(h.max_s * 1e3, 3)
     return out
 
 
@@ -263,13 +318,16 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: "str | Scenario", mode: str, duration, seed, firmware_kind: str = "python"):
+def _run(cfg, name: "str | Scenario", mode: str, duration, seed, firmware_kind: str = "python",
+         faults: str | None = None):
+    from .sim.faults import parse_faults
+
+    plan = parse_faults(faults)          # a bad SPEC is a usage error before anything runs
     if mode == "lockstep":
         long_run = (duration or get_scenario(name).duration_s) >= 60.0
         return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
-                            firmware_kind=firmware_kind)
-    source = cfg.source if cfg.source and os.path.exists(cfg.source) else None
-    return run_realtime(cfg, name, duration, seed, config_path=source, firmware_kind=firmware_kind)
+                            firmware_kind=firmware_kind, faults=plan)
+    return run_realtime(cfg, name, duration, seed, firmware_kind=firmware_kind, faults=faults)
 
 
 def _sized(cfg, args, text=None):
@@ -326,7 +384,7 @@ def run_scenario_command(cfg, args) -> int:
     sc = _sized(cfg, args, text)
     try:
         result = _run(cfg, sc, args.mode, args.duration, args.seed,
-                      getattr(args, "firmware", "python"))
+                      getattr(args, "firmware", "python"), getattr(args, "faults", None))
     except NativeFirmwareError as exc:
         raise UsageError(str(exc)) from None
     metrics = score(cfg, sc, result)

@@ -56,7 +56,7 @@ estimator:
   gate_sigma: 5.0              # 1     Mahalanobis outlier gate (default 5)
   dead_time_s: 0.015           # s     sensor latency + mean PWM wait predicted across (default 0.015)
   measurement_model: cell      #       cell (ball is in this grid cell) | gaussian (default cell)
-  lost_after_missing: 10       # frames missing/absent frames before "ball lost" (default 10)
+  lost_after_missing: 10       # frames missing (NaN, gap) frames before "ball lost"; no ball seen: at once (default 10)
   lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)
   plate_rate_model: true       #        the turning plate flings the ball from its hinge (default true)
 
@@ -81,6 +81,8 @@ serial:
 sim:
   plant_rate_hz: 400.0      # Hz     plant RK4 rate, a multiple of control/PWM/scan rates (default 400)
   seed: 0                   #        random seed of the simulated rig (default 0)
+  emulate_wire: true        #        bytes take 10/baudrate s each on the simulated line (default true)
+  usb_latency_s: 0.0        # s      USB-serial adapter latency on every delivery (default 0)
 
 daemon:
   log_level: info           #        debug | info | warning | error (default info)

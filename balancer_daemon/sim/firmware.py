@@ -41,6 +41,8 @@ from firmware_protocol import (
     encode,
 )
 
+from .wire import LatencyMeter
+
 __all__ = ["FirmwareEmulator", "FIRMWARE_BUILD", "WATCHDOG_S", "STATUS_PERIOD_S"]
 
 #: Build number the emulator reports (IDENTIFY, BOOT).
@@ -97,6 +99,9 @@ class FirmwareEmulator:
         self.commands_rejected = 0
         self.frames_sent = 0
         self.t = 0.0
+        #: BALL sent -> command arrived, as the rig sees it (survives reboots)
+        self.latency = LatencyMeter()
+        self._last_command_t = -math.inf
         self._booted = False
         self.boot_time = 0.0
         # host messages by type; any other type (a firmware->host one) is refused
@@ -136,6 +141,8 @@ class FirmwareEmulator:
         self._send(Boot(reset_cause=cause, firmware_build=FIRMWARE_BUILD))
 
     def _send(self, msg) -> None:
+        if msg.__class__ is Ball:
+            self.latency.ball_sent(self.t, self.t - self._last_command_t <= WATCHDOG_S)
         self.send(encode(msg, seq=self.seq))
         self.seq = (self.seq + 1) & 0xFFFF
         self.frames_sent += 1
@@ -168,12 +175,17 @@ class FirmwareEmulator:
         self._next_status_t = t  # STATUS right after IDENTIFY (7.3)
 
     def _level(self, msg: Level, t: float) -> None:
+        self._command_arrived(t)
         self._update_output(t)
         self.level_active = True
         self.armed = False    # LEVEL disarms the watchdog (7.6)
 
     def _heartbeat(self, msg: Heartbeat, t: float) -> None:
         pass  # keeps the session alive only (last_host_frame_t above), not the watchdog
+
+    def _command_arrived(self, t: float) -> None:
+        self.latency.command_arrived(t)
+        self._last_command_t = t
 
     def _on_drop(self, reason: str, frame: bytes) -> None:
         # HELLO is frozen across versions: answer one of another version with our own
@@ -183,6 +195,7 @@ class FirmwareEmulator:
             self._send(self._identify())
 
     def _servo(self, msg: Servo, t: float) -> None:
+        self._command_arrived(t)
         phis = (msg.phi_x_rad, msg.phi_y_rad)
         if not self.session_open or not all(math.isfinite(p) and abs(p) <= SANE_ANGLE_RAD
                                             for p in phis):
@@ -226,6 +239,11 @@ class FirmwareEmulator:
         for i in (0, 1):
             out[i] += max(-step, min(step, goal[i] - out[i]))
         self.rig.command_servos(out[0], out[1])
+
+    @property
+    def next_event_s(self) -> float:
+        """When the firmware next does something of its own (a scan, a STATUS), s."""
+        return min(self._next_scan_t, self._next_status_t)
 
     def advance(self, t: float) -> None:
         """Run the firmware (scans, watchdog, session, STATUS) and the rig up to time ``t``."""
