@@ -31,6 +31,11 @@ def _answered_by_the_image(result) -> bool:
 
 @needs_avr
 def test_lockstep_step_balances_with_the_avr_image(cfg):
+    # On the ideal cable: with the wire emulated, the IDENTIFY's length (its firmware_build is
+    # the git hash, COBS-encoded) shifts the whole timeline by a few byte times, and the
+    # settling into the 1 mm band on 2.5 mm cells then depends on that phase (0.42-1.4 s over
+    # five build ids, against 0.35-0.47 s on the ideal cable).
+    cfg = cfg.replace(**{"sim.emulate_wire": False})
     result = run_lockstep(cfg, "step", firmware_kind="avr")
     m = score(cfg, "step", result)
     assert _answered_by_the_image(result)
