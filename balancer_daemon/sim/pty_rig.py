@@ -25,7 +25,13 @@ from .native_firmware import make_firmware
 from .rig import SimulatedRig
 from .wire import LatencyMeter, Wire, WireQueue, command_transit_s
 
-__all__ = ["PtyRig", "open_raw_pty", "run_simrig_command"]
+__all__ = ["PtyRig", "open_raw_pty", "run_simrig_command", "TRUTH_STEP_S"]
+
+#: The truth log's step (s): samples on a grid of it from the epoch.
+TRUTH_STEP_S = 0.001
+#: Bytes due within this of their sending are written at once (the wire rounds arrivals up
+#: to whole microseconds).
+_ON_TIME_S = 1e-6
 
 
 def open_raw_pty() -> tuple[int, int, str]:
@@ -129,7 +135,12 @@ class PtyRig:
     def _write(self, data: bytes) -> None:
         """The firmware sends ``data``: on the wire (maybe faulted) now.  A rig process that
         woke late for a scan sends late, as its clock says: the latency meter counts from
-        then, so the rig's own scheduling is not charged to the host."""
+        then, so the rig's own scheduling is not charged to the host.
+
+        Bytes the line delivers at once (no wire emulation) go to the pty here, in the
+        middle of the firmware's step, as a UART starts sending at once: held until the
+        rig's step ends they would wait for the rest of it (the physics, the truth log)
+        while the meter's clock runs, charging the rig's work to the host."""
         if self.unplugged:
             self.firmware.latency.lost()
             return
@@ -141,8 +152,10 @@ class PtyRig:
         arrival = self.to_host.put(t, data)
         if arrival is None:
             meter.lost()
-        else:
-            meter.delivered_at(arrival)
+            return
+        meter.delivered_at(arrival)
+        if arrival <= t + _ON_TIME_S:
+            self._flush(arrival)
 
     def _flush(self, t: float) -> None:
         if self.unplugged:
@@ -238,7 +251,10 @@ class PtyRig:
             if self.record_truth and t >= next_truth:
                 tx = self.rig.truth
                 self.truth.append((t, tx[0], tx[1]))
-                next_truth = t + 0.001
+                # the next sample on the grid (scan times are on it): a wake for the truth
+                # log then never lands just after a BALL, when the host's answer is due and
+                # a busy rig would read it late (charged to the host)
+                next_truth = (math.floor(t / TRUTH_STEP_S) + 1) * TRUTH_STEP_S
             self._flush(t)
             wake = min(self._due(), next_truth) if self.record_truth else self._due()
             wait = max(0.0, wake - self._now())
