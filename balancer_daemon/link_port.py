@@ -9,9 +9,14 @@ left to the caller, which owns the reconnect.
 
 from __future__ import annotations
 
+import fcntl
+import os
+import struct
+import termios
 from typing import Protocol
 
 import serial
+from serial.serialposix import Serial as _PosixSerial
 
 from .link_counters import LinkCounters
 
@@ -25,6 +30,10 @@ TX_QUEUE_LIMIT_BYTES = 256
 MAX_READ_BYTES = 65536
 #: What a vanished or broken device raises.
 IO_ERRORS = (serial.SerialException, OSError)
+_TIOCINQ = getattr(termios, "TIOCINQ", getattr(termios, "FIONREAD", 0x541B))
+_TIOCOUTQ = getattr(termios, "TIOCOUTQ", 0x5411)
+_U32 = struct.Struct("I")
+_ZERO_U32 = bytes(4)
 
 
 class SerialLike(Protocol):
@@ -69,7 +78,8 @@ class LinkPort:
         Sequence number of the next frame written (u16, from 0 on each connection).
     """
 
-    __slots__ = ("_port", "counters", "tx_seq", "_tx_resync", "_can_query_out", "readable")
+    __slots__ = ("_port", "counters", "tx_seq", "_tx_resync", "_can_query_out", "readable",
+                 "_fd")
 
     def __init__(self, port: SerialLike, counters: LinkCounters):
         self._port = port
@@ -79,14 +89,23 @@ class LinkPort:
         self._can_query_out = hasattr(type(port), "out_waiting")
         #: A wait said the descriptor is readable: with nothing waiting that is a hang-up.
         self.readable = False
+        # A plain POSIX serial port (a device, a pty) is read and written on its descriptor
+        # directly: pyserial's read asks the queue length (an ioctl), selects again, then
+        # reads, and its write selects for writability after every write -- three system
+        # calls and a dozen Python calls per frame on the path from the BALL to its SERVO.
+        # Its subclasses (spy://, ...) and URL handlers keep pyserial's own read and write.
+        self._fd = self._lookup_fd() if type(port) is _PosixSerial else None
 
-    def fileno(self) -> int | None:
-        """The port's file descriptor to wait on, or None (a URL handler without one)."""
+    def _lookup_fd(self) -> int | None:
         try:
             fd = self._port.fileno()
         except (AttributeError, OSError, ValueError, NotImplementedError):
             return None
         return fd if isinstance(fd, int) and fd >= 0 else None
+
+    def fileno(self) -> int | None:
+        """The port's file descriptor to wait on, or None (a URL handler without one)."""
+        return self._fd if self._fd is not None else self._lookup_fd()
 
     def read(self) -> bytes:
         """What is waiting (at most ``MAX_READ_BYTES``), at once.  Raises ``IO_ERRORS``.
@@ -95,6 +114,8 @@ class LinkPort:
         hung up (a pty whose master closed, a USB device gone): a one-byte read then
         raises, as it should, instead of the loop waking for nothing until the next write
         fails."""
+        if self._fd is not None:
+            return self._read_fd()
         port = self._port
         waiting = port.in_waiting
         if waiting:
@@ -103,6 +124,27 @@ class LinkPort:
             data = port.read(1)
         else:
             data = b""
+        self.readable = False
+        self.counters.bytes_rx += len(data)
+        return data
+
+    def _read_fd(self) -> bytes:
+        """:meth:`read` in one ``os.read`` of everything waiting.  pyserial leaves the
+        descriptor non-blocking with VMIN = VTIME = 0, so an empty queue reads b"" at once,
+        and so does a hung-up device: after a wait said readable, b"" is a hang-up, and
+        otherwise the queue-length ioctl tells (it fails on a hung-up tty), as it did
+        before every read."""
+        fd = self._fd
+        try:
+            data = os.read(fd, MAX_READ_BYTES)
+        except BlockingIOError:
+            data = b""
+        if not data:
+            if self.readable:
+                self.readable = False
+                raise serial.SerialException("device reports readiness to read but returned "
+                                             "no data (device disconnected?)")
+            fcntl.ioctl(fd, _TIOCINQ, _ZERO_U32)
         self.readable = False
         self.counters.bytes_rx += len(data)
         return data
@@ -124,7 +166,7 @@ class LinkPort:
             if self._can_query_out and self._queued() > TX_QUEUE_LIMIT_BYTES:
                 counters.tx_dropped += 1  # nothing written: the stream stays in sync
                 return None
-            written = port.write(frame)
+            written = port.write(frame) if self._fd is None else self._write_fd(frame)
         except serial.SerialTimeoutException:
             # Part of the frame may be on the wire: start the next one with a delimiter.
             counters.tx_dropped += 1
@@ -143,7 +185,21 @@ class LinkPort:
         counters.frames_tx += 1
         return True
 
+    def _write_fd(self, frame: bytes) -> int:
+        """One ``os.write`` of the whole frame; a rest the OS did not take (a full queue,
+        which the backlog check makes all but impossible) goes through pyserial's write,
+        which waits for it up to the write timeout (raising SerialTimeoutException)."""
+        try:
+            n = os.write(self._fd, frame)
+        except BlockingIOError:
+            n = 0
+        if n < len(frame):
+            n += self._port.write(frame[n:])
+        return n
+
     def _queued(self) -> int:
+        if self._fd is not None:
+            return _U32.unpack(fcntl.ioctl(self._fd, _TIOCOUTQ, _ZERO_U32))[0]
         try:
             return self._port.out_waiting
         except (NotImplementedError, AttributeError, TypeError):
@@ -152,6 +208,7 @@ class LinkPort:
 
     def close(self) -> None:
         """Close; a vanished device may fail to, and is gone either way."""
+        self._fd = None  # the number may be reused by the next open: never write to it again
         try:
             self._port.close()
         except Exception:
