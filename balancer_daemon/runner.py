@@ -97,7 +97,8 @@ class RunStats:
     BALL frames superseded by a newer one in the same read; ``deadline_misses`` the
     timeout ticks that started more than :data:`LATE_TICK_S` after they were due
     (``max_late_s``, ``late_sum_s`` over those ticks); ``response`` the host's part of
-    each frame tick of :meth:`Runner.run` (port readable -> command written).
+    each frame tick of :meth:`Runner.run` (port readable -> command written, or -> the
+    tick's end when no command went out).
     """
 
     ticks: int = 0
@@ -158,6 +159,7 @@ class Runner:
         self.events: list[tuple[float, str]] = []
         self.last_status: Status | None = None
         self._ball: Ball | None = None
+        self._sent_s: float | None = None     # when this tick's command was written
         #: ``{message type: handler(now, msg)}`` for the messages a poll returns; other
         #: types (IDENTIFY, BOOT) are the link's business and are ignored here.
         self.handlers: dict[type, Callable[[float, Message], None]] = {
@@ -214,6 +216,7 @@ class Runner:
         command, record = self.loop.step(now, ball)
         if command is not None and self.link.state is LinkState.READY:
             self.link.send(command)
+            self._sent_s = self.clock.now()
         if self.on_record is not None:
             self.on_record(record)
         if self.on_tick is not None:
@@ -299,7 +302,11 @@ class Runner:
                 link.wait_until(min(end, due if due is not None else now))
                 now = clock.now()
             frames = self.stats.frame_ticks
+            self._sent_s = None
             self.service(now)
             if self.stats.frame_ticks != frames:
-                self.stats.response.add(clock.now() - now)
+                # up to the command's write: the hooks after it (telemetry, watchdog,
+                # control socket) are not on the path from the BALL to its SERVO
+                sent = self._sent_s
+                self.stats.response.add((clock.now() if sent is None else sent) - now)
         return self.stats
