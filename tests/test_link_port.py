@@ -73,3 +73,35 @@ def test_reads_what_is_waiting_and_io_errors_reach_the_caller():
     broken = LinkPort(Port(fail=OSError("unplugged")), c)
     with pytest.raises(OSError):
         broken.write(b"\x05abc")
+
+
+def test_a_posix_serial_port_is_read_and_written_on_its_descriptor():
+    import os
+    import tty
+
+    from balancer_daemon.link_port import open_serial
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    port = open_serial(os.ttyname(slave), 115200)
+    c = LinkCounters()
+    p = LinkPort(port, c)
+    try:
+        assert p.fileno() == port.fileno()
+        assert p.read() == b""                           # nothing waiting: at once, no error
+        os.write(master, b"\x05abc\x00" * 3)
+        assert p.read() == b"\x05abc\x00" * 3            # everything waiting, in one read
+        assert p.write(b"\x05def") is True
+        assert os.read(master, 64) == b"\x00\x05def"     # one whole frame, delimiter first
+        os.close(master)
+        os.close(slave)
+        master = slave = None
+        p.readable = True                                # a wait said readable: a hang-up
+        with pytest.raises(serial.SerialException):
+            p.read()
+    finally:
+        for fd in (master, slave):
+            if fd is not None:
+                os.close(fd)
+        p.close()
