@@ -24,6 +24,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from .model import parse_axes
+
 __all__ = [
     "ConfigError",
     "Config",
@@ -57,13 +59,27 @@ class ConfigError(Exception):
 
 def _key(unit: str, doc: str = "", *, default: Any = dataclasses.MISSING, above: float | None = None,
          min: float | None = None, max: float | None = None, below: float | None = None,
-         choices: tuple | None = None, nullable: bool = False):
-    """Declare a config key: unit, bounds and doc travel with the field (Klipper-style getters)."""
+         choices: tuple | None = None, nullable: bool = False, pair: str | None = None,
+         check: Any = None):
+    """Declare a config key: unit, bounds and doc travel with the field (Klipper-style getters).
+
+    ``pair``: the key also takes ``[x, y]`` (one value per axis, each within the bounds);
+    ``"number"`` keeps a plain number as given, ``"always"`` stores ``(v, v)`` for a number.
+    ``check``: ``value -> problem or None`` for a string whose syntax no choice list covers.
+    """
     meta = {"unit": unit, "doc": doc, "above": above, "min": min, "max": max, "below": below,
-            "choices": choices, "nullable": nullable}
+            "choices": choices, "nullable": nullable, "pair": pair, "check": check}
     if default is dataclasses.MISSING:
         return field(metadata=meta)
     return field(default=default, metadata=meta)
+
+
+def _axes_problem(spec: str) -> str | None:
+    try:
+        parse_axes(spec)
+    except ValueError as exc:
+        return str(exc)
+    return None
 
 
 # --------------------------------------------------------------------------- sections
@@ -105,9 +121,22 @@ class LimitsConfig:
 
 @dataclass(frozen=True)
 class ServoConfig:
-    """Hobby position servo: the simulator's model of it, and the estimator's (its lag)."""
+    """Hobby position servo: the simulator's model of it, and the estimator's (its lag).
 
-    time_constant_s: float = _key("s", "first-order lag of the servo position loop", default=0.02, min=0)
+    In a plant config (``balancer sim --plant-config``) these keys say how the rig IS; in the
+    daemon's config, what the daemon BELIEVES (it models the lag and dead time, adds the
+    zero offset to every command).
+    """
+
+    time_constant_s: float | tuple = _key("s", "first-order lag of the servo position loop "
+                                          "(a number, or [x, y] per axis)", default=0.02, min=0,
+                                          max=1.0, pair="number")
+    dead_time_s: float = _key("s", "pure delay from a servo command to the servo moving (beyond "
+                              "the PWM frame wait)", default=0.0, min=0, max=0.5)
+    zero_offset_rad: tuple = _key("rad", "[x, y] servo angles at which the plate is level",
+                                  default=(0.0, 0.0), min=-0.2, max=0.2, pair="always")
+    backlash_rad: float = _key("rad", "gear play between servo and plate (total width)",
+                               default=0.0, min=0, max=0.1)
     slew_max_rad_s: float = _key("rad/s", "servo slew-rate limit", default=5.0, above=0)
     deadband_rad: float = _key("rad", "command change below which the servo does not move",
                                default=0.002, min=0)
@@ -129,6 +158,10 @@ class SensorConfig:
                           default=0.0, min=0)
     dropout_prob: float = _key("1", "probability that a scan's frame is lost (sim)", default=0.0,
                                min=0, max=1)
+    outlier_prob: float = _key("1", "probability that a scan reports a spurious position (sim)",
+                               default=0.0, min=0, max=1)
+    axes: str = _key("", "how the reported axes map onto the plate's: 'x,y', '-x,y', 'y,x', ... "
+                     "(the daemon undoes it)", default="x,y", check=_axes_problem)
 
 
 @dataclass(frozen=True)
@@ -141,9 +174,10 @@ class EstimatorConfig:
                                     default=0.0, min=0)
     gate_sigma: float = _key("1", "Mahalanobis distance beyond which a reading is an outlier",
                              default=5.0, above=0)
-    dead_time_s: float = _key("s", "sensor latency plus average PWM wait to predict across (the "
-                              "servo lag itself is modelled from servo.time_constant_s)",
-                              default=0.015, min=0, max=0.5)
+    dead_time_s: float | None = _key("s", "total delay from scan to servo motion predicted "
+                                     "across; null: derived (sensor latency + mean PWM wait + "
+                                     "servo.dead_time_s), set only to override the sum",
+                                     default=None, min=0, max=0.5, nullable=True)
     measurement_model: str = _key("", "'cell': a reading means 'the ball is in this grid cell' "
                                   "(truncated Gaussian); 'gaussian': variance pitch^2/12",
                                   default="cell", choices=("cell", "gaussian"))
@@ -229,6 +263,7 @@ class Config:
         for dotted, value in sections.items():
             if "." in dotted:
                 sec, key = dotted.split(".", 1)
+                value = _normalise(getattr(out, sec), key, value, out.source)
                 new_sec = dataclasses.replace(getattr(out, sec), **{key: value})
                 _check_section(new_sec, sec, out.source)
                 out = dataclasses.replace(out, **{sec: new_sec})
@@ -236,6 +271,14 @@ class Config:
                 out = dataclasses.replace(out, **{dotted: value})
         _check_cross(out, out.source)
         return out
+
+
+def _normalise(section, key: str, value: Any, source: str) -> Any:
+    """A per-axis key given to :meth:`Config.replace` as a number or a list: as if loaded."""
+    f = {f.name: f for f in dataclasses.fields(section)}.get(key)
+    if f is not None and f.metadata.get("pair") and value is not None:
+        return _coerce_pair(f.metadata["pair"], value, key, source, f)
+    return value
 
 
 SECTIONS: dict[str, type] = {
@@ -343,10 +386,13 @@ def _build_section(cls: type, name: str, raw: Mapping, source: str):
 
 
 def _coerce(f: dataclasses.Field, value: Any, path: str, source: str):
-    want = f.type if isinstance(f.type, type) else {"float": float, "int": int, "str": str,
-                                                     "bool": bool}[f.type]
     if value is None and f.metadata.get("nullable"):
         return None
+    pair = f.metadata.get("pair")
+    if pair:
+        return _coerce_pair(pair, value, path, source, f)
+    want = f.type if isinstance(f.type, type) else {"float": float, "int": int, "str": str,
+                                                     "bool": bool}[f.type.split(" | ")[0]]
     if want is bool:
         if not isinstance(value, bool):
             raise ConfigError(source, path, f"must be true or false, got {_kind(value)}")
@@ -369,6 +415,26 @@ def _coerce(f: dataclasses.Field, value: Any, path: str, source: str):
     return value
 
 
+def _coerce_pair(pair: str, value: Any, path: str, source: str, f: dataclasses.Field):
+    """A number or ``[x, y]`` of numbers -> float (``pair="number"``) or ``(x, y)``."""
+    if isinstance(value, (list, tuple)):
+        if len(value) != 2:
+            raise ConfigError(source, path, f"must be a number or [x, y], got a list of "
+                              f"{len(value)}")
+        return tuple(_number(v, f"{path}[{i}]", source, f) for i, v in enumerate(value))
+    v = _number(value, path, source, f)
+    return v if pair == "number" else (v, v)
+
+
+def _number(value: Any, path: str, source: str, f: dataclasses.Field) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(source, path, f"must be a number ({_describe(f)}), got {_kind(value)}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(source, path, f"must be finite, got {value!r}")
+    return value
+
+
 def _check_section(obj, name: str, source: str) -> None:
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
@@ -376,17 +442,29 @@ def _check_section(obj, name: str, source: str) -> None:
         path = f"{name}.{f.name}"
         if m.get("choices") and v not in m["choices"]:
             raise ConfigError(source, path, f"must be one of {', '.join(m['choices'])}, got {v!r}")
+        if m.get("check") is not None and isinstance(v, str):
+            problem = m["check"](v)
+            if problem:
+                raise ConfigError(source, path, problem)
+        if m.get("pair") and isinstance(v, (tuple, list)):
+            for i, vi in enumerate(v):
+                _check_bounds(vi, m, f"{path}[{i}]", source)
+            continue
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             continue
-        unit = f" {m['unit']}" if m.get("unit") and m["unit"] != "1" else ""
-        if m.get("above") is not None and not v > m["above"]:
-            raise ConfigError(source, path, f"must be > {m['above']:g}{unit}, got {v!r}")
-        if m.get("min") is not None and not v >= m["min"]:
-            raise ConfigError(source, path, f"must be >= {m['min']:g}{unit}, got {v!r}")
-        if m.get("below") is not None and not v < m["below"]:
-            raise ConfigError(source, path, f"must be < {m['below']:g}{unit}, got {v!r}")
-        if m.get("max") is not None and not v <= m["max"]:
-            raise ConfigError(source, path, f"must be <= {m['max']:g}{unit}, got {v!r}")
+        _check_bounds(v, m, path, source)
+
+
+def _check_bounds(v: float, m: Mapping, path: str, source: str) -> None:
+    unit = f" {m['unit']}" if m.get("unit") and m["unit"] != "1" else ""
+    if m.get("above") is not None and not v > m["above"]:
+        raise ConfigError(source, path, f"must be > {m['above']:g}{unit}, got {v!r}")
+    if m.get("min") is not None and not v >= m["min"]:
+        raise ConfigError(source, path, f"must be >= {m['min']:g}{unit}, got {v!r}")
+    if m.get("below") is not None and not v < m["below"]:
+        raise ConfigError(source, path, f"must be < {m['below']:g}{unit}, got {v!r}")
+    if m.get("max") is not None and not v <= m["max"]:
+        raise ConfigError(source, path, f"must be <= {m['max']:g}{unit}, got {v!r}")
 
 
 def _check_cross(cfg: Config, source: str) -> None:
@@ -404,6 +482,11 @@ def _check_cross(cfg: Config, source: str) -> None:
     if cfg.serial.reconnect_max_s < cfg.serial.reconnect_min_s:
         raise ConfigError(source, "serial.reconnect_max_s", "must be >= serial.reconnect_min_s "
                           f"({cfg.serial.reconnect_min_s:g} s), got {cfg.serial.reconnect_max_s!r}")
+    for i, off in enumerate(cfg.servo.zero_offset_rad):
+        if not abs(off) < cfg.servo.angle_max_rad:
+            raise ConfigError(source, f"servo.zero_offset_rad[{i}]", f"must be within the servo's "
+                              f"range (servo.angle_max_rad = {cfg.servo.angle_max_rad:g} rad), "
+                              f"got {off!r}")
     if cfg.sensor.pitch_m >= rig.L / 2:
         raise ConfigError(source, "sensor.pitch_m", f"must be well below the plate size, got "
                           f"{cfg.sensor.pitch_m!r}")

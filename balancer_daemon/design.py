@@ -54,7 +54,7 @@ import numpy as np
 import control as ct
 
 from .estimator import AxisKalman, measurement_variance
-from .model import InverseModel, RigParams
+from .model import InverseModel, RigParams, estimator_dead_time_s, per_axis
 from .trajectories import MIN_JERK_PEAK_ACCEL as MIN_JERK_PEAK
 
 __all__ = ["LoopTiming", "GainDesign", "loop_timing", "propose_gains", "analyse_gains",
@@ -219,7 +219,7 @@ def loop_timing(cfg) -> LoopTiming:
     est, sen = cfg.estimator, cfg.sensor
     scan = 1.0 / sen.scan_rate_hz
     latency = sen.latency_scans * scan
-    model_delay = max(0.0, est.dead_time_s - latency)
+    model_delay = max(0.0, estimator_dead_time_s(cfg) - latency)
     R = measurement_variance(sen.pitch_m, est.measurement_std_m)
     K0, K1 = steady_state_kalman_gain(scan, est.process_accel_std_m_s2 ** 2, R)
     # discrete error dynamics e+ = (I - K H) F e: poles z -> s = ln(z) / T
@@ -230,7 +230,7 @@ def loop_timing(cfg) -> LoopTiming:
     alpha = InverseModel.from_params(p).alpha
     return LoopTiming(period_s=1.0 / cfg.controller.rate_hz, latency_s=latency,
                       pwm_wait_s=0.5 / cfg.servo.pwm_rate_hz, model_delay_s=model_delay,
-                      horizon_s=latency + model_delay, servo_tau_s=cfg.servo.time_constant_s,
+                      horizon_s=latency + model_delay, servo_tau_s=max(per_axis(cfg.servo.time_constant_s)),
                       scan_period_s=scan, K0=float(K0), K1=float(K1), observer_poles=poles,
                       rolling_k_s2=p.r_ball * p.r_p / p.d * alpha)
 

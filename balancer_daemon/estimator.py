@@ -73,7 +73,7 @@ from __future__ import annotations
 import math
 from collections import deque
 
-from .model import InverseModel, RigParams
+from .model import InverseModel, RigParams, estimator_dead_time_s, per_axis
 
 __all__ = ["AxisKalman", "BallEstimator", "FrameStatus", "ACQUIRE_FRAMES", "REACQUIRE_FRAMES",
            "MEASUREMENT_MODEL", "truncated_normal_moments", "friction_phi_2d", "ROLLING_GEOMETRY",
@@ -469,9 +469,9 @@ class BallEstimator:
         self.pitch_m = float(sen.pitch_m)
         self.scan_period_s = 1.0 / sen.scan_rate_hz
         self.latency_s = sen.latency_scans * self.scan_period_s
-        self.dead_time_s = float(est.dead_time_s)
+        self.dead_time_s = estimator_dead_time_s(cfg)
         self.actuator_delay_s = max(0.0, self.dead_time_s - self.latency_s)
-        self.servo_tau_s = float(cfg.servo.time_constant_s)
+        self.servo_tau_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0
         # rolling geometry: the ball centre relative to the plate is x = xi - r_ball theta(phi)
         p = self.params
         self.rolling = bool(ROLLING_GEOMETRY)

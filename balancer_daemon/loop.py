@@ -31,7 +31,7 @@ from firmware_protocol import Level, Servo
 
 from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
-from .model import InverseModel, RigParams
+from .model import InverseModel, RigParams, per_axis
 from .supervisor import State, Supervisor
 from .trajectories import Hold
 
@@ -154,7 +154,7 @@ class ControlLoop:
         self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
         self.t0 = float(t0)
         self.preview_s = self.estimator.actuator_delay_s
-        self.ff_lead_s = float(cfg.servo.time_constant_s)
+        self.ff_lead_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0
         self.ticks = 0
         self.last_error = ""
         self._last_now: float | None = None

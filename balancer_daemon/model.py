@@ -33,6 +33,12 @@ from functools import cached_property
 from typing import Sequence
 
 __all__ = [
+    "parse_axes",
+    "format_axes",
+    "plate_to_sensor",
+    "sensor_to_plate",
+    "per_axis",
+    "estimator_dead_time_s",
     "RigParams",
     "InverseModel",
     "tilt_from_servo",
@@ -450,3 +456,66 @@ def ball_energy(state: Sequence[float], u: Sequence[float], p: RigParams) -> flo
     kin = 0.5 * p.m_ball * (vx * vx + vy * vy + vz * vz) + 0.5 * p.I_ball * (wx * wx + wy * wy
                                                                              + wz * wz)
     return kin + p.m_ball * p.g * ball_height(x, y, u, p)
+
+
+# --------------------------------------------------------------------------- rig bring-up: axes, per-axis keys, dead time
+
+def parse_axes(spec: str) -> tuple[tuple[int, float], tuple[int, float]]:
+    """``sensor.axes`` -> ``((index, sign), (index, sign))``: reported coordinate ``i`` is
+    ``sign_i * plate[index_i]`` (``plate = (x, y)``).
+
+    ``"x,y"`` is the identity, ``"-x,y"`` reports ``-x`` first, ``"y,x"`` swaps the axes.
+    Raises ValueError on anything else.
+    """
+    out = []
+    for part in (p.strip() for p in str(spec).split(",")):
+        sign, name = (-1.0, part[1:].strip()) if part.startswith("-") else (1.0, part)
+        if name not in ("x", "y"):
+            raise ValueError(f"{spec!r} is not like 'x,y', '-x,y' or 'y,-x'")
+        out.append(("xy".index(name), sign))
+    if len(out) != 2 or out[0][0] == out[1][0]:
+        raise ValueError(f"{spec!r} must name x and y once each, like 'x,y' or 'y,-x'")
+    return (out[0], out[1])
+
+
+def format_axes(mapping: tuple[tuple[int, float], tuple[int, float]]) -> str:
+    """Inverse of :func:`parse_axes`: ``((1, 1.0), (0, -1.0)) -> "y,-x"``."""
+    return ",".join(("-" if sign < 0 else "") + "xy"[idx] for idx, sign in mapping)
+
+
+def plate_to_sensor(mapping, x: float, y: float) -> tuple[float, float]:
+    """What a sensor with axes ``mapping`` (:func:`parse_axes`) reports for the plate point
+    ``(x, y)``: ``reported_i = sign_i * plate[index_i]``."""
+    plate = (x, y)
+    (i0, s0), (i1, s1) = mapping
+    return (s0 * plate[i0], s1 * plate[i1])
+
+
+def sensor_to_plate(mapping, a: float, b: float) -> tuple[float, float]:
+    """Undo :func:`plate_to_sensor`: the plate point a reading ``(a, b)`` means."""
+    (i0, s0), (i1, s1) = mapping
+    out = [0.0, 0.0]
+    out[i0] = s0 * a
+    out[i1] = s1 * b
+    return (out[0], out[1])
+
+
+def per_axis(value) -> tuple[float, float]:
+    """``(x, y)`` of a per-axis key (``servo.time_constant_s``, ``servo.zero_offset_rad``)."""
+    if isinstance(value, (tuple, list)):
+        return (float(value[0]), float(value[1]))
+    return (float(value), float(value))
+
+
+def estimator_dead_time_s(cfg) -> float:
+    """Delay from a scan to the servo moving that the estimator predicts across, s.
+
+    ``estimator.dead_time_s`` if set (an explicit total), else the sum of what each part of
+    the rig declares once: sensor latency (``latency_scans / scan_rate_hz``) + the mean wait
+    of a command for its PWM frame (``1 / (2 pwm_rate_hz)``) + ``servo.dead_time_s``.
+    """
+    if cfg.estimator.dead_time_s is not None:
+        return float(cfg.estimator.dead_time_s)
+    s = cfg.sensor
+    # d = latency + 1/(2 f_pwm) + d_servo
+    return s.latency_scans / s.scan_rate_hz + 0.5 / cfg.servo.pwm_rate_hz + cfg.servo.dead_time_s

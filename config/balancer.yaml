@@ -36,8 +36,11 @@ limits:
   phidot_max: 5.0   # rad/s largest servo angle rate the controller commands
   x_max: 0.05       # m     largest ball excursion from the centre (the plate edge here)
 
-servo:              # the hobby servo: the simulator's model, and the estimator's lag
-  time_constant_s: 0.02   # s     first-order lag of the position loop (default 0.02)
+servo:              # the hobby servo: the simulator's model, and what the daemon believes
+  time_constant_s: 0.02   # s     first-order lag of the position loop, or [x, y] (default 0.02)
+  dead_time_s: 0.0        # s     pure delay command -> servo motion, beyond the PWM wait (default 0)
+  zero_offset_rad: [0.0, 0.0]  # rad [x, y] servo angles at which the plate is level (default [0, 0])
+  backlash_rad: 0.0       # rad   gear play between servo and plate, total width (default 0)
   slew_max_rad_s: 5.0     # rad/s slew-rate limit (default 5.0)
   deadband_rad: 0.002     # rad   deadband (default 0.002)
   pwm_rate_hz: 50.0       # Hz    PWM frame rate, command held in between (default 50)
@@ -49,12 +52,15 @@ sensor:             # the IR beam grid
   latency_scans: 1        # scans report latency (default 1)
   noise_m: 0.0            # m     extra Gaussian noise, sim only (default 0)
   dropout_prob: 0.0       # 1     probability a frame is lost, sim only (default 0)
+  outlier_prob: 0.0       # 1     probability of a spurious reading, sim only (default 0)
+  axes: "x,y"             #       reported axes on the plate's: "x,y", "-x,y", "y,x", ... (default "x,y")
 
 estimator:
   process_accel_std_m_s2: 0.1  # m/s^2 unmodelled acceleration (default 0.1)
   measurement_std_m: 0.0       # m     noise beyond quantisation pitch^2/12 (default 0)
   gate_sigma: 5.0              # 1     Mahalanobis outlier gate (default 5)
-  dead_time_s: 0.015           # s     sensor latency + mean PWM wait predicted across (default 0.015)
+  dead_time_s: null            # s     scan -> servo motion predicted across; null = sensor latency
+                               #       + mean PWM wait + servo.dead_time_s (default null)
   measurement_model: cell      #       cell (ball is in this grid cell) | gaussian (default cell)
   lost_after_missing: 10       # frames missing/absent frames before "ball lost" (default 10)
   lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)

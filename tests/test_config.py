@@ -110,6 +110,17 @@ BAD_CASES = [
     ("serial.reconnect_max_s", 0.01, "serial.reconnect_max_s", "reconnect_min_s"),
     ("sim.plant_rate_hz", 500.0, "sim.plant_rate_hz", "whole multiple of controller.rate_hz"),
     ("sim.plant_rate_hz", 100.0, "sim.plant_rate_hz", "whole multiple of controller.rate_hz"),
+    ("servo.time_constant_s", [0.02], "servo.time_constant_s", "a number or [x, y]"),
+    ("servo.time_constant_s", [0.02, -0.01], "servo.time_constant_s[1]", "must be >= 0"),
+    ("servo.time_constant_s", [0.02, "slow"], "servo.time_constant_s[1]", "must be a number"),
+    ("servo.zero_offset_rad", [0.01, 0.5], "servo.zero_offset_rad[1]", "must be <= 0.2"),
+    ("servo.dead_time_s", -0.01, "servo.dead_time_s", "must be >= 0"),
+    ("servo.backlash_rad", 0.5, "servo.backlash_rad", "must be <= 0.1"),
+    ("sensor.axes", "x,x", "sensor.axes", "x and y once each"),
+    ("sensor.axes", "up,left", "sensor.axes", "is not like 'x,y'"),
+    ("sensor.axes", 3, "sensor.axes", "must be a string"),
+    ("sensor.outlier_prob", 2, "sensor.outlier_prob", "must be <= 1"),
+    ("estimator.dead_time_s", 0.9, "estimator.dead_time_s", "must be <= 0.5"),
 ]
 
 
@@ -194,3 +205,38 @@ def test_no_traceback_from_the_installed_command(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert "rig.OS: missing required key" in proc.stderr
+
+
+def test_per_axis_keys_take_a_number_or_a_pair(reference_data):
+    data = _mutate(reference_data, "servo.time_constant_s", [0.02, 0.035])
+    data = _mutate(data, "servo.zero_offset_rad", 0.01)
+    cfg = parse_config(data)
+    assert cfg.servo.time_constant_s == (0.02, 0.035)
+    assert cfg.servo.zero_offset_rad == (0.01, 0.01)
+    assert parse_config(reference_data).servo.time_constant_s == 0.02      # a number stays one
+    assert cfg.replace(**{"servo.zero_offset_rad": [0, -0.02]}).servo.zero_offset_rad == (0.0, -0.02)
+    with pytest.raises(ConfigError, match=r"servo.zero_offset_rad\[0\]"):
+        cfg.replace(**{"servo.zero_offset_rad": [0.9, 0.0]})
+
+
+def test_the_estimator_dead_time_is_derived_from_what_each_part_declares(reference_data):
+    from balancer_daemon.model import estimator_dead_time_s
+
+    cfg = parse_config(reference_data)
+    assert cfg.estimator.dead_time_s is None
+    # sensor latency 1 scan at 200 Hz + half a 50 Hz PWM frame + no servo dead time
+    assert estimator_dead_time_s(cfg) == pytest.approx(0.005 + 0.010)
+    assert estimator_dead_time_s(cfg.replace(**{"servo.dead_time_s": 0.06})) == pytest.approx(0.075)
+    assert estimator_dead_time_s(cfg.replace(**{"estimator.dead_time_s": 0.04})) == 0.04
+
+
+@pytest.mark.parametrize("spec,mapping", [("x,y", ((0, 1.0), (1, 1.0))), ("-x,y", ((0, -1.0), (1, 1.0))),
+                                          ("y,x", ((1, 1.0), (0, 1.0))), (" y , -x ", ((1, 1.0), (0, -1.0)))])
+def test_sensor_axes_round_trip(spec, mapping):
+    from balancer_daemon.model import (format_axes, parse_axes, plate_to_sensor,
+                                       sensor_to_plate)
+
+    assert parse_axes(spec) == mapping
+    assert parse_axes(format_axes(mapping)) == mapping
+    a, b = plate_to_sensor(mapping, 0.01, -0.02)
+    assert sensor_to_plate(mapping, a, b) == (0.01, -0.02)

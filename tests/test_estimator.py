@@ -520,7 +520,12 @@ def test_predict_ahead_extrapolates_a_rolling_ball():
 def test_dead_time_split():
     est = BallEstimator(CFG)
     assert est.latency_s == pytest.approx(CFG.sensor.latency_scans / CFG.sensor.scan_rate_hz)
-    assert est.actuator_delay_s == pytest.approx(max(0.0, CFG.estimator.dead_time_s - est.latency_s))
+    # derived: latency + mean PWM wait + servo dead time; the actuator part is all but latency
+    assert est.dead_time_s == pytest.approx(est.latency_s + 0.5 / CFG.servo.pwm_rate_hz
+                                            + CFG.servo.dead_time_s)
+    assert est.actuator_delay_s == pytest.approx(est.dead_time_s - est.latency_s)
+    slow = BallEstimator(CFG.replace(**{"servo.dead_time_s": 0.05}))
+    assert slow.actuator_delay_s == pytest.approx(est.actuator_delay_s + 0.05)
     short = BallEstimator(CFG.replace(**{"estimator.dead_time_s": 0.001}))
     assert short.actuator_delay_s == 0.0
 

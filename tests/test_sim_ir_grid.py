@@ -136,3 +136,30 @@ def test_bad_arguments():
         grid(dropout_prob=1.5)
     with pytest.raises(ValueError):
         grid(noise_m=-1.0)
+
+
+@pytest.mark.parametrize("axes,expect", [("x,y", (0.02, -0.01)), ("-x,y", (-0.02, -0.01)),
+                                         ("y,x", (-0.01, 0.02)), ("y,-x", (-0.01, -0.02))])
+def test_axes_map_the_reading(axes, expect):
+    g = grid(axes=axes)
+    xm, ym, present, _ = g.scan(0.02, -0.01)
+    assert present and (xm, ym) == pytest.approx(expect)
+
+
+def test_outliers_land_anywhere_on_the_grid_at_their_rate():
+    g = grid(outlier_prob=0.1, rng=random.Random(3))
+    far = 0
+    n = 4000
+    for _ in range(n):
+        xm, ym, present, _ = g.scan(0.0, 0.0)
+        assert present and abs(xm) <= L / 2 and abs(ym) <= L / 2
+        assert (xm / (PITCH / 2)) == pytest.approx(round(xm / (PITCH / 2)))
+        far += abs(xm) > 0.003 or abs(ym) > 0.003
+    # an outlier within 3 mm of the truth on both axes is rare (~1.5 %)
+    assert 0.08 * n < far < 0.12 * n
+
+
+def test_without_outliers_the_random_stream_is_unchanged():
+    a = grid(noise_m=0.001, rng=random.Random(5))
+    b = grid(noise_m=0.001, rng=random.Random(5), outlier_prob=0.0, axes="x,y")
+    assert [a.scan(0.01, 0.0) for _ in range(50)] == [b.scan(0.01, 0.0) for _ in range(50)]

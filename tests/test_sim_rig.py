@@ -191,3 +191,71 @@ def test_time_cannot_go_back():
     rig.advance_to(0.1)
     with pytest.raises(ValueError):
         rig.advance_to(0.05)
+
+
+def _first_motion(rig, cmd=0.05, until=0.3):
+    """Time at which the plate input first moves after a command at t = 0."""
+    rig.command_servos(cmd, 0.0)
+    base = rig.truth[4]
+    t = 0.0
+    while t < until:
+        t = round(t + 0.0025, 6)
+        rig.advance_to(t)
+        if abs(rig.truth[4] - base) > 1e-9:
+            return t
+    return math.inf
+
+
+def test_dead_time_delays_the_servo_by_that_much():
+    t0 = _first_motion(SimulatedRig(CFG))
+    t1 = _first_motion(SimulatedRig(CFG.replace(**{"servo.dead_time_s": 0.060})))
+    # the first PWM edge after the command, then the first edge after the delayed command
+    assert t0 == pytest.approx(0.0225, abs=0.003)
+    assert t1 == pytest.approx(0.0825, abs=0.003)
+
+
+def test_zero_offset_tilts_the_plate_at_servo_zero_and_is_levelled_by_the_offset():
+    cfg = CFG.replace(**{"servo.zero_offset_rad": [0.02, -0.01]})
+    tilted = SimulatedRig(cfg)
+    for k in range(1, 101):
+        tilted.advance_to(k * TICK)
+        tilted.command_servos(0.0, 0.0)
+    x, y = tilted.truth[:2]
+    assert x < -1e-3 and y > 1e-3          # rolls toward -x, +y (plate sees -offset)
+    level = SimulatedRig(cfg)
+    for k in range(1, 101):
+        level.command_servos(0.02, -0.01)
+        level.advance_to(k * TICK)
+    assert level.truth[4:] == pytest.approx((0.0, 0.0), abs=1e-12)
+    # only the first PWM frame and the lag (before the offset reached the servo) moved it
+    assert abs(level.truth[0]) < 0.1 * abs(x) and abs(level.truth[1]) < 0.1 * abs(y)
+
+
+def test_per_axis_lag():
+    cfg = CFG.replace(**{"servo.time_constant_s": [0.01, 0.05]})
+    rig = SimulatedRig(cfg)
+    rig.command_servos(0.02, 0.02)
+    rig.advance_to(0.02 + 0.03)             # 30 ms after the first edge
+    phx, phy = rig.truth[4:]
+    assert phx == pytest.approx(0.02 * (1 - math.exp(-3.0)), rel=1e-6)
+    assert phy == pytest.approx(0.02 * (1 - math.exp(-0.6)), rel=1e-6)
+
+
+def test_backlash_swallows_a_small_reversal():
+    cfg = CFG.replace(**{"servo.backlash_rad": 0.015})
+    rig = SimulatedRig(cfg)
+    rig.command_servos(0.03, 0.0)
+    rig.advance_to(0.5)
+    assert rig.truth[4] == pytest.approx(0.03 - 0.0075, abs=1e-6)
+    rig.command_servos(0.03 - 0.01, 0.0)    # back by less than the play: the plate stays
+    rig.advance_to(1.0)
+    assert rig.truth[4] == pytest.approx(0.03 - 0.0075, abs=1e-6)
+    rig.command_servos(0.0, 0.0)            # back by more: pushed from the other side
+    rig.advance_to(1.5)
+    assert rig.truth[4] == pytest.approx(0.0075, abs=1e-6)
+
+
+def test_the_grid_reports_in_its_own_axes():
+    rig = SimulatedRig(CFG.replace(**{"sensor.axes": "y,-x"}), 0.02, -0.01)
+    xm, ym, present, _ = rig.scan()
+    assert present and xm == pytest.approx(-0.01, abs=0.00125) and ym == pytest.approx(-0.02, abs=0.00125)

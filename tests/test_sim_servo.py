@@ -7,7 +7,7 @@ import math
 import pytest
 
 from balancer_daemon.config import ServoConfig
-from balancer_daemon.sim.servo import Servo
+from balancer_daemon.sim.servo import Backlash, Servo
 
 FRAME = 1.0 / 50.0
 
@@ -225,3 +225,21 @@ def test_from_config_defaults():
     s = Servo.from_config(ServoConfig())
     assert (s.tau, s.slew, s.deadband, s.pwm_rate_hz, s.angle_max) == (0.02, 5.0, 0.002, 50.0,
                                                                        0.30)
+
+
+def test_backlash_output_waits_inside_the_gap_then_follows():
+    b = Backlash(0.02)
+    assert b.follow(0.009) == 0.0 and b.side == 0 and b.rate(1.0) == 0.0
+    assert b.follow(0.03) == pytest.approx(0.02) and b.side == 1
+    assert b.rate(1.0) == 1.0 and b.rate(-1.0) == 0.0
+    assert b.follow(0.015) == pytest.approx(0.02) and b.side == 0     # turned back: in the gap
+    assert b.follow(-0.01) == pytest.approx(0.0) and b.side == -1     # pushed from the other side
+    assert b.rate(-2.0) == -2.0
+
+
+def test_per_axis_time_constant_from_config():
+    from balancer_daemon.config import load_config
+
+    cfg = load_config().replace(**{"servo.time_constant_s": [0.02, 0.05]})
+    assert Servo.from_config(cfg, axis=0).tau == 0.02
+    assert Servo.from_config(cfg, axis=1).tau == 0.05

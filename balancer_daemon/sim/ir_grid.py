@@ -25,17 +25,26 @@ dropped frame.  ``beam_count`` is the number of shadowed beams of both axes toge
 is off the plate, the frame says ball-absent: ``(0.0, 0.0, False, 0)``.
 
 Imperfections (sim only): with probability ``dropout_prob`` a scan is lost (``None``),
-and ``noise_m`` adds zero-mean Gaussian noise of that standard deviation to each reported
-coordinate of a present ball.  Both draw from the injected random generator (a
+with probability ``outlier_prob`` a present ball is reported at a spurious place (a
+centroid drawn uniformly over the grid on each axis: a stray reflection, a flickering
+beam), and ``noise_m`` adds zero-mean Gaussian noise of that standard deviation to each
+reported coordinate of a present ball.  All draw from the injected random generator (a
 ``random.Random`` or a ``numpy.random.Generator``): first one uniform draw for the dropout
-(only when ``dropout_prob > 0``), then one normal draw per axis (only when ``noise_m > 0``
-and the ball is present), so a seed reproduces a run exactly.
+(only when ``dropout_prob > 0``), then, for a present ball, one uniform draw for the outlier
+(only when ``outlier_prob > 0``) and two more for its place if it is one, then one normal
+draw per axis (only when ``noise_m > 0``), so a seed reproduces a run exactly.
+
+Axes: the grid's own axes need not be the plate's.  ``axes`` (``sensor.axes``: ``"x,y"``,
+``"-x,y"``, ``"y,x"``, ...) says what the two reported coordinates are, see
+:func:`~balancer_daemon.model.parse_axes`; the mapping is applied last, to the reading.
 """
 
 from __future__ import annotations
 
 import math
 import random
+
+from ..model import parse_axes, plate_to_sensor
 
 __all__ = ["IRGrid"]
 
@@ -55,6 +64,10 @@ class IRGrid:
         Standard deviation of extra Gaussian noise on each coordinate, m.
     dropout_prob : float
         Probability that a scan's frame is lost.
+    outlier_prob : float
+        Probability that a present ball is reported at a random place on the grid.
+    axes : str
+        How the reported coordinates map onto the plate's (``"x,y"``: as they are).
     rng : random.Random or numpy.random.Generator, optional
         Source of the noise and dropouts; ``random.Random(0)`` when omitted.
 
@@ -65,7 +78,8 @@ class IRGrid:
     """
 
     def __init__(self, plate_size_m: float, pitch_m: float, ball_radius_m: float,
-                 noise_m: float = 0.0, dropout_prob: float = 0.0, rng=None):
+                 noise_m: float = 0.0, dropout_prob: float = 0.0, rng=None,
+                 outlier_prob: float = 0.0, axes: str = "x,y"):
         if not plate_size_m > 0.0 or not pitch_m > 0.0 or not ball_radius_m > 0.0:
             raise ValueError("plate size, pitch and ball radius must be > 0")
         if not noise_m >= 0.0:
@@ -75,8 +89,13 @@ class IRGrid:
         self.plate_size = float(plate_size_m)
         self.pitch = float(pitch_m)
         self.radius = float(ball_radius_m)
+        if not 0.0 <= outlier_prob <= 1.0:
+            raise ValueError(f"outlier_prob must be in [0, 1], got {outlier_prob!r}")
         self.noise = float(noise_m)
         self.dropout = float(dropout_prob)
+        self.outlier = float(outlier_prob)
+        self.axes = parse_axes(axes)
+        self._identity = self.axes == ((0, 1.0), (1, 1.0))
         half = 0.5 * self.plate_size
         # largest k with k * pitch <= L/2 (the tolerance keeps an edge beam that rounding
         # would otherwise drop, e.g. 0.05 / 0.0025)
@@ -97,7 +116,8 @@ class IRGrid:
         s = cfg.sensor
         if rng is None:
             rng = random.Random(cfg.sim.seed)
-        return cls(cfg.rig.L, s.pitch_m, cfg.rig.r_ball, s.noise_m, s.dropout_prob, rng)
+        return cls(cfg.rig.L, s.pitch_m, cfg.rig.r_ball, s.noise_m, s.dropout_prob, rng,
+                   s.outlier_prob, s.axes)
 
     def beam_positions(self) -> list[float]:
         """Positions of the beams of one axis, m (the same on both axes)."""
@@ -127,7 +147,14 @@ class IRGrid:
         hp = 0.5 * self.pitch
         xm = (xlo + xhi) * hp
         ym = (ylo + yhi) * hp
+        if self.outlier > 0.0 and self._uniform() < self.outlier:
+            # a centroid anywhere on the grid: a multiple of pitch/2 within the beams
+            span = 4 * self._k_max + 1
+            xm = (int(self._uniform() * span) - 2 * self._k_max) * hp
+            ym = (int(self._uniform() * span) - 2 * self._k_max) * hp
         if self.noise > 0.0:
             xm += self._normal(0.0, self.noise)
             ym += self._normal(0.0, self.noise)
+        if not self._identity:
+            xm, ym = plate_to_sensor(self.axes, xm, ym)
         return (xm, ym, True, xhi - xlo + yhi - ylo + 2)

@@ -27,16 +27,24 @@ linear in time over each step instead (:meth:`Plant.step`) costs 17-140 um at 40
 
 The firmware emulator owns the timing of the sensor (scan rate, latency): :meth:`scan`
 just reads the grid at the ball's current true position.
+
+How this rig differs from a perfect one (the ``servo`` and ``sensor`` keys of the config it
+is built from, which need not be the daemon's): each servo has its own lag
+(``servo.time_constant_s`` may be ``[x, y]``); a command reaches the servo
+``servo.dead_time_s`` after the firmware wrote it; the gear play ``servo.backlash_rad`` sits
+between servo and plate (:class:`~.servo.Backlash`); the plate is level at the servo angles
+``servo.zero_offset_rad``, so the plant sees ``servo angle - offset``; and the grid reports
+its axes as ``sensor.axes`` says, with ``sensor.outlier_prob`` spurious readings.
 """
 
 from __future__ import annotations
 
 import random
 
-from ..model import RigParams
+from ..model import RigParams, per_axis
 from .ir_grid import IRGrid
 from .plant import Plant
-from .servo import Servo
+from .servo import Backlash, Servo
 
 __all__ = ["SimulatedRig"]
 
@@ -61,6 +69,12 @@ class SimulatedRig:
         Current simulation time, s (starts at 0).
     params : RigParams
     servo_x, servo_y : Servo
+    backlash_x, backlash_y : Backlash or None
+        The gear play of each axis (None without play).
+    zero_offset : tuple of 2 floats
+        Servo angles at which the plate is level, rad.
+    dead_time_s : float
+        Delay from a firmware command to the servo's duty register, s.
     plant : Plant
     grid : IRGrid
     """
@@ -72,21 +86,30 @@ class SimulatedRig:
         self.rate_hz = float(cfg.sim.plant_rate_hz)
         self.h = 1.0 / self.rate_hz
         self.seed = cfg.sim.seed if seed is None else int(seed)
-        self.servo_x = Servo.from_config(cfg.servo)
-        self.servo_y = Servo.from_config(cfg.servo)
+        sc = cfg.servo
+        self.servo_x = Servo.from_config(sc, axis=0)
+        self.servo_y = Servo.from_config(sc, axis=1)
+        self.zero_offset = per_axis(sc.zero_offset_rad)
+        self.dead_time_s = float(sc.dead_time_s)
+        self.backlash_x = Backlash(sc.backlash_rad) if sc.backlash_rad > 0.0 else None
+        self.backlash_y = Backlash(sc.backlash_rad) if sc.backlash_rad > 0.0 else None
         self.plant = Plant(self.params, x0, y0, vx0, vy0)
         self.grid = IRGrid.from_config(cfg, random.Random(self.seed))
         self.t = 0.0
         self._n = 0                      # steps taken; the plant is at n / rate
-        # servo input (phi_x, phi_y, phidot_x, phidot_y) at the plant's time, rates after it
-        self._u = (self.servo_x.phi, self.servo_y.phi, 0.0, 0.0)
+        # plant input (phi_x, phi_y, phidot_x, phidot_y) at the plant's time, rates after it:
+        # the plate's angles as servo angles from level (after the play, minus the offset)
+        self._u = (self.servo_x.phi - self.zero_offset[0], self.servo_y.phi - self.zero_offset[1],
+                   0.0, 0.0)
 
     # ------------------------------------------------------------------ inputs
 
     def command_servos(self, phi_x: float, phi_y: float) -> None:
-        """The firmware's servo command (rad); each servo latches it at its next PWM edge."""
-        self.servo_x.command(phi_x, self.t)
-        self.servo_y.command(phi_y, self.t)
+        """The firmware's servo command (rad); it reaches the servos ``dead_time_s`` later and
+        each latches it at its next PWM edge after that."""
+        at = self.t + self.dead_time_s
+        self.servo_x.command(phi_x, at)
+        self.servo_y.command(phi_y, at)
 
     def kick(self, dvx: float, dvy: float) -> None:
         """Instantaneous change of the ball's velocity relative to the plate, m/s."""
@@ -111,15 +134,39 @@ class SimulatedRig:
             if sx.next_kink < t1 or sy.next_kink < t1:
                 ua = self._split_step(t0, t1, ua)
                 continue
-            pmx, rmx = sx.advance_mid(t1)
-            pmy, rmy = sy.advance_mid(t1)
-            phx, phy = sx.phi, sy.phi
+            um = self._mid(t1)
+            ub, ua_next = self._end()
             # the step ends with the rates before a PWM edge on t1, the next starts after it
-            step(h, ua, (pmx, pmy, rmx, rmy), (phx, phy, sx.phidot_before, sy.phidot_before))
-            ua = (phx, phy, sx.phidot, sy.phidot)
+            step(h, ua, um, ub)
+            ua = ua_next
         self._n = n
         self._u = ua
         self.t = t_s
+
+    def _mid(self, tb: float) -> tuple:
+        """Advance both servos to ``tb``; the plant input at the midpoint of the way."""
+        pmx, rmx = self.servo_x.advance_mid(tb)
+        pmy, rmy = self.servo_y.advance_mid(tb)
+        ox, oy = self.zero_offset
+        bx, by = self.backlash_x, self.backlash_y
+        if bx is not None:
+            pmx, rmx = bx.follow(pmx), bx.rate(rmx)
+            pmy, rmy = by.follow(pmy), by.rate(rmy)
+        return (pmx - ox, pmy - oy, rmx, rmy)
+
+    def _end(self) -> tuple[tuple, tuple]:
+        """The plant input where the servos now are: with the rates just before (the step's
+        end) and just after (the next step's start) a PWM edge at this instant."""
+        sx, sy = self.servo_x, self.servo_y
+        ox, oy = self.zero_offset
+        bx, by = self.backlash_x, self.backlash_y
+        if bx is None:
+            phx, phy = sx.phi - ox, sy.phi - oy
+            return ((phx, phy, sx.phidot_before, sy.phidot_before),
+                    (phx, phy, sx.phidot, sy.phidot))
+        phx, phy = bx.follow(sx.phi) - ox, by.follow(sy.phi) - oy
+        return ((phx, phy, bx.rate(sx.phidot_before), by.rate(sy.phidot_before)),
+                (phx, phy, bx.rate(sx.phidot), by.rate(sy.phidot)))
 
     def _split_step(self, t0: float, t1: float, ua: tuple) -> tuple:
         """The step ``[t0, t1]`` in pieces that end where a servo's rate jumps or bends
@@ -130,12 +177,10 @@ class SimulatedRig:
         while ta < t1:
             kink = min(sx.next_kink, sy.next_kink)
             tb = kink if kink < t1 else t1
-            pmx, rmx = sx.advance_mid(tb)
-            pmy, rmy = sy.advance_mid(tb)
-            um = (pmx, pmy, rmx, rmy)
-            phx, phy = sx.phi, sy.phi
-            step(tb - ta, ua, um, (phx, phy, sx.phidot_before, sy.phidot_before))
-            ua = (phx, phy, sx.phidot, sy.phidot)
+            um = self._mid(tb)
+            ub, ua_next = self._end()
+            step(tb - ta, ua, um, ub)
+            ua = ua_next
             ta = tb
         return ua
 
@@ -148,7 +193,8 @@ class SimulatedRig:
 
     @property
     def truth(self) -> tuple[float, float, float, float, float, float]:
-        """``(x, y, vx, vy, phi_x, phi_y)`` now: ball (m, m/s, plate frame) and servo angles."""
+        """``(x, y, vx, vy, phi_x, phi_y)`` now: ball (m, m/s, plate frame) and the plate's
+        angles as servo angles from level (rad: after the play, minus the zero offset)."""
         p = self.plant
         vx, vy = p.velocity
         return (p.x, p.y, vx, vy, self._u[0], self._u[1])

@@ -23,13 +23,16 @@ the slew segment ends.  :attr:`Servo.next_kink` says when the next such point ca
 the rig can put a plant step boundary there.
 
 Everything is plain floats: :meth:`Servo.advance` runs several times per plant step.
+
+:class:`Backlash` is the gear train's play between the servo and the plate, applied by the
+rig to the servo's angle on its way to the plate.
 """
 
 from __future__ import annotations
 
 import math
 
-__all__ = ["Servo"]
+__all__ = ["Servo", "Backlash"]
 
 _INF = math.inf
 
@@ -92,11 +95,14 @@ class Servo:
         self._thr_hi = self._thr * (1.0 + 1e-9) + 1e-15
 
     @classmethod
-    def from_config(cls, servo_cfg, phi0: float = 0.0) -> "Servo":
-        """Build from the ``servo`` config section (a whole Config is accepted too)."""
+    def from_config(cls, servo_cfg, phi0: float = 0.0, axis: int = 0) -> "Servo":
+        """Build from the ``servo`` config section (a whole Config is accepted too); ``axis``
+        (0 = x, 1 = y) picks a per-axis ``time_constant_s``."""
         s = getattr(servo_cfg, "servo", servo_cfg)
-        return cls(s.time_constant_s, s.slew_max_rad_s, s.deadband_rad, s.pwm_rate_hz,
-                   s.angle_max_rad, phi0)
+        tau = s.time_constant_s
+        if isinstance(tau, (tuple, list)):
+            tau = tau[axis]
+        return cls(tau, s.slew_max_rad_s, s.deadband_rad, s.pwm_rate_hz, s.angle_max_rad, phi0)
 
     def _clamp(self, phi: float) -> float:
         if not math.isfinite(phi):
@@ -239,3 +245,46 @@ class Servo:
             self.phi = target
             return
         self.phi = target - e * math.exp(-dt / self.tau)
+
+
+class Backlash:
+    """Play of total width ``width_rad`` between a servo (input) and the plate (output).
+
+    The output stays where it is while the input moves inside the gap, and is pushed along
+    once the input reaches either side of it: ``out = clamp(out, in - w/2, in + w/2)``.
+    The rig samples it at the RK4 stage times in order (:meth:`follow`), so a contact that
+    starts or ends inside a plant step costs that step its fourth order (not its stability).
+
+    Attributes
+    ----------
+    out : float
+        Output angle, rad (starts centred on the input).
+    side : int
+        +1 / -1 while the input pushes the output up / down, 0 inside the gap.
+    """
+
+    __slots__ = ("half", "out", "side")
+
+    def __init__(self, width_rad: float, phi0: float = 0.0):
+        if not width_rad >= 0.0:
+            raise ValueError(f"backlash width must be >= 0, got {width_rad!r}")
+        self.half = 0.5 * float(width_rad)
+        self.out = float(phi0)
+        self.side = 0
+
+    def follow(self, phi: float) -> float:
+        """Input now at ``phi`` (rad): move the output if the input pushes it; return it."""
+        h = self.half
+        if phi - self.out >= h:
+            self.out, self.side = phi - h, 1
+        elif self.out - phi >= h:
+            self.out, self.side = phi + h, -1
+        else:
+            self.side = 0
+        return self.out
+
+    def rate(self, phidot: float) -> float:
+        """Output rate for an input rate ``phidot`` at the last :meth:`follow` (rad/s)."""
+        if (self.side > 0 and phidot > 0.0) or (self.side < 0 and phidot < 0.0):
+            return phidot
+        return 0.0
