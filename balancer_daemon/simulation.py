@@ -399,3 +399,35 @@ def run_demo_command(cfg, args) -> int:
         print(format_summary(metrics))
         print(f"  plot: {out / (name + '.png')}   metrics: {out / (name + '.json')}")
     return 0
+
+
+# --------------------------------------------------------------------------- identify
+
+def identify_lockstep(cfg, plant_cfg=None, settings=None, seed: int | None = None,
+                      initial=(0.0, 0.0, 0.0, 0.0), max_s: float = 120.0):
+    """Run ``balancer identify``'s experiment in virtual time against the simulated rig
+    built from ``plant_cfg`` (how the rig is; ``cfg`` by default), the experiment believing
+    ``cfg``.  Returns the finished :class:`~.identify.IdentifyLoop` and the rig."""
+    from .identify import IdentifyLoop, IdentifySettings
+
+    plant_cfg = cfg if plant_cfg is None else plant_cfg
+    seed = plant_cfg.sim.seed if seed is None else seed
+    period = 1.0 / cfg.controller.rate_hz
+    clock = VirtualClock(0.0)
+    host_end, device_end = loopback_pair()
+    rig = SimulatedRig(plant_cfg, *initial, seed=seed)
+    firmware = FirmwareEmulator(plant_cfg, rig, send=device_end.write)
+    link = _make_link(cfg, clock, url="loop://simulated-rig", opener=lambda url, baud: host_end)
+    loop = IdentifyLoop(cfg, settings or IdentifySettings(seed=seed))
+    runner = Runner(loop, link, clock, period)
+    firmware.boot(0.0)
+    n = int(round(max_s / period))
+    for k in range(n):
+        t = k * period + TICK_PHASE_S
+        clock.sleep_until(t)
+        firmware.advance(t)
+        runner.tick(t)
+        firmware.receive(device_end.read_all(), t)
+        if loop.done:
+            break
+    return loop, rig
