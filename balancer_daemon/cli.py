@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON ('-' for stdout)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    p.add_argument("--plant-config", metavar="FILE",
+                   help="simulate the rig described by FILE (how the rig IS) while the daemon "
+                        "runs with --config (what it BELIEVES); default: the same file")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("simrig", help="start the simulated rig on a pseudo-terminal",

@@ -27,11 +27,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from firmware_protocol import Level, Servo
+from firmware_protocol import Ball, Level, Servo
 
 from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
-from .model import InverseModel, RigParams, per_axis
+from .model import InverseModel, RigParams, parse_axes, per_axis, sensor_to_plate
 from .supervisor import State, Supervisor
 from .trajectories import Hold
 
@@ -60,7 +60,8 @@ class TelemetryRecord:
     x_ref, y_ref : float
         Reference at ``t`` (not previewed), m: comparable with the ball at ``t``.
     phi_x, phi_y : float
-        Commanded servo angles, rad (0 for Level(), NaN when nothing is sent).
+        Commanded servo angles from the believed level pose, rad (the command sent adds
+        ``servo.zero_offset_rad``; 0 for Level(), NaN when nothing is sent).
     p_x, i_x, d_x, ff_x, p_y, i_y, d_y, ff_y : float
         Controller terms, m/s^2 of ball acceleration (``phi = alpha * (p + i + d + ff)``
         before the limits); NaN outside BALANCING.
@@ -160,6 +161,11 @@ class ControlLoop:
         self._last_now: float | None = None
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
+        # beliefs about the rig: the sensor's axes are undone on every frame, the level pose
+        # is added to every command (the controller and the estimator work from level)
+        self.sensor_axes = parse_axes(cfg.sensor.axes)
+        self._remap = self.sensor_axes != ((0, 1.0), (1, 1.0))
+        self.zero_offset = per_axis(cfg.servo.zero_offset_rad)
 
     # ------------------------------------------------------------------ link events
     def link_handshaking(self, now: float) -> None:
@@ -274,6 +280,8 @@ class ControlLoop:
             return _LEVEL_CMD, self._record(now, False, 0.0, 0.0, None)
 
         est = self.estimator
+        if self._remap and frame is not None:
+            frame = self._to_plate(frame)
         status = est.process(now, frame)
         present = status in (FrameStatus.ACCEPTED, FrameStatus.INITIALIZED,
                              FrameStatus.REJECTED, FrameStatus.REACQUIRED)
@@ -311,7 +319,16 @@ class ControlLoop:
         else:
             phx, phy = ctl.level(dt)
         est.command(now, phx, phy)
-        return Servo(phx, phy), self._record(now, present, phx, phy, pred)
+        zx, zy = self.zero_offset
+        return Servo(phx + zx, phy + zy), self._record(now, present, phx, phy, pred)
+
+    def _to_plate(self, frame):
+        """A BALL frame in the plate's axes (``sensor.axes`` undone)."""
+        try:
+            x, y = sensor_to_plate(self.sensor_axes, float(frame.x_m), float(frame.y_m))
+        except (TypeError, ValueError, AttributeError):
+            return frame             # unreadable: the estimator counts it as missing
+        return Ball(frame.sensor_time_us, x, y, frame.ball_present, frame.beam_count, frame.seq)
 
     def _record(self, now: float, present: bool, phx: float, phy: float, pred) -> TelemetryRecord:
         est = self.estimator

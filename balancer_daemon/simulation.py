@@ -77,19 +77,22 @@ class RunResult:
 
 def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, loop_factory: Callable | None = None,
-                 progress: Callable[[float, float], None] | None = None) -> RunResult:
+                 progress: Callable[[float, float], None] | None = None,
+                 plant_cfg=None) -> RunResult:
     """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
 
-    ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
+    ``cfg`` is what the daemon believes; ``plant_cfg`` how the simulated rig is (``cfg`` by
+    default).  ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
     """
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
-    seed = cfg.sim.seed if seed is None else seed
+    plant_cfg = cfg if plant_cfg is None else plant_cfg
+    seed = plant_cfg.sim.seed if seed is None else seed
     period = 1.0 / cfg.controller.rate_hz
     clock = VirtualClock(0.0)
     host_end, device_end = loopback_pair()
-    rig = SimulatedRig(cfg, *sc.world.initial, seed=seed)
-    firmware = FirmwareEmulator(cfg, rig, send=device_end.write)
+    rig = SimulatedRig(plant_cfg, *sc.world.initial, seed=seed)
+    firmware = FirmwareEmulator(plant_cfg, rig, send=device_end.write)
     link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
                             opener=lambda url, baud: host_end)
     loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc), t0=0.0)
@@ -128,7 +131,10 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, config_path: str | None = None,
                  lead_s: float = 1.0) -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
-    the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC."""
+    the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC.
+
+    ``config_path`` is the file the simulated rig is built from (the plant config; by
+    default the rig's own default config), ``cfg`` what the daemon believes."""
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
@@ -260,12 +266,22 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: str, mode: str, duration, seed):
+def _run(cfg, name: str, mode: str, duration, seed, plant_cfg=None):
+    plant = cfg if plant_cfg is None else plant_cfg
     if mode == "lockstep":
         long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
-        return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None)
-    source = cfg.source if cfg.source and os.path.exists(cfg.source) else None
+        return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
+                            plant_cfg=plant)
+    source = plant.source if plant.source and os.path.exists(plant.source) else None
     return run_realtime(cfg, name, duration, seed, config_path=source)
+
+
+def _plant(args):
+    """The ``--plant-config`` of a command, loaded (None: the simulated rig is the config)."""
+    from .config import load_config
+
+    path = getattr(args, "plant_config", None)
+    return load_config(path) if path else None
 
 
 def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):
@@ -291,8 +307,11 @@ def run_scenario_command(cfg, args) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed)
+    plant = _plant(args)
+    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed, plant)
     metrics = score(cfg, args.scenario, result)
+    if plant is not None and args.json != "-":
+        print(f"simulated rig: {plant.source}; the daemon believes {cfg.source}")
     if args.json != "-":
         print(format_summary(metrics))
     _outputs(cfg, result, metrics, args.json, args.csv, args.plot)
@@ -334,7 +353,8 @@ def identify_lockstep(cfg, plant_cfg=None, settings=None, seed: int | None = Non
     host_end, device_end = loopback_pair()
     rig = SimulatedRig(plant_cfg, *initial, seed=seed)
     firmware = FirmwareEmulator(plant_cfg, rig, send=device_end.write)
-    link = _make_link(cfg, clock, url="loop://simulated-rig", opener=lambda url, baud: host_end)
+    link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
+                            opener=lambda url, baud: host_end)
     loop = IdentifyLoop(cfg, settings or IdentifySettings(seed=seed))
     runner = Runner(loop, link, clock, period)
     firmware.boot(0.0)

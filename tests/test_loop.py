@@ -387,3 +387,32 @@ def test_set_trajectory_restarts_the_reference_clock():
     assert loop.trajectory.at(6.5 - loop.t0).x == 0.02
     loop.set_trajectory(None, 0.0)
     assert isinstance(loop.trajectory, Hold)
+
+
+# --------------------------------------------------------------------------- beliefs about the rig
+
+def _level_loop(cfg):
+    loop = ControlLoop(cfg, Hold(0.0, 0.0))
+    loop.link_up(0.0)
+    return loop
+
+
+def test_the_believed_zero_offset_is_added_to_every_command():
+    loop = _level_loop(BASE.replace(**{"servo.zero_offset_rad": [0.02, -0.01]}))
+    cmd = None
+    for k in range(100):                  # level pose, slewed to from the offset
+        cmd, rec = loop.step(k * PERIOD, None)
+    assert isinstance(cmd, Servo)
+    assert (cmd.phi_x_rad, cmd.phi_y_rad) == pytest.approx((0.02, -0.01))
+    assert (rec.phi_x, rec.phi_y) == pytest.approx((0.0, 0.0))     # telemetry: from level
+
+
+@pytest.mark.parametrize("axes", ["-x,y", "y,x", "y,-x", "-y,-x"])
+def test_the_believed_sensor_axes_are_undone(axes):
+    from balancer_daemon.model import parse_axes, plate_to_sensor
+
+    loop = _level_loop(BASE.replace(**{"sensor.axes": axes}))
+    a, b = plate_to_sensor(parse_axes(axes), 0.010, -0.020)
+    for k in range(8):
+        loop.step(k * PERIOD, Ball(int(k * SCAN * 1e6), a, b, True, 16))
+    assert (loop.estimator.z_x, loop.estimator.z_y) == pytest.approx((0.010, -0.020))

@@ -169,3 +169,51 @@ def test_one_registry_entry_is_a_whole_new_scenario(cfg, monkeypatch, capsys):
     m = json.loads(capsys.readouterr().out)
     assert m["scenario"] == name and m["ticks"] == int(cfg.controller.rate_hz)
     assert m["tracking_rms_mm"] is not None and m["settling_time_s"] is None
+
+
+# --------------------------------------------------------------------------- a rig unlike its config
+
+def _write_cfg(path, cfg_path, **changes):
+    """A copy of the YAML at ``cfg_path`` with ``section.key`` values changed."""
+    import yaml
+
+    data = yaml.safe_load(open(cfg_path))
+    for dotted, v in changes.items():
+        sec, key = dotted.split(".")
+        data[sec][key] = v
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_plant_config_simulates_another_rig(cfg):
+    """The daemon believes cfg; the simulated rig has its sensor axes swapped and inverted:
+    the unaware daemon loses the ball, the same daemon told the truth balances it."""
+    plant = cfg.replace(**{"sensor.axes": "y,-x"})
+    unaware = score(cfg, "step", run_lockstep(cfg, "step", plant_cfg=plant))
+    aware = score(plant, "step", run_lockstep(plant, "step", plant_cfg=plant))
+    same = score(cfg, "step", run_lockstep(cfg, "step"))
+    assert unaware["ball_lost"]
+    assert not aware["ball_lost"] and aware["settling_time_s"] == pytest.approx(same["settling_time_s"])
+
+
+def test_sim_command_takes_a_plant_config(tmp_path, capsys):
+    from balancer_daemon.config import default_config_path
+
+    plant = _write_cfg(tmp_path / "plant.yaml", default_config_path(),
+                       **{"servo.zero_offset_rad": [0.03, 0.0]})
+    js = tmp_path / "m.json"
+    assert cli.main(["sim", "--scenario", "hold", "--plant-config", str(plant),
+                     "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    assert f"simulated rig: {plant}" in out
+    tilted = json.loads(js.read_text())
+    assert cli.main(["sim", "--scenario", "hold", "--json", str(js)]) == 0
+    level = json.loads(js.read_text())
+    # the daemon does not know the plate is 30 mrad off level: it holds the ball off centre
+    assert tilted["steady_state_rms_mm"] > 3.0 * level["steady_state_rms_mm"]
+
+
+def test_a_bad_plant_config_is_one_line(tmp_path, capsys):
+    assert cli.main(["sim", "--plant-config", str(tmp_path / "nope.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "nope.yaml: no such file" in err and len(err.strip().splitlines()) == 1
