@@ -76,6 +76,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "runs with --config (what it BELIEVES); default: the same file")
     p.set_defaults(func=cmd_sim)
 
+    p = sub.add_parser("identify", help="measure the rig: axes, zero offsets, dead time, lag, ...",
+                       description="Run a short, safe experiment on the rig (ball on the plate, "
+                                   "near the centre; the daemon stopped) and estimate the sensor "
+                                   "axes, servo zero offsets, dead time, servo lag, backlash, "
+                                   "rolling resistance and sensor noise, each with an uncertainty.")
+    _add_config(p)
+    p.add_argument("--port", metavar="URL", help="pyserial URL or device path (default serial.url)")
+    p.add_argument("--plant-config", metavar="FILE",
+                   help="no rig: run against the simulated rig of FILE in virtual time")
+    p.add_argument("--write", metavar="FILE",
+                   help="write a copy of the config with the identified values (comments kept)")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--plot", metavar="FILE.png", help="write a figure of the fit")
+    p.set_defaults(func=cmd_identify)
+
     p = sub.add_parser("simrig", help="start the simulated rig on a pseudo-terminal",
                        description="Start the simulated rig on a pty and print its path; "
                                    "`balancer run --port PATH` then drives it as real hardware.")
@@ -168,6 +183,7 @@ def _delegate(module: str, function: str) -> Callable[[argparse.Namespace], int]
 
 
 cmd_sim = _delegate(".simulation", "run_scenario_command")
+cmd_identify = _delegate(".identify", "run_identify_command")
 cmd_simrig = _delegate(".sim.pty_rig", "run_simrig_command")
 cmd_run = _delegate(".daemon", "run_daemon_command")
 cmd_demo = _delegate(".simulation", "run_demo_command")

@@ -106,11 +106,13 @@ class IdentifySettings:
 
 
 class RandomMoves(Trajectory):
-    """Rest-to-rest bang-bang moves between random points, independently on x and y.
+    """Rest-to-rest bang-bang moves between random points, on x and y in turn.
 
     Each move accelerates at ``+-accel`` for ``T`` then decelerates for ``T`` (``T`` from the
-    distance); a random pause of up to ``pause_max_s`` follows.  The feedforward turns each
-    acceleration switch into a sharp tilt step: the excitation the fit needs.
+    distance); a random pause of up to ``pause_max_s`` follows, then the other axis moves.
+    The feedforward turns each acceleration switch into a sharp tilt step: the excitation
+    the fit needs.  One axis at a time, because the swinging plate couples the axes (the
+    centrifugal ``theta_x' theta_y'`` terms) in a way the per-axis fit does not model.
 
     Parameters
     ----------
@@ -119,36 +121,29 @@ class RandomMoves(Trajectory):
     span_m : float
         Targets are uniform in ``[-span, span]`` on each axis.
     seed : int
+    pause_max_s : float
     """
 
     def __init__(self, duration_s: float, accel_m_s2: float, span_m: float, seed: int = 0,
-                 pause_max_s: float = 0.3):
+                 pause_max_s: float = 0.2):
         rng = random.Random(seed)
-        self._axes = [self._plan(rng, duration_s, accel_m_s2, span_m, pause_max_s)
-                      for _ in range(2)]
-        self._ends = [[seg[0] for seg in ax] for ax in self._axes]
-
-    @staticmethod
-    def _plan(rng, duration, accel, span, pause_max):
-        """Segments ``(t_start, x0, v0, a)`` of constant acceleration."""
-        t, x = 0.0, 0.0
-        segs = []
-        while t < duration:
-            target = rng.uniform(-span, span)
-            dist = target - x
+        segs: list[list] = [[(0.0, 0.0, 0.0, 0.0)], [(0.0, 0.0, 0.0, 0.0)]]
+        t, pos, k = 0.0, [0.0, 0.0], 0
+        while t < duration_s:
+            target = rng.uniform(-span_m, span_m)
+            dist = target - pos[k]
             if abs(dist) < 0.002:
                 continue
-            a = accel if dist > 0 else -accel
-            T = math.sqrt(abs(dist) / accel)
-            segs.append((t, x, 0.0, a))
-            segs.append((t + T, x + 0.5 * a * T * T, a * T, -a))
-            t += 2 * T
-            x = target
-            pause = rng.uniform(0.0, pause_max)
-            segs.append((t, x, 0.0, 0.0))
-            t += pause
-        segs.append((t, x, 0.0, 0.0))
-        return segs
+            a = accel_m_s2 if dist > 0 else -accel_m_s2
+            T = math.sqrt(abs(dist) / accel_m_s2)
+            # x = x0 + a s^2 / 2 for T, then the mirror image down to rest at the target
+            segs[k] += [(t, pos[k], 0.0, a), (t + T, pos[k] + 0.5 * a * T * T, a * T, -a),
+                        (t + 2 * T, target, 0.0, 0.0)]
+            pos[k] = target
+            t += 2 * T + rng.uniform(0.0, pause_max_s)
+            k = 1 - k
+        self._axes = segs
+        self._ends = [[seg[0] for seg in ax] for ax in segs]
 
     def _axis(self, k: int, t: float) -> tuple[float, float, float]:
         segs = self._axes[k]
@@ -552,6 +547,8 @@ def write_config(src: str, dst: str, changes: dict) -> list[str]:
 
     yaml = YAML()                       # round-trip: comments, order and layout stay
     yaml.preserve_quotes = True
+    yaml.representer.add_representer(
+        type(None), lambda rep, _v: rep.represent_scalar("tag:yaml.org,2002:null", "null"))
     with open(src, encoding="utf-8") as fh:
         doc = yaml.load(fh)
     lines = []
@@ -561,6 +558,8 @@ def write_config(src: str, dst: str, changes: dict) -> list[str]:
             doc[sec] = CommentedMap()
         node = doc[sec]
         old = node.get(key, "(default)")
+        if _same(old, value):
+            continue
         if isinstance(value, list):
             seq = CommentedSeq(value)
             seq.fa.set_flow_style()
@@ -572,6 +571,14 @@ def write_config(src: str, dst: str, changes: dict) -> list[str]:
     with open(dst, "w", encoding="utf-8") as fh:
         yaml.dump(doc, fh)
     return lines
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        return float(a) == float(b)
+    return a == b
 
 
 def _show(v) -> str:
@@ -613,15 +620,21 @@ def format_result(res: IdentifyResult, cfg) -> str:
 def run_identify_command(cfg, args) -> int:
     """``balancer identify --port URL``: run the experiment on a rig, print, write."""
     from .clock import MonotonicClock
-    from .link import Link
+    from .link import Link, ProtocolMismatch
     from .runner import Runner
 
+    if getattr(args, "plant_config", None):
+        from .config import load_config
+        from .simulation import identify_lockstep
+
+        plant = load_config(args.plant_config)
+        print(f"balancer identify: against the simulated rig of {plant.source} (virtual time)",
+              file=sys.stderr)
+        loop, _rig = identify_lockstep(cfg, plant)
+        return finish(cfg, loop, args)
     url = args.port or cfg.serial.url
     clock = MonotonicClock()
-    s = cfg.serial
-    link = Link(url=url, baudrate=s.baudrate, link_lost_after_s=s.link_lost_after_s,
-                handshake_timeout_s=s.handshake_timeout_s, reconnect_min_s=s.reconnect_min_s,
-                reconnect_max_s=s.reconnect_max_s, clock=clock)
+    link = Link.from_config(cfg.serial, url, clock=clock)
     loop = IdentifyLoop(cfg, IdentifySettings(seed=cfg.sim.seed))
     runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz)
     print(f"balancer identify: experiment on the rig at {url} (about "
@@ -629,8 +642,14 @@ def run_identify_command(cfg, args) -> int:
     try:
         runner.run(loop.settings.wait_s + loop.settings.duration_s + 5.0,
                    should_stop=lambda: loop.done)
+    except ProtocolMismatch as exc:
+        print(f"balancer identify: refusing to run: {exc}", file=sys.stderr)
+        return 2
     finally:
-        link.level_and_close()
+        link.level_and_close()        # LEVEL first: never leave the plate tilted
+    if loop.phase == "wait" and not loop.failure:
+        loop.failure = (f"no answer from a rig at {url}" if not loop._link_up else
+                        "no ball was seen")
     return finish(cfg, loop, args)
 
 
@@ -659,6 +678,32 @@ def finish(cfg, loop: IdentifyLoop, args) -> int:
         for line in lines:
             print("  " + line, file=sys.stderr)
     if args.plot:
-        from .identify_plot import plot_identify
-        plot_identify(loop, res, args.plot)
+        plot_fit(loop, res, args.plot)
+        print(f"  plot: {args.plot}", file=sys.stderr)
     return 0
+
+
+def plot_fit(loop: IdentifyLoop, res: IdentifyResult, path: str) -> None:
+    """PNG: readings and commands of the closed-loop phases per axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ts, xy = loop.readings(loop.balance_start, loop.excite_start + loop.settings.excite_s)
+    ct = np.asarray(loop.rec.cmd_t)
+    cmd = np.asarray(loop.rec.cmd).reshape(-1, 2)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    for k, (ax, fit) in enumerate(zip(axes, (res.x, res.y))):
+        ax.plot(ts - ts[0], xy[:, k] * 1e3, ".", ms=1.5, label="reading (mm)")
+        ax2 = ax.twinx()
+        ax2.plot(ct - ts[0], cmd[:, k] * 1e3, "r-", lw=0.5, label="command (mrad)")
+        ax.set_ylabel(f"{'xy'[k]} (mm)")
+        ax2.set_ylabel("command (mrad)")
+        ax.set_title(f"{'xy'[k]}: dead time {fit.dead_time_s * 1e3:.1f} ms, lag "
+                     f"{fit.lag_s * 1e3:.1f} ms, zero {fit.zero_offset_rad * 1e3:.1f} mrad",
+                     fontsize=9)
+    axes[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

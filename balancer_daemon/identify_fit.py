@@ -364,15 +364,18 @@ class _AxisProblem:
         sgn_f = np.interp(self.tf, t, np.tanh(v / 0.01))
         self.x_sgn = self.proj.residual(np.interp(t, self.tf, _double_integral(sgn_f, FINE_DT_S)))
         self.x_t2 = self.proj.residual(0.5 * (t - self.t0) ** 2)
+        # viscous damping: int int x' = int x (the position's integral), from the readings
+        z_f = np.interp(self.tf, t, z)
+        self.x_visc = self.proj.residual(np.interp(t, self.tf, np.concatenate(
+            ([0.0], np.cumsum(0.5 * (z_f[1:] + z_f[:-1]) * FINE_DT_S)))))
         # distance from the hinge on the fine grid, for the centrifugal term
         self.u_f = np.interp(self.tf, t, z) - hinge_m
         self._cache: dict = {}
         self._pos = (t - self.tf[0]) / FINE_DT_S
         self._zr = self.proj.residual(z)
-        self._gram = np.zeros((3, 3))
-        self._gram[1, 1] = self.x_t2 @ self.x_t2
-        self._gram[1, 2] = self._gram[2, 1] = self.x_t2 @ self.x_sgn
-        self._gram[2, 2] = self.x_sgn @ self.x_sgn
+        self._known = np.column_stack((self.x_t2, self.x_sgn, self.x_visc))
+        self._gram = np.zeros((4, 4))
+        self._gram[1:, 1:] = self._known.T @ self._known
 
     @property
     def phases(self) -> np.ndarray:
@@ -434,14 +437,13 @@ class _AxisProblem:
         # the grid sees x = xi - r theta: the rolling geometry moves the reading with the tilt
         y = self._zr + self.roll_k * P.residual(self._at(phi, D))
         if full:
-            X = np.column_stack((a, self.x_t2, self.x_sgn))
+            X = np.column_stack((a, self._known))
             return _lstsq(X, y)
-        # normal equations of y ~ [a, t2, sgn]: SSR = y'y - beta' X'y
+        # normal equations of y ~ [a, t2, sgn, visc]: SSR = y'y - beta' X'y
         G = self._gram.copy()
         G[0, 0] = a @ a
-        G[0, 1] = G[1, 0] = a @ self.x_t2
-        G[0, 2] = G[2, 0] = a @ self.x_sgn
-        Xy = np.array([a @ y, self.x_t2 @ y, self.x_sgn @ y])
+        G[0, 1:] = G[1:, 0] = a @ self._known
+        Xy = np.concatenate(([a @ y], y @ self._known))
         try:
             beta = np.linalg.solve(G, Xy)
         except np.linalg.LinAlgError:
@@ -525,11 +527,11 @@ def fit_axis(t, z, cmd_t, cmd, alpha: float, roll_k: float = 0.0, t_begin: float
     tau_hat = float(math.exp(lt_hat))
     beta, ssr_min, cov, r = prob.evaluate(D_hat, tau_hat, b, full=True, phase=ph)
     n = t.size
-    p = 3 + prob.proj.free_parameters + 2
+    p = 4 + prob.proj.free_parameters + 2
     s2 = ssr_min / max(1, n - p)
     k = _correlation_factor(r, prob.seg)
     std = np.sqrt(np.maximum(np.diag(cov) * s2 * k, 0.0))
-    g, c2, c3 = (float(v) for v in beta)
+    g, c2, c3, _c4 = (float(v) for v in beta)
     # x'' = g phi / alpha - g phi0 / alpha - beta_r sgn  ->  phi0 = -c2 alpha / g
     phi0 = -c2 * alpha / g if g != 0 else math.nan
     phi0_std = abs(alpha / g) * math.hypot(std[1], c2 * std[0] / g) if g != 0 else math.nan
