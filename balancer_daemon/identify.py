@@ -56,10 +56,11 @@ __all__ = ["IdentifySettings", "IdentifyLoop", "IdentifyResult", "RandomMoves",
            "IDENTIFY_GAINS"]
 
 #: Gains of the closed-loop phases (kp 1/s^2, ki 1/s^3, kd 1/s): a slow loop that keeps the
-#: ball with up to ~150 ms more dead time and 3x the lag the config believes.
+#: ball with far more dead time and lag than the config believes; a wide integral zone so the
+#: level pose the tilt test only roughly found is corrected within the balance phase.
 DRIFT_TRUST = 1.0
-IDENTIFY_GAINS = {"controller.kp": 12.0, "controller.ki": 1.0, "controller.kd": 5.0,
-                  "controller.setpoint_weight": 1.0}
+IDENTIFY_GAINS = {"controller.kp": 12.0, "controller.ki": 4.0, "controller.kd": 5.0,
+                  "controller.setpoint_weight": 1.0, "controller.integral_zone_m": 0.03}
 
 
 @dataclass(frozen=True)
@@ -92,10 +93,10 @@ class IdentifySettings:
     tilt_quiet_s: float = 0.05
     tilt_after_s: float = 0.15
     safe_radius_m: float = 0.040
-    balance_s: float = 3.0
+    balance_s: float = 4.0
     excite_s: float = 30.0
     move_accel_m_s2: float = 0.35
-    move_span_m: float = 0.020
+    move_span_m: float = 0.015
     seed: int = 0
 
     @property
@@ -517,10 +518,9 @@ def config_changes(cfg, res: IdentifyResult) -> dict:
     out["servo.time_constant_s"] = ([round(tx, 4), round(ty, 4)] if apart
                                     else round(0.5 * (tx + ty), 4))
     out["servo.backlash_rad"] = round(0.5 * (fx.backlash_rad + fy.backlash_rad), 4)
-    # x'' = ... - 5/7 mu_r g sgn(x')
-    rolling = 0.5 * (fx.rolling_m_s2 + fy.rolling_m_s2)
-    if rolling > 0.0:
-        out["friction.mu_r"] = round(rolling * 7.0 / (5.0 * cfg.rig.g), 5)
+    # the rolling resistance is reported, not written: from a ball held in closed loop it is
+    # the least certain figure (it came out 1.2-2.3x the truth on simulated rigs), and an
+    # overestimate in the friction feedforward drives a limit cycle
     if math.isfinite(res.noise_m):
         out["estimator.measurement_std_m"] = round(res.noise_m, 5)
     return out
@@ -610,6 +610,10 @@ def format_result(res: IdentifyResult, cfg) -> str:
                      f"{f.rolling_m_s2:.3f} +- {f.rolling_std_m_s2:.3f} m/s^2")
     lines.append(f"  sensor noise beyond quantisation: {res.noise_m * 1e3:.2f} +- "
                  f"{res.noise_std_m * 1e3:.2f} mm")
+    # x'' = ... - 5/7 mu_r g sgn(x')
+    mu = 0.5 * (res.x.rolling_m_s2 + res.y.rolling_m_s2) * 7.0 / (5.0 * cfg.rig.g)
+    lines.append(f"  rolling resistance mu_r ~ {mu:.4f} (config {cfg.friction.mu_r:g}; not written: "
+                 "set friction.mu_r by hand if a roll-down test agrees)")
     for n in res.notes:
         lines.append(f"  note: {n}")
     return "\n".join(lines)

@@ -101,7 +101,8 @@ class AxesFit:
         ``C_ik``, reported coordinate ``i`` per servo ``k`` (1 = as the model predicts).
     coupling_std : ndarray (2, 2)
     confidence : float
-        Smallest ``|C_ik| / std`` of the chosen entries minus the largest of the others.
+        How many standard deviations the chosen pairing's ``|C|`` beats the other pairing's
+        (0 when a chosen coupling is below 0.3: the ball did not follow the tilt).
     drift_m_s2 : ndarray (2,)
         Constant acceleration of the reported coordinates while level-commanded, m/s^2.
     """
@@ -281,25 +282,27 @@ def _parabola_min(xs: np.ndarray, ys: np.ndarray, i: int) -> tuple[float, float]
 
 # --------------------------------------------------------------------------- the tilt test
 
-def _tilt_regressors(mt, ct, cmd, t0, D, tau, alpha) -> np.ndarray:
-    """Columns ``1, t, t^2/2, X_x, X_y`` at the reading times for a dead time and lag."""
+def _tilt_regressors(mt, ct, cmd, t0, align, alpha) -> np.ndarray:
+    """Columns ``1, t, t^2/2, X_x, X_y`` at the reading times; ``align[k] = (D, tau)``
+    is servo ``k``'s dead time and lag."""
     tf = np.arange(t0 - 0.25, mt[-1] + FINE_DT_S, FINE_DT_S)
-    held = _held(ct, cmd, tf - D)
-    base = held[np.searchsorted(tf, t0)]
     cols = [np.ones_like(mt), mt - t0, 0.5 * (mt - t0) ** 2]
     for k in (0, 1):
-        phi = _lag(held[:, k] - base[k], tau, FINE_DT_S)
-        xk = _double_integral(phi / alpha, FINE_DT_S)
-        # from t0 on: the integral up to t0 is a line, which the free p, v absorb
-        cols.append(np.interp(mt, tf, xk))
+        D, tau = align[k]
+        held = _held(ct, cmd[:, k], tf - D)
+        base = held[np.searchsorted(tf, t0)]
+        phi = _lag(held - base, tau, FINE_DT_S)
+        # the integral up to t0 is a line, which the free p, v absorb
+        cols.append(np.interp(mt, tf, _double_integral(phi / alpha, FINE_DT_S)))
     return np.column_stack(cols)
 
 
 def fit_axes(rec: Recording, alpha: float) -> AxesFit:
     """Axis mapping and signs from an open-loop tilt test (see the module doc).
 
-    The regressors are aligned on the dead time and lag that fit best (a coarse grid: the
-    doublets' net displacement hardly depends on them, their timing does).
+    Each servo's regressor is aligned on the dead time and lag that fit best (coarse grids,
+    one servo at a time): the doublets' net displacement hardly depends on them, but a
+    misaligned tail of one doublet would leak into the other's coefficient.
     """
     mt = np.asarray(rec.meas_t, float)
     meas = np.asarray(rec.meas, float).reshape(-1, 2)
@@ -308,33 +311,35 @@ def fit_axes(rec: Recording, alpha: float) -> AxesFit:
     if mt.size < 10 or ct.size < 2:
         raise ValueError("too few frames or commands for the tilt test")
     t0 = min(mt[0], ct[0])
-    best = (math.inf, None)
-    for tau in (0.01, 0.03, 0.06):
-        for D in np.arange(0.0, 0.2001, 0.01):
-            X = _tilt_regressors(mt, ct, cmd, t0, D, tau, alpha)
-            ssr = sum(_lstsq(X, meas[:, i])[1] for i in (0, 1))
-            if ssr < best[0]:
-                best = (ssr, X)
-    X = best[1]
+    grid = [(D, tau) for tau in (0.01, 0.025, 0.05) for D in np.arange(0.0, 0.2001, 0.01)]
+
+    def ssr_of(align):
+        X = _tilt_regressors(mt, ct, cmd, t0, align, alpha)
+        return sum(_lstsq(X, meas[:, i])[1] for i in (0, 1))
+
+    align = list(min(((g, g) for g in grid), key=ssr_of))
+    # the drift from the common alignment: the per-servo one trades it against the tails
+    X0 = _tilt_regressors(mt, ct, cmd, t0, align, alpha)
+    drift = np.array([_lstsq(X0, meas[:, i])[0][2] for i in (0, 1)])
+    for k in (0, 1, 0, 1):
+        align[k] = min(grid, key=lambda g: ssr_of([g if j == k else align[j] for j in (0, 1)]))
+    X = _tilt_regressors(mt, ct, cmd, t0, align, alpha)
     C = np.zeros((2, 2))
     Cs = np.zeros((2, 2))
-    drift = np.zeros(2)
     for i in (0, 1):
         beta, ssr, cov, _r = _lstsq(X, meas[:, i])
         s2 = ssr / max(1, len(mt) - X.shape[1])
         std = np.sqrt(np.maximum(np.diag(cov) * s2, 0.0))
         C[i] = beta[3:5]
         Cs[i] = np.maximum(std[3:5], 1e-3)     # a grid reading is never exact: floor at 0.1 %
-        drift[i] = beta[2]
-    z = np.abs(C) / Cs
-    straight = z[0, 0] + z[1, 1]
-    swapped = z[0, 1] + z[1, 0]
-    if straight >= swapped:
-        idx = (0, 1)
-        conf = min(z[0, 0], z[1, 1]) - max(z[0, 1], z[1, 0])
-    else:
-        idx = (1, 0)
-        conf = min(z[0, 1], z[1, 0]) - max(z[0, 0], z[1, 1])
+    A = np.abs(C)
+    spread = float(np.sqrt(np.sum(Cs * Cs)))
+    straight = A[0, 0] + A[1, 1] - A[0, 1] - A[1, 0]
+    idx = (0, 1) if straight >= 0 else (1, 0)
+    chosen = min(A[0, idx[0]], A[1, idx[1]])
+    # how many standard deviations the chosen pairing beats the other, unless a chosen
+    # coupling is too weak to be a servo at all (a ball that did not roll)
+    conf = abs(straight) / spread if chosen > 0.3 else 0.0
     mapping = tuple((idx[i], 1.0 if C[i, idx[i]] > 0 else -1.0) for i in (0, 1))
     return AxesFit(mapping, C, Cs, float(conf), drift)
 
