@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench clean venv
+.PHONY: demo test test-slow bench robustness clean venv
 
 venv: $(STAMP)
 
@@ -24,6 +24,10 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# the README's robustness table: the daemon on rigs that differ from its config (lock-step)
+robustness: $(STAMP)
+	nice -n 10 $(PY) benchmarks/bench_robustness.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

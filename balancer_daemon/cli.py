@@ -55,6 +55,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="wanted 2%% settling time in seconds (default 0.5)")
     p.add_argument("--overshoot", type=float, default=2.0, metavar="PCT",
                    help="wanted overshoot in %% (default 2)")
+    p.add_argument("--dead-time-range", metavar="LO,HI",
+                   help="check the proposal on the lock-step simulation with this much unmodelled "
+                        "servo dead time (s), e.g. 0,0.06; also reports the simulated delay margin")
+    p.add_argument("--lag-range", metavar="LO,HI",
+                   help="... and this range of true over believed servo lag, e.g. 1,2")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=cmd_design)
 
@@ -153,12 +158,29 @@ def cmd_design(args) -> int:
         raise UsageError(f"--settling-time must be > 0 s, got {args.settling_time}")
     if not 0 <= args.overshoot < 100:
         raise UsageError(f"--overshoot must be in [0, 100) %, got {args.overshoot}")
+    dead = lag = None
+    if args.dead_time_range or args.lag_range:
+        from .robustness import parse_range
+        try:
+            dead = parse_range(args.dead_time_range, "--dead-time-range") if args.dead_time_range else None
+            lag = parse_range(args.lag_range, "--lag-range") if args.lag_range else None
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
     design = propose_gains(cfg, args.settling_time, args.overshoot)
+    check_text, check = "", None
+    if dead is not None or lag is not None:
+        from .robustness import design_check
+        check_text, check = design_check(cfg, design.kp, design.ki, design.kd,
+                                         design.delay_margin_s, dead, lag)
     if args.json:
-        print(json.dumps(design.to_dict() if hasattr(design, "to_dict") else vars(design),
-                         default=_jsonable, indent=2))
+        out = design.to_dict() if hasattr(design, "to_dict") else vars(design)
+        if check is not None:
+            out["range_check"] = check
+        print(json.dumps(out, default=_jsonable, indent=2))
     else:
         print(format_design(design))
+        if check_text:
+            print(check_text)
     return EXIT_OK
 
 

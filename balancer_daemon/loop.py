@@ -99,6 +99,13 @@ class TelemetryRecord:
     y_pred: float = _NAN
 
 
+#: Tell the estimator the command less the integral term (the integral as the level-offset
+#: estimate), so an undeclared level offset does not bias the estimator's tilt model.  Off:
+#: it only pays with a fast integral (ki 15-30, zone 10-15 mm: a 0.03 rad offset trimmed in
+#: 2-4 s instead of never), which on the reference rig costs the hold's settling (0.9 ->
+#: 2-3 s) and the kicks' (benchmarks/bench_robustness.py).  Candidate config key
+#: ``estimator.integral_as_level``.
+INTEGRAL_AS_LEVEL = False
 _LEVEL_CMD = Level()
 _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
@@ -318,7 +325,14 @@ class ControlLoop:
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
         else:
             phx, phy = ctl.level(dt)
-        est.command(now, phx, phy)
+        if state is _S_BAL and INTEGRAL_AS_LEVEL:
+            # the integral trims what the believed level pose misses: the plate's true level
+            # is (about) where the integral has put it, so the estimator's servo model is told
+            # the command less the integral's share -- its model of the tilt stays right
+            a = self.model.alpha
+            est.command(now, phx - a * ctl.pid_x.i, phy - a * ctl.pid_y.i)
+        else:
+            est.command(now, phx, phy)
         zx, zy = self.zero_offset
         return Servo(phx + zx, phy + zy), self._record(now, present, phx, phy, pred)
 

@@ -1,0 +1,64 @@
+"""robustness: the daemon on rigs that differ from its config; the simulated delay margin."""
+
+from __future__ import annotations
+
+import pytest
+
+from balancer_daemon import cli
+from balancer_daemon.config import load_config
+from balancer_daemon.robustness import (FINER_SENSORS, VARIANTS, _keeps_ball, format_table,
+                                        parse_range, robustness_row, robustness_table,
+                                        simulated_delay_margin_s)
+
+CFG = load_config()
+
+
+def test_the_delay_margin_is_where_the_simulation_loses_the_ball():
+    """The margin design reports (scan + bisection on the lock-step model) against a plain
+    scan of unmodelled dead times in 5 ms steps: within 20 %; the linear model's margin is
+    not (it does not see the cell update and the quantiser)."""
+    margin = simulated_delay_margin_s(CFG, resolution_s=0.0025)
+    first_lost = next(d / 1000 for d in range(5, 305, 5) if not _keeps_ball(CFG, d / 1000))
+    assert 0.02 < margin < 0.3
+    assert margin == pytest.approx(first_lost, rel=0.2)
+    assert _keeps_ball(CFG, 0.8 * margin)
+
+
+def test_an_unmodelled_dead_time_loses_the_ball_a_declared_finer_grid_does_not():
+    v = {x.name: x for x in VARIANTS + FINER_SENSORS}
+    assert robustness_row(CFG, v["+60 ms dead time"])["ball_lost"]
+    fine = robustness_row(CFG, v["0.5 mm grid (declared)"])
+    assert not fine["ball_lost"] and fine["settling_time_s"] < 0.6
+
+
+def test_variants_keep_the_daemon_belief_unless_declared():
+    dead = VARIANTS[2]
+    daemon, plant = dead.configs(CFG)
+    assert daemon is CFG and plant.servo.dead_time_s == pytest.approx(0.06)
+    daemon, plant = FINER_SENSORS[1].configs(CFG)
+    assert daemon.sensor.pitch_m == plant.sensor.pitch_m == 0.0001
+
+
+def test_format_table_marks_lost_and_unsettled():
+    text = format_table([{"rig": "r", "settling_time_s": None, "overshoot_pct": 5.0,
+                          "hold_rms_mm": 1.0, "ball_lost": True}])
+    assert "| r | never | 5.0 % | 1.00 mm | yes |" in text
+
+
+@pytest.mark.parametrize("text", ["0.06", "a,b", "0.06,0.01", "-1,2", "nan,1"])
+def test_parse_range_refuses_nonsense(text):
+    with pytest.raises(ValueError, match="--x must be"):
+        parse_range(text, "--x")
+
+
+def test_design_with_a_bad_range_is_one_line(capsys):
+    assert cli.main(["design", "--dead-time-range", "0.06"]) == 2
+    err = capsys.readouterr().err
+    assert "--dead-time-range must be LO,HI" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_the_whole_table_runs():
+    rows = robustness_table(CFG)
+    assert len(rows) == len(VARIANTS) + len(FINER_SENSORS)
+    assert not rows[0]["ball_lost"] and rows[0]["settling_time_s"] < 0.6
