@@ -10,7 +10,6 @@ rig time.
 from __future__ import annotations
 
 import json
-import math
 
 import pytest
 import yaml
