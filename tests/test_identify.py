@@ -181,3 +181,41 @@ def test_random_moves_stay_inside_their_span_and_alternate():
         moving[0] += ax != 0
         moving[1] += ay != 0
     assert min(moving) > 500
+
+
+def test_identify_over_a_pty_in_real_time(tmp_path):
+    """The same experiment over a pty against `balancer simrig` (a shortened one: the full
+    run is ~40 s): it finishes and finds the swapped axes and the offset."""
+    import subprocess
+    import sys
+
+    from balancer_daemon.clock import MonotonicClock
+    from balancer_daemon.link import Link
+    from balancer_daemon.runner import Runner
+
+    data = yaml.safe_load(open(CFG.source))
+    data["sensor"]["axes"] = "y,x"
+    data["servo"]["zero_offset_rad"] = [0.01, 0.0]
+    plant = tmp_path / "plant.yaml"
+    plant.write_text(yaml.safe_dump(data))
+    link_path = tmp_path / "rig"
+    child = subprocess.Popen([sys.executable, "-m", "balancer_daemon.cli", "simrig", "--config",
+                              str(plant), "--link", str(link_path), "--duration", "30"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    clock = MonotonicClock()
+    try:
+        t0 = clock.now()
+        while not link_path.exists():
+            assert child.poll() is None and clock.now() - t0 < 15.0, "simrig did not start"
+            clock.sleep_until(clock.now() + 0.01)
+        link = Link.from_config(CFG.serial, str(link_path), clock=clock)
+        loop = IdentifyLoop(CFG, IdentifySettings(balance_s=1.5, excite_s=4.0))
+        Runner(loop, link, clock, 1.0 / CFG.controller.rate_hz).run(20.0, lambda: loop.done)
+        link.level_and_close()
+    finally:
+        child.terminate()
+        child.wait(10)
+    assert loop.phase == "done", loop.failure
+    res = analyse(loop)
+    assert res.axes == "y,x"
+    assert res.x.zero_offset_rad == pytest.approx(0.01, abs=0.004)

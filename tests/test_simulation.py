@@ -217,3 +217,13 @@ def test_a_bad_plant_config_is_one_line(tmp_path, capsys):
     assert cli.main(["sim", "--plant-config", str(tmp_path / "nope.yaml")]) == 2
     err = capsys.readouterr().err
     assert "nope.yaml: no such file" in err and len(err.strip().splitlines()) == 1
+
+
+def test_sensor_outliers_exercise_the_gate(cfg):
+    """A rig whose grid reports 2 % spurious positions: the estimator gates them out (the
+    daemon is not told) and the ball is held."""
+    plant = cfg.replace(**{"sensor.outlier_prob": 0.02})
+    result = run_lockstep(cfg, "hold", plant_cfg=plant)
+    m = score(cfg, "hold", result)
+    assert not m["ball_lost"] and m["steady_state_rms_mm"] < 1.0
+    assert result.records[-1].outliers > 0.01 * len(result.records)
