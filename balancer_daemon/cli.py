@@ -56,6 +56,13 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+def _add_firmware(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--firmware", choices=("python", "native", "avr"), default="python",
+                   help="the simulated rig's firmware: python (the emulator, default) or native "
+                        "(the C firmware core of firmware_protocol/c, built with gcc on first use) or "
+                        "avr (the ATmega328P image itself under simavr)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="balancer",
@@ -105,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plant-config", metavar="FILE",
                    help="simulate the rig described by FILE (how the rig IS) while the daemon "
                         "runs with --config (what it BELIEVES); default: the same file")
+    _add_firmware(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("identify", help="measure the rig: axes, zero offsets, dead time, lag, ...",
@@ -134,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds (default: run until stopped)")
     p.add_argument("--truth", metavar="FILE", help="write the true ball trajectory as CSV on exit")
     p.add_argument("--epoch", type=float, default=None, help=argparse.SUPPRESS)  # CLOCK_MONOTONIC t=0
+    _add_firmware(p)
     p.set_defaults(func=cmd_simrig)
 
     p = sub.add_parser("run", help="run the controller against a rig (real or simulated)",

@@ -34,7 +34,7 @@ from .link import Link
 from .loop import ControlLoop
 from .runner import Runner
 from .sim import metrics as M
-from .sim.firmware import FirmwareEmulator
+from .sim.native_firmware import make_firmware
 from .sim.loopback import loopback_pair
 from .sim.rig import SimulatedRig
 from .sim.scenarios import SCENARIOS, Scenario, get_scenario
@@ -77,11 +77,12 @@ class RunResult:
 def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, loop_factory: Callable | None = None,
                  progress: Callable[[float, float], None] | None = None,
-                 plant_cfg=None) -> RunResult:
+                 plant_cfg=None, firmware_kind: str = "python") -> RunResult:
     """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
 
     ``cfg`` is what the daemon believes; ``plant_cfg`` how the simulated rig is (``cfg`` by
     default).  ``progress(sim_t, duration)``, if given, is called about every simulated 10 s.
+    ``firmware_kind``: ``"python"`` (the emulator) or ``"native"`` (the C firmware core).
     """
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
@@ -91,7 +92,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     clock = VirtualClock(0.0)
     host_end, device_end = loopback_pair()
     rig = SimulatedRig(plant_cfg, *sc.world.initial, seed=seed)
-    firmware = FirmwareEmulator(plant_cfg, rig, send=device_end.write)
+    firmware = make_firmware(firmware_kind, plant_cfg, rig, send=device_end.write)
     link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
                             opener=lambda url, baud: host_end)
     loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc), t0=0.0)
@@ -128,7 +129,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
 
 def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, config_path: str | None = None,
-                 lead_s: float = 1.0) -> RunResult:
+                 lead_s: float = 1.0, firmware_kind: str = "python") -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
     the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC.
 
@@ -144,7 +145,8 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         epoch = clock.now() + lead_s            # scenario t = 0 for both processes
         cmd = [sys.executable, "-m", "balancer_daemon.cli", "simrig", "--link", str(link_path),
                "--scenario", sc.name, "--seed", str(seed), "--truth", str(truth_path),
-               "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0)]
+               "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0),
+               "--firmware", firmware_kind]
         if config_path:
             cmd += ["--config", str(config_path)]
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -265,14 +267,15 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: str, mode: str, duration, seed, plant_cfg=None):
+def _run(cfg, name: str, mode: str, duration, seed, plant_cfg=None,
+         firmware_kind: str = "python"):
     plant = cfg if plant_cfg is None else plant_cfg
     if mode == "lockstep":
         long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
         return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
-                            plant_cfg=plant)
+                            plant_cfg=plant, firmware_kind=firmware_kind)
     source = plant.source if plant.source and os.path.exists(plant.source) else None
-    return run_realtime(cfg, name, duration, seed, config_path=source)
+    return run_realtime(cfg, name, duration, seed, config_path=source, firmware_kind=firmware_kind)
 
 
 def _plant(args):
@@ -310,8 +313,13 @@ def run_scenario_command(cfg, args) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
+    from .sim.native_firmware import NativeFirmwareError
     plant = _plant(args)
-    result = _run(cfg, args.scenario, args.mode, args.duration, args.seed, plant)
+    try:
+        result = _run(cfg, args.scenario, args.mode, args.duration, args.seed, plant,
+                      getattr(args, "firmware", "python"))
+    except NativeFirmwareError as exc:
+        raise UsageError(str(exc)) from None
     metrics = score(cfg, args.scenario, result)
     text = sys.stderr if "-" in (args.json, args.csv) else sys.stdout  # stdout carries data
     if plant is not None:
@@ -355,7 +363,7 @@ def identify_lockstep(cfg, plant_cfg=None, settings=None, seed: int | None = Non
     clock = VirtualClock(0.0)
     host_end, device_end = loopback_pair()
     rig = SimulatedRig(plant_cfg, *initial, seed=seed)
-    firmware = FirmwareEmulator(plant_cfg, rig, send=device_end.write)
+    firmware = make_firmware("python", plant_cfg, rig, send=device_end.write)
     link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
                             opener=lambda url, baud: host_end)
     loop = IdentifyLoop(cfg, settings or IdentifySettings(seed=seed))
