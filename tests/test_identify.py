@@ -144,8 +144,11 @@ def test_cli_identify_against_a_simulated_rig(tmp_path, capsys):
     plant = tmp_path / "plant.yaml"
     plant.write_text(yaml.safe_dump(data))
     out = tmp_path / "out.yaml"
-    assert cli.main(["identify", "--plant-config", str(plant), "--write", str(out), "--json"]) == 0
+    png = tmp_path / "fit.png"
+    assert cli.main(["identify", "--plant-config", str(plant), "--write", str(out), "--json",
+                     "--plot", str(png)]) == 0
     cap = capsys.readouterr()
+    assert png.read_bytes()[:4] == b"\x89PNG"
     doc = json.loads(cap.out)
     assert doc["changes"]["sensor.axes"] == "-x,y"
     assert "sensor.axes: x,y -> -x,y" in cap.err
