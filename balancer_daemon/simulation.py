@@ -47,10 +47,11 @@ __all__ = ["Scenario", "SCENARIOS", "RunResult", "run_lockstep", "run_realtime",
 TICK_PHASE_S = 0.0005
 
 
-def trajectory_of(scenario: Scenario | str) -> tr.Trajectory:
-    """A fresh trajectory object for a registry entry (what the daemon follows)."""
+def trajectory_of(scenario: Scenario | str, cfg=None) -> tr.Trajectory:
+    """A fresh trajectory object for a registry entry (what the daemon follows); ``cfg``
+    gives planned shapes (``limits="rig"``) the rig's limits."""
     spec = get_scenario(scenario).trajectory
-    return tr.build(spec.kind, spec.args)
+    return tr.build(spec.kind, spec.args, cfg)
 
 
 @dataclass
@@ -95,7 +96,7 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     firmware = make_firmware(firmware_kind, plant_cfg, rig, send=device_end.write)
     link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock,
                             opener=lambda url, baud: host_end)
-    loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc), t0=0.0)
+    loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc, cfg), t0=0.0)
     runner = Runner(loop, link, clock, period)
     firmware.boot(0.0)
     kicks = list(sc.kicks)
@@ -153,7 +154,7 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
         try:
             _wait_for(link_path, child, clock, timeout_s=15.0)
             link = Link.from_config(cfg.serial, str(link_path), clock=clock)
-            loop = ControlLoop(cfg, trajectory_of(sc), t0=epoch)
+            loop = ControlLoop(cfg, trajectory_of(sc, cfg), t0=epoch)
             records: list = []
             runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=records.append)
             # handshake and level before the scenario starts, then the scored part
@@ -267,11 +268,11 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: str, mode: str, duration, seed, plant_cfg=None,
+def _run(cfg, name: "str | Scenario", mode: str, duration, seed, plant_cfg=None,
          firmware_kind: str = "python"):
     plant = cfg if plant_cfg is None else plant_cfg
     if mode == "lockstep":
-        long_run = (duration or SCENARIOS[name].duration_s) >= 60.0
+        long_run = (duration or get_scenario(name).duration_s) >= 60.0
         return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
                             plant_cfg=plant, firmware_kind=firmware_kind)
     source = plant.source if plant.source and os.path.exists(plant.source) else None
@@ -284,6 +285,21 @@ def _plant(args):
 
     path = getattr(args, "plant_config", None)
     return load_config(path) if path else None
+
+
+def _sized(cfg, args, text=None):
+    """The scenario of ``args``, resized by its size options (balancer_daemon.sizing); what
+    was resized is said on ``text`` (default stdout)."""
+    from .sizing import size_options, size_scenario
+
+    sc, notes = size_scenario(args.scenario, cfg, **size_options(args))
+    if getattr(args, "mode", "lockstep") == "realtime" and sc.world != get_scenario(args.scenario).world:
+        # the simulated rig in its own process builds the registry's world by name
+        notes.append("realtime: the simulated rig starts the ball where the registry's "
+                     f"{sc.name} does; the daemon first brings it to the start")
+    for n in notes:
+        print(f"  {n}", file=text or sys.stdout)
+    return sc
 
 
 def _outputs(cfg, result: RunResult, metrics: dict, json_path=None, csv_path=None, plot_path=None):
@@ -314,14 +330,16 @@ def run_scenario_command(cfg, args) -> int:
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     from .sim.native_firmware import NativeFirmwareError
+
+    text = sys.stderr if "-" in (args.json, args.csv) else sys.stdout  # stdout carries data
+    sc = _sized(cfg, args, text)
     plant = _plant(args)
     try:
-        result = _run(cfg, args.scenario, args.mode, args.duration, args.seed, plant,
+        result = _run(cfg, sc, args.mode, args.duration, args.seed, plant,
                       getattr(args, "firmware", "python"))
     except NativeFirmwareError as exc:
         raise UsageError(str(exc)) from None
-    metrics = score(cfg, args.scenario, result)
-    text = sys.stderr if "-" in (args.json, args.csv) else sys.stdout  # stdout carries data
+    metrics = score(cfg, sc, result)
     if plant is not None:
         print(f"simulated rig: {plant.source}; the daemon believes {cfg.source}", file=text)
     print(format_summary(metrics), file=text)

@@ -21,7 +21,7 @@ from balancer_daemon.identify import (IdentifyLoop, IdentifySettings, RandomMove
 from balancer_daemon.model import per_axis
 from balancer_daemon.simulation import identify_lockstep, run_lockstep, score
 
-CFG = load_config()
+
 
 #: (name, the rig's hidden differences)
 RIGS = [
@@ -34,17 +34,17 @@ RIGS = [
 ]
 
 
-def _identify(over, seed=0):
-    plant = CFG.replace(**over)
-    loop, rig = identify_lockstep(CFG, plant, seed=seed)
+def _identify(cfg, over, seed=0):
+    plant = cfg.replace(**over)
+    loop, rig = identify_lockstep(cfg, plant, seed=seed)
     assert loop.phase == "done", loop.failure
     assert rig.fell_off_at is None
     return plant, loop, analyse(loop)
 
 
-def _check_accuracy(plant, loop, res):
-    changes = config_changes(CFG, res)
-    ident = CFG.replace(**{k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()})
+def _check_accuracy(cfg, plant, loop, res):
+    changes = config_changes(cfg, res)
+    ident = cfg.replace(**{k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()})
     assert ident.sensor.axes == plant.sensor.axes.replace(" ", "")
     true_lag = per_axis(plant.servo.time_constant_s)
     for k, fit in enumerate((res.x, res.y)):
@@ -55,13 +55,13 @@ def _check_accuracy(plant, loop, res):
 
 
 @pytest.mark.parametrize("name,over", RIGS[:2], ids=[r[0] for r in RIGS[:2]])
-def test_identify_finds_what_the_rig_hides(name, over):
-    plant, loop, res = _identify(over)
-    _check_accuracy(plant, loop, res)
+def test_identify_finds_what_the_rig_hides(cfg, name, over):
+    plant, loop, res = _identify(cfg, over)
+    _check_accuracy(cfg, plant, loop, res)
 
 
-def test_identify_measures_play_and_noise():
-    plant, loop, res = _identify(RIGS[1][1])
+def test_identify_measures_play_and_noise(cfg):
+    plant, loop, res = _identify(cfg, RIGS[1][1])
     assert res.noise_m == pytest.approx(0.0005, rel=0.2)
     # the play is seen (the grid search is coarse: 4 mrad steps; the servo deadband adds)
     assert 0.004 <= 0.5 * (res.x.backlash_rad + res.y.backlash_rad) <= 0.02
@@ -76,33 +76,33 @@ _SWEEP = [pytest.param(name, over, seed, id=f"{name}-{seed}", marks=(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name,over,seed", _SWEEP)
-def test_identify_accuracy_sweep(name, over, seed):
-    plant, loop, res = _identify(over, seed)
-    _check_accuracy(plant, loop, res)
+def test_identify_accuracy_sweep(cfg, name, over, seed):
+    plant, loop, res = _identify(cfg, over, seed)
+    _check_accuracy(cfg, plant, loop, res)
 
 
 @pytest.mark.xfail(strict=True, reason="measured 0.6155 s / 1.8 % with the identified config "
                    "(0.41 s with the rig's true values): the lock-step firmware emulator applies "
                    "a SERVO only at its next event, 4.5 ms late, which identify rightly measures "
                    "and the default gains do not tolerate; see notes/bringup.md")
-def test_identify_then_balance_on_the_rig_it_measured(tmp_path):
+def test_identify_then_balance_on_the_rig_it_measured(cfg, tmp_path):
     """Done when: identify a rig with hidden differences, write the config, and the daemon with
     that config meets the nominal step targets (settling <= 0.6 s, overshoot <= 3 %) there."""
     over = {"servo.dead_time_s": 0.012, "servo.time_constant_s": 0.03, "sensor.axes": "y,-x",
             "servo.zero_offset_rad": [0.015, -0.01]}
-    plant, loop, res = _identify(over)
+    plant, loop, res = _identify(cfg, over)
     out = tmp_path / "identified.yaml"
-    lines = write_config(CFG.source, str(out), config_changes(CFG, res))
+    lines = write_config(cfg.source, str(out), config_changes(cfg, res))
     assert any(line.startswith("sensor.axes: x,y -> y,-x") for line in lines)
     ident = load_config(out)
-    unaware = score(CFG, "step", run_lockstep(CFG, "step", plant_cfg=plant))
+    unaware = score(cfg, "step", run_lockstep(cfg, "step", plant_cfg=plant))
     aware = score(ident, "step", run_lockstep(ident, "step", plant_cfg=plant))
     assert unaware["ball_lost"]
     assert not aware["ball_lost"]
     assert aware["settling_time_s"] <= 0.6 and aware["overshoot_pct"] <= 3.0
 
 
-def test_identify_write_design_then_balance_on_the_rig_it_measured(tmp_path):
+def test_identify_write_design_then_balance_on_the_rig_it_measured(cfg, tmp_path):
     """Done when, the bring-up as a user does it: identify a rig with hidden differences,
     write the config, let ``balancer design`` propose gains for it (written too), and the
     daemon with that config meets the nominal step targets (<= 0.6 s, <= 3 %) on that rig."""
@@ -110,36 +110,36 @@ def test_identify_write_design_then_balance_on_the_rig_it_measured(tmp_path):
 
     over = {"servo.dead_time_s": 0.012, "servo.time_constant_s": 0.03, "sensor.axes": "y,-x",
             "servo.zero_offset_rad": [0.015, -0.01]}
-    plant, loop, res = _identify(over)
+    plant, loop, res = _identify(cfg, over)
     out = tmp_path / "identified.yaml"
-    changes = config_changes(CFG, res)
-    write_config(CFG.source, str(out), changes)
+    changes = config_changes(cfg, res)
+    write_config(cfg.source, str(out), changes)
     ident = load_config(out)
     d = propose_gains(ident, 0.55, 1.0)
     changes.update({"controller.kp": round(d.kp, 2), "controller.ki": round(d.ki, 2),
                     "controller.kd": round(d.kd, 2)})
-    write_config(CFG.source, str(out), changes)
+    write_config(cfg.source, str(out), changes)
     tuned = load_config(out)
     m = score(tuned, "step", run_lockstep(tuned, "step", plant_cfg=plant))
     assert not m["ball_lost"]
     assert m["settling_time_s"] <= 0.6 and m["overshoot_pct"] <= 3.0
 
 
-def test_write_keeps_comments_and_layout(tmp_path):
+def test_write_keeps_comments_and_layout(cfg, tmp_path):
     out = tmp_path / "w.yaml"
-    lines = write_config(CFG.source, str(out), {"servo.zero_offset_rad": [0.01, -0.002],
+    lines = write_config(cfg.source, str(out), {"servo.zero_offset_rad": [0.01, -0.002],
                                                 "servo.dead_time_s": 0.0, "estimator.dead_time_s": None})
     text = out.read_text()
     assert lines == ["servo.zero_offset_rad: [0.0, 0.0] -> [0.01, -0.002]"]  # unchanged keys are not listed
     assert "# balancer configuration: the REFERENCE RIG." in text
     assert "zero_offset_rad: [0.01, -0.002]" in text and "dead_time_s: null" in text
     assert load_config(out).servo.zero_offset_rad == (0.01, -0.002)
-    original = open(CFG.source).read().splitlines()
+    original = open(cfg.source).read().splitlines()
     assert len(text.splitlines()) == len(original)
 
 
-def test_cli_identify_against_a_simulated_rig(tmp_path, capsys):
-    data = yaml.safe_load(open(CFG.source))
+def test_cli_identify_against_a_simulated_rig(cfg, tmp_path, capsys):
+    data = yaml.safe_load(open(cfg.source))
     data["sensor"]["axes"] = "-x,y"
     plant = tmp_path / "plant.yaml"
     plant.write_text(yaml.safe_dump(data))
@@ -155,8 +155,8 @@ def test_cli_identify_against_a_simulated_rig(tmp_path, capsys):
     assert load_config(out).sensor.axes == "-x,y"
 
 
-def test_no_ball_stops_with_one_line():
-    loop = IdentifyLoop(CFG, IdentifySettings(wait_s=0.5))
+def test_no_ball_stops_with_one_line(cfg):
+    loop = IdentifyLoop(cfg, IdentifySettings(wait_s=0.5))
     loop.link_up(0.0)
     for k in range(200):
         cmd, _ = loop.step(k * 0.005, None)
@@ -165,10 +165,10 @@ def test_no_ball_stops_with_one_line():
         analyse(loop)
 
 
-def test_a_rig_beyond_the_gentle_loop_is_stopped_safely():
+def test_a_rig_beyond_the_gentle_loop_is_stopped_safely(cfg):
     # a plate 0.1 rad off level: the ball runs off during the tilt test or is caught too late
-    plant = CFG.replace(**{"servo.zero_offset_rad": [0.1, 0.1], "servo.dead_time_s": 0.15})
-    loop, rig = identify_lockstep(CFG, plant, max_s=20.0)
+    plant = cfg.replace(**{"servo.zero_offset_rad": [0.1, 0.1], "servo.dead_time_s": 0.15})
+    loop, rig = identify_lockstep(cfg, plant, max_s=20.0)
     assert loop.phase == "failed"
     assert loop.failure and "\n" not in loop.failure
 
@@ -186,7 +186,7 @@ def test_random_moves_stay_inside_their_span_and_alternate():
     assert min(moving) > 500
 
 
-def test_identify_over_a_pty_in_real_time(tmp_path):
+def test_identify_over_a_pty_in_real_time(cfg, tmp_path):
     """The same experiment over a pty against `balancer simrig` (a shortened one: the full
     run is ~40 s): it finishes and finds the swapped axes and the offset."""
     import subprocess
@@ -196,7 +196,7 @@ def test_identify_over_a_pty_in_real_time(tmp_path):
     from balancer_daemon.link import Link
     from balancer_daemon.runner import Runner
 
-    data = yaml.safe_load(open(CFG.source))
+    data = yaml.safe_load(open(cfg.source))
     data["sensor"]["axes"] = "y,x"
     data["servo"]["zero_offset_rad"] = [0.01, 0.0]
     plant = tmp_path / "plant.yaml"
@@ -211,9 +211,9 @@ def test_identify_over_a_pty_in_real_time(tmp_path):
         while not link_path.exists():
             assert child.poll() is None and clock.now() - t0 < 15.0, "simrig did not start"
             clock.sleep_until(clock.now() + 0.01)
-        link = Link.from_config(CFG.serial, str(link_path), clock=clock)
-        loop = IdentifyLoop(CFG, IdentifySettings(balance_s=1.5, excite_s=4.0))
-        Runner(loop, link, clock, 1.0 / CFG.controller.rate_hz).run(20.0, lambda: loop.done)
+        link = Link.from_config(cfg.serial, str(link_path), clock=clock)
+        loop = IdentifyLoop(cfg, IdentifySettings(balance_s=1.5, excite_s=4.0))
+        Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz).run(20.0, lambda: loop.done)
         link.level_and_close()
     finally:
         child.terminate()

@@ -237,9 +237,7 @@ def test_backlash_output_waits_inside_the_gap_then_follows():
     assert b.rate(-2.0) == -2.0
 
 
-def test_per_axis_time_constant_from_config():
-    from balancer_daemon.config import load_config
-
-    cfg = load_config().replace(**{"servo.time_constant_s": [0.02, 0.05]})
+def test_per_axis_time_constant_from_config(cfg):
+    cfg = cfg.replace(**{"servo.time_constant_s": [0.02, 0.05]})
     assert Servo.from_config(cfg, axis=0).tau == 0.02
     assert Servo.from_config(cfg, axis=1).tau == 0.05
