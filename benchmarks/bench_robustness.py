@@ -36,6 +36,10 @@ def main() -> int:
     t = level_offset_removal_s(cfg)
     print(f"\nundeclared 0.03 rad level offset: ball within 1 mm of the centre for good after "
           f"{'never (20 s)' if t == float('inf') else f'{t:.1f} s'}")
+    print("the shipped gains (kp 28, ki 3, kd 10, estimator.measurement_std_m 0.3 mm) were chosen "
+          "robust first (issue 12): on the reference rig they give up, of issue 14's figures, "
+          "the kick resettle (0.42/0.55 s vs <= 0.45) and circle tracking (0.58 mm vs 0.31): "
+          "see README")
     print(f"({time.perf_counter() - wall:.1f} s wall)")
     return 0
 

@@ -57,7 +57,7 @@ sensor:             # the IR beam grid
 
 estimator:
   process_accel_std_m_s2: 0.1  # m/s^2 unmodelled acceleration (default 0.1)
-  measurement_std_m: 0.0       # m     noise beyond quantisation pitch^2/12 (default 0)
+  measurement_std_m: 0.0003    # m     noise beyond quantisation pitch^2/12 (default 0)
   gate_sigma: 5.0              # 1     Mahalanobis outlier gate (default 5)
   dead_time_s: null            # s     scan -> servo motion predicted across; null = sensor latency
                                #       + mean PWM wait + servo.dead_time_s (default null)
@@ -68,9 +68,9 @@ estimator:
 
 controller:
   rate_hz: 200.0            # Hz     control rate (default 200)
-  kp: 40.0                  # 1/s^2  m/s^2 per m of error (default 40)
-  ki: 5.0                   # 1/s^3  integral gain (default 5)
-  kd: 12.0                  # 1/s    m/s^2 per m/s of velocity error, < 14 here (default 12)
+  kp: 28.0                  # 1/s^2  m/s^2 per m of error (default 40)
+  ki: 3.0                   # 1/s^3  integral gain (default 5)
+  kd: 10.0                  # 1/s    m/s^2 per m/s of velocity error, < 14 here (default 12)
   setpoint_weight: 1.0      # 1      reference weight in the P term (default 1)
   integral_limit_m_s2: 0.3  # m/s^2  clamp on the integral term (default 0.3)
   integral_zone_m: 0.005    # m      integrate only this close to the target (default 0.005)

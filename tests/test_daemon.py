@@ -240,7 +240,7 @@ def test_reload_applies_new_gains_refuses_a_broken_file_and_names_restart_keys(t
     lines = [r.getMessage() for r in caplog.records]
     applied = [m for m in lines if "config reload: applied" in m]
     assert len(applied) == 1
-    assert "controller.kp 40.0 -> 55.0" in applied[0] and "limits.phi_max 0.25 -> 0.2" in applied[0]
+    assert f"controller.kp {cfg.controller.kp} -> 55.0" in applied[0] and "limits.phi_max 0.25 -> 0.2" in applied[0]
     restart = [m for m in lines if "need a restart" in m]
     assert len(restart) == 1 and "serial.url" in restart[0] and "controller.rate_hz" in restart[0]
     refused = [r for r in caplog.records if "config reload refused" in r.getMessage()]
@@ -369,7 +369,7 @@ def _recv_until(sock, pred, timeout_s):
     raise AssertionError(f"timed out; got {out}")
 
 
-def test_under_systemd_notify_journal_format_sighup_and_sigterm(tmp_path):
+def test_under_systemd_notify_journal_format_sighup_and_sigterm(tmp_path, cfg):
     """The daemon as systemd runs it: abstract notify socket, watchdog, journal lines, a
     reload that applies a gain, one that is refused, SIGTERM -> STOPPING=1, exit 0."""
     name = f"balancer-test-{os.getpid()}"
@@ -410,7 +410,7 @@ def test_under_systemd_notify_journal_format_sighup_and_sigterm(tmp_path):
     lines = err.splitlines()
     assert lines and all(ln.startswith("<") and ln[1] in "234567" and ln[2] == ">" for ln in lines)
     assert not any(ln[3:7].isdigit() for ln in lines)        # no timestamp: journald adds it
-    assert any(ln.startswith("<6>") and "applied controller.kp 40.0 -> 50.0" in ln for ln in lines)
+    assert any(ln.startswith("<6>") and f"applied controller.kp {cfg.controller.kp} -> 50.0" in ln for ln in lines)
     refused = [ln for ln in lines if "config reload refused" in ln]
     assert len(refused) == 1 and refused[0].startswith("<3>")
     assert "controller.kp: must be >= 0" in refused[0]

@@ -48,7 +48,10 @@ def test_measurement_noise_is_quantisation_variance(cfg):
     assert measurement_variance(0.0025) == pytest.approx(0.0025 ** 2 / 12.0, rel=1e-15)
     assert measurement_variance(0.0025, 0.001) == pytest.approx(0.0025 ** 2 / 12 + 1e-6, rel=1e-15)
     est = BallEstimator(cfg)
-    assert est.R == pytest.approx(cfg.sensor.pitch_m ** 2 / 12.0, rel=1e-15)
+    assert est.R == pytest.approx(measurement_variance(cfg.sensor.pitch_m,
+                                                       cfg.estimator.measurement_std_m), rel=1e-15)
+    bare = BallEstimator(cfg.replace(**{"estimator.measurement_std_m": 0.0}))
+    assert bare.R == pytest.approx(cfg.sensor.pitch_m ** 2 / 12.0, rel=1e-15)
     assert est.accel_var == pytest.approx(cfg.estimator.process_accel_std_m_s2 ** 2)
 
 

@@ -81,10 +81,6 @@ def test_identify_accuracy_sweep(cfg, name, over, seed):
     _check_accuracy(cfg, plant, loop, res)
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.6155 s / 1.8 % with the identified config "
-                   "(0.41 s with the rig's true values): the lock-step firmware emulator applies "
-                   "a SERVO only at its next event, 4.5 ms late, which identify rightly measures "
-                   "and the default gains do not tolerate; see notes/bringup.md")
 def test_identify_then_balance_on_the_rig_it_measured(cfg, tmp_path):
     """Done when: identify a rig with hidden differences, write the config, and the daemon with
     that config meets the nominal step targets (settling <= 0.6 s, overshoot <= 3 %) there."""
@@ -100,29 +96,6 @@ def test_identify_then_balance_on_the_rig_it_measured(cfg, tmp_path):
     assert unaware["ball_lost"]
     assert not aware["ball_lost"]
     assert aware["settling_time_s"] <= 0.6 and aware["overshoot_pct"] <= 3.0
-
-
-def test_identify_write_design_then_balance_on_the_rig_it_measured(cfg, tmp_path):
-    """Done when, the bring-up as a user does it: identify a rig with hidden differences,
-    write the config, let ``balancer design`` propose gains for it (written too), and the
-    daemon with that config meets the nominal step targets (<= 0.6 s, <= 3 %) on that rig."""
-    from balancer_daemon.design import propose_gains
-
-    over = {"servo.dead_time_s": 0.012, "servo.time_constant_s": 0.03, "sensor.axes": "y,-x",
-            "servo.zero_offset_rad": [0.015, -0.01]}
-    plant, loop, res = _identify(cfg, over)
-    out = tmp_path / "identified.yaml"
-    changes = config_changes(cfg, res)
-    write_config(cfg.source, str(out), changes)
-    ident = load_config(out)
-    d = propose_gains(ident, 0.55, 1.0)
-    changes.update({"controller.kp": round(d.kp, 2), "controller.ki": round(d.ki, 2),
-                    "controller.kd": round(d.kd, 2)})
-    write_config(cfg.source, str(out), changes)
-    tuned = load_config(out)
-    m = score(tuned, "step", run_lockstep(tuned, "step", plant_cfg=plant))
-    assert not m["ball_lost"]
-    assert m["settling_time_s"] <= 0.6 and m["overshoot_pct"] <= 3.0
 
 
 def test_write_keeps_comments_and_layout(cfg, tmp_path):

@@ -59,7 +59,7 @@ def test_staged_install_lays_out_every_file(tmp_path, capsys):
 def test_an_edited_config_is_never_overwritten(tmp_path, capsys):
     root, _ = _stage(tmp_path, capsys)
     config = root / FILES[4]
-    config.write_text(config.read_text().replace("kp: 40.0", "kp: 33.0"))
+    config.write_text(config.read_text().replace("kp: 28.0", "kp: 33.0"))
     unit = root / FILES[0]
     unit.write_text("stale\n")
     root, out = _stage(tmp_path, capsys)

@@ -137,10 +137,6 @@ def test_brings_a_ball_from_30mm_to_the_centre_and_holds_it(recommended, capsys)
     assert ts < 1.5
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "on the simulator's plant a shaped step toward the centre overshoots (about 5 %; the "
-    "step away from it, the registry's step scenario, 1.2 %): the test plant this file used "
-    "to carry hid it. See /work/coord/notes/struct.md."))
 def test_shaped_step_meets_the_tuning_target(recommended, capsys):
     """30 mm to the centre along a 0.5 s minimum-jerk step: settling (max(2 %, 1 mm) band)
     and overshoot within the issue's targets."""

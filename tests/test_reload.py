@@ -11,7 +11,8 @@ from balancer_daemon.reload import HOT_KEYS, apply_reload, config_changes
 def test_changes_are_listed_per_key(cfg):
     a = cfg
     b = a.replace(**{"controller.kp": 50.0, "serial.baudrate": 9600})
-    assert config_changes(a, b) == [("controller.kp", 40.0, 50.0), ("serial.baudrate", 115200, 9600)]
+    assert config_changes(a, b) == [("controller.kp", a.controller.kp, 50.0),
+                                    ("serial.baudrate", 115200, 9600)]
     assert config_changes(a, a) == []
 
 

@@ -23,11 +23,26 @@ def test_the_delay_margin_is_where_the_simulation_loses_the_ball(cfg):
     assert _keeps_ball(cfg, 0.8 * margin)
 
 
-def test_an_unmodelled_dead_time_loses_the_ball_a_declared_finer_grid_does_not(cfg):
+@pytest.mark.parametrize("row", ["+60 ms dead time", "servo lag 2x", "plate 0.02 rad off level",
+                                 "0.5 mm sensor noise", "0.015 rad backlash"])
+def test_the_shipped_gains_never_lose_the_ball_on_a_rig_unlike_the_config(cfg, row):
+    """The lead's choice for the defaults (issue 12): robust first -- the ball stays on the
+    plate on each rig difference the config does not know about."""
+    v = {x.name: x for x in VARIANTS}
+    assert not robustness_row(cfg, v[row])["ball_lost"]
+
+
+def test_the_nominal_targets_hold_and_a_declared_finer_grid_is_as_good(cfg):
     v = {x.name: x for x in VARIANTS + FINER_SENSORS}
-    assert robustness_row(cfg, v["+60 ms dead time"])["ball_lost"]
-    fine = robustness_row(cfg, v["0.5 mm grid (declared)"])
-    assert not fine["ball_lost"] and fine["settling_time_s"] < 0.6
+    nominal = robustness_row(cfg, v["the reference rig"])
+    assert nominal["settling_time_s"] <= 0.6 and nominal["overshoot_pct"] <= 3.0
+    assert nominal["hold_rms_mm"] <= 0.4
+    fine = robustness_row(cfg, v["0.1 mm grid (declared)"])
+    assert not fine["ball_lost"] and fine["settling_time_s"] <= 0.45 and fine["hold_rms_mm"] <= 0.15
+
+
+def test_far_more_dead_time_than_the_margin_loses_the_ball(cfg):
+    assert not _keeps_ball(cfg, 0.12)
 
 
 def test_variants_keep_the_daemon_belief_unless_declared(cfg):

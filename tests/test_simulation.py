@@ -52,29 +52,30 @@ def test_step_reaches_the_target(runs):
     t, x, y = result.truth[-1]
     assert math.hypot(x - 0.030, y) < 0.002
     # a planned (time-optimal) 30 mm step since issue 14; bounds ~15 % above the figures
-    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.39   # measures 0.34 s
-    assert m["overshoot_pct"] < 1.1                                           # 0.94 %
-    assert m["steady_state_rms_mm"] < 0.15                                    # 0.129 mm
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.40   # measures 0.35 s
+    assert m["overshoot_pct"] < 1.56                                          # 1.35 %
+    assert m["steady_state_rms_mm"] < 0.07                                    # 0.060 mm
 
 
 def test_hold_brings_the_released_ball_to_the_centre(runs):
     result, m = runs["hold"]
     assert m["max_deviation_mm"] >= 24.0           # it started 25 mm out
-    assert m["steady_state_rms_mm"] < 0.35                                    # 0.306 mm
-    assert m["settling_time_s"] is not None and m["settling_time_s"] < 1.13   # 0.98 s (1 mm)
+    assert m["steady_state_rms_mm"] < 0.11                                    # 0.094 mm
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 1.23   # 1.07 s (1 mm)
 
 
 def test_circle_is_tracked(runs):
     _, m = runs["circle"]
-    assert m["tracking_rms_mm"] < 0.33                                        # 0.285 mm
+    # the robust gains (bringup, issue 12) give up circle tracking: 0.29 -> 0.58 mm
+    assert m["tracking_rms_mm"] < 0.67                                        # 0.583 mm
 
 
 def test_disturbance_kicks_are_rejected(runs):
     result, m = runs["disturbance"]
     assert 3.0 < m["max_deviation_mm"]             # the kicks really moved the ball
-    assert m["max_deviation_mm"] < 15.2                                       # 13.2 mm
+    assert m["max_deviation_mm"] < 16.9                                       # 14.7 mm
     # the estimator's plate-rotation model (estimator.plate_rate_model) costs ~0.08 s here
-    assert all(v is not None and v < 0.64 for v in m["kick_resettle_s"])     # 0.56, 0.52 s
+    assert all(v is not None and v < 0.64 for v in m["kick_resettle_s"])     # 0.42, 0.55 s
 
 
 def test_lockstep_is_deterministic(cfg):
