@@ -36,6 +36,7 @@ from pathlib import Path
 
 from .clock import SinceStartClock
 from .config import ConfigError, ConfigLocation, load_config
+from .control import open_control_server
 from .link import Link, LinkEventKind, ProtocolMismatch, open_serial
 from .logs import apply_config_level
 from .loop import ControlLoop
@@ -143,6 +144,7 @@ class Service:
         self.runner: Runner | None = None
         self.buffer: TelemetryBuffer | None = None
         self.watchdog: WatchdogFeeder | None = None
+        self.control = None      # the control socket's server (docs/CONTROL.md), if any
 
     # ------------------------------------------------------------------ signals
     def install_signals(self) -> dict:
@@ -206,6 +208,9 @@ class Service:
 
         sup.on_transition = on_transition
         self.runner, self.buffer = runner, buffer
+        self.control = open_control_server(self.cfg, runner)   # live tuning, or None
+        if self.control is not None:
+            runner.on_tick = self.control.service                # a slice after every tick
         return runner
 
     def _on_link_event(self, event) -> None:
@@ -249,6 +254,8 @@ class Service:
             log.error("config reload refused, the running config stays: %s", exc)
             return
         self.cfg = apply_reload(self.runner.loop.controller, self.cfg, new, log)
+        if self.control is not None:
+            self.control.reloaded(new)   # live tuning = the file again; `save` compares with it
 
     def run(self, duration_s: float | None) -> int:
         """Probe, then run the loop until stopped or ``duration_s`` (from now) passed."""
@@ -275,6 +282,8 @@ class Service:
         finally:
             self.notifier.stopping(f"stopping: {runner.loop.supervisor.state.name}")
             runner.link.level_and_close()  # LEVEL first: never leave the plate tilted
+            if self.control is not None:
+                self.control.close()
         self._summary()
         if code == 0 and not self.reached_rig and not self.stop_requested:
             return self._never_reached(duration_s)

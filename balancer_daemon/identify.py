@@ -560,8 +560,8 @@ def write_config(src: str, dst: str, changes: dict) -> list[str]:
             doc[sec] = CommentedMap()
         node = doc[sec]
         old = node.get(key, "(default)")
-        if _same(old, value):
-            continue
+        if _same(old, value) or (key not in node and value is None):
+            continue                    # unchanged, or null where the default is null
         if isinstance(value, list):
             seq = CommentedSeq(value)
             seq.fa.set_flow_style()

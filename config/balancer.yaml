@@ -59,8 +59,8 @@ estimator:
   process_accel_std_m_s2: 0.1  # m/s^2 unmodelled acceleration (default 0.1)
   measurement_std_m: 0.0003    # m     noise beyond quantisation pitch^2/12 (default 0)
   gate_sigma: 5.0              # 1     Mahalanobis outlier gate (default 5)
-  dead_time_s: null            # s     scan -> servo motion predicted across; null = sensor latency
-                               #       + mean PWM wait + servo.dead_time_s (default null)
+  # dead_time_s:               s     scan -> servo motion predicted across; absent (null) =
+  #                                   sensor latency + mean PWM wait + servo.dead_time_s
   measurement_model: cell      #       cell (ball is in this grid cell) | gaussian (default cell)
   lost_after_missing: 10       # frames missing/absent frames before "ball lost" (default 10)
   lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)
@@ -91,3 +91,5 @@ sim:
 daemon:
   log_level: info           #        debug | info | warning | error (default info)
   telemetry_buffer_s: 30.0  # s      telemetry kept in memory (default 30)
+  control_socket: /run/balancer/control.sock  # live-tuning socket, docs/CONTROL.md ("" = none)
+  control_group: ""         #        group of the socket, mode 0660 ("" = the daemon's own)

@@ -108,7 +108,7 @@ def test_write_keeps_comments_and_layout(cfg, tmp_path):
     text = out.read_text()
     assert lines == ["servo.zero_offset_rad: [0.0, 0.0] -> [0.01, -0.002]"]  # unchanged keys are not listed
     assert "# balancer configuration: the REFERENCE RIG." in text
-    assert "zero_offset_rad: [0.01, -0.002]" in text and "dead_time_s: null" in text
+    assert "zero_offset_rad: [0.01, -0.002]" in text
     assert load_config(out).servo.zero_offset_rad == (0.01, -0.002)
     original = open(cfg.source).read().splitlines()
     assert len(text.splitlines()) == len(original)
