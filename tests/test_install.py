@@ -240,7 +240,7 @@ def test_the_installed_unit_lets_tune_save_replace_the_config(tmp_path):
 def test_install_with_config_installs_that_config_once_it_validates(tmp_path, capsys,
                                                                     reference_config_path):
     mine = tmp_path / "mine.yaml"
-    mine.write_text(reference_config_path.read_text().replace("kp: 40.0", "kp: 45.0", 1))
+    mine.write_text(reference_config_path.read_text().replace("kp: 28.0", "kp: 45.0", 1))
     assert "kp: 45.0" in mine.read_text()
     root, _ = _stage(tmp_path, capsys, "--config", str(mine))
     assert (root / FILES[4]).read_text() == mine.read_text()
