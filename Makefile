@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench robustness lint clean venv firmware-test firmware-lib firmware-avr firmware-simavr
+.PHONY: demo test test-slow bench bench-all robustness soak lint clean venv firmware-test firmware-lib firmware-avr firmware-simavr
 
 venv: $(STAMP)
 
@@ -26,12 +26,22 @@ lint: $(STAMP)
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 
+# one table: loop cost, frame-to-command latency, decoder rate, lock-step speed, closed loop
 bench: $(STAMP)
+	nice -n 10 $(PY) benchmarks/bench.py
+
+# every detailed benchmark (codec, link, loop, simulator physics, closed-loop targets)
+bench-all: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 # the README's robustness table: the daemon on rigs that differ from its config (lock-step)
 robustness: $(STAMP)
 	nice -n 10 $(PY) benchmarks/bench_robustness.py
+
+# the daemon against the pty rig in real time with light faults; SOAK_S seconds (default 600)
+SOAK_S ?= 600
+soak: $(STAMP)
+	SOAK_S=$(SOAK_S) $(PY) benchmarks/soak.py
 
 # --- reference firmware (firmware_protocol/c: portable core; firmware_protocol/arduino: AVR) ---
 FW_C      := firmware_protocol/c

@@ -57,10 +57,19 @@ def _version() -> str:
 
 
 def _add_firmware(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--firmware", choices=("python", "native", "avr"), default="python",
+    from .sim.native_firmware import FIRMWARE_KINDS
+
+    p.add_argument("--firmware", choices=FIRMWARE_KINDS, default="python",
                    help="the simulated rig's firmware: python (the emulator, default) or native "
                         "(the C firmware core of firmware_protocol/c, built with gcc on first use) or "
                         "avr (the ATmega328P image itself under simavr)")
+
+
+def _add_faults(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--faults", metavar="SPEC", default=None,
+                   help="faults of the simulated cable and rig, e.g. corrupt=0.01,drop=0.05,"
+                        "garbage=0.002,disconnect=2.0+0.5,reboot=4.0,lift=6.0+1.0,stall=x@3.0+0.3,"
+                        "latency=0.03@5.0+1.0 (times in s; see balancer_daemon/sim/faults.py)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -116,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "runs with --config (what it BELIEVES); default: the same file")
     _add_sizes(p)
     _add_firmware(p)
+    _add_faults(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("identify", help="measure the rig: axes, zero offsets, dead time, lag, ...",
@@ -145,6 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds (default: run until stopped)")
     p.add_argument("--truth", metavar="FILE", help="write the true ball trajectory as CSV on exit")
     p.add_argument("--epoch", type=float, default=None, help=argparse.SUPPRESS)  # CLOCK_MONOTONIC t=0
+    p.add_argument("--stats", metavar="FILE", help="write what the rig saw (latency, faults) as JSON on exit")
+    _add_faults(p)
     _add_firmware(p)
     p.set_defaults(func=cmd_simrig)
 
@@ -160,12 +172,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sizes(p)
     p.add_argument("--target", metavar="X_MM,Y_MM",
                    help="move the ball to this point (mm from the plate centre) by a planned "
-                        "time-optimal move, after catching it at the centre")
+                        "time-optimal move, starting 2 s into the run (the ball is caught at the "
+                        "centre first)")
     p.add_argument("--waypoints", metavar="'X,Y X,Y ...'",
                    help="planned moves through these points (mm), in order")
-    p.add_argument("--dwell-s", type=float, default=1.0, metavar="S",
-                   help="rest at each waypoint (default 1 s)")
-    p.add_argument("--loop", action="store_true", help="go round the waypoints forever")
+    p.add_argument("--dwell-s", type=float, default=None, metavar="S",
+                   help="rest at each waypoint (default 1 s; with --waypoints)")
+    p.add_argument("--loop", action="store_true",
+                   help="go round the waypoints forever (with --waypoints)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("demo", help="the `make demo` job: step and circle over a pty, with plots",

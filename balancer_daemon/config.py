@@ -188,7 +188,8 @@ class EstimatorConfig:
     measurement_model: str = _key("", "'cell': a reading means 'the ball is in this grid cell' "
                                   "(truncated Gaussian); 'gaussian': variance pitch^2/12",
                                   default="cell", choices=("cell", "gaussian"))
-    lost_after_missing: int = _key("frames", "consecutive missing/absent frames that mean ball lost",
+    lost_after_missing: int = _key("frames", "consecutive missing (NaN, gaps) frames that mean ball "
+                                   "lost (a frame with no ball at all while tracking: at once)",
                                    default=10, min=1)
     lost_after_rejected: int = _key("frames", "consecutive gated-out frames that mean ball lost",
                                     default=8, min=1)
@@ -237,6 +238,10 @@ class SimConfig:
     plant_rate_hz: float = _key("Hz", "fixed RK4 rate of the plant (a multiple of the control and "
                                 "PWM rates)", default=400.0, above=0)
     seed: int = _key("", "seed of the simulator's random generator", default=0, min=0)
+    emulate_wire: bool = _key("", "deliver the simulated rig's bytes at serial.baudrate (10 bits "
+                              "a byte) instead of at once", default=True)
+    usb_latency_s: float = _key("s", "extra latency of a USB-serial adapter on every delivery "
+                                "(its latency timer), both directions", default=0.0, min=0, max=1.0)
 
 
 @dataclass(frozen=True)

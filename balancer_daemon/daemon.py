@@ -252,8 +252,10 @@ class Service:
             new = load_config(where)
         except ConfigError as exc:
             log.error("config reload refused, the running config stays: %s", exc)
+            self.notifier.status(f"config reload refused: {exc}")
             return
         self.cfg = apply_reload(self.runner.loop.controller, self.cfg, new, log)
+        self.notifier.status(f"config reloaded from {where.path}")
         if self.control is not None:
             self.control.reloaded(new)   # live tuning = the file again; `save` compares with it
 
@@ -298,10 +300,11 @@ class Service:
     def _summary(self) -> None:
         runner = self.runner
         stats, sup, c = runner.stats, runner.loop.supervisor, runner.link.counters
-        log.info("stopped after %d ticks in state %s: %d deadline misses, late by %.3f ms on "
-                 "average, %.3f ms at most, %d resyncs", stats.ticks, sup.state.name,
-                 stats.deadline_misses, stats.mean_late_s * 1e3, stats.max_late_s * 1e3,
-                 stats.resyncs)
+        log.info("stopped after %d ticks in state %s (%d on a frame, %d on the timeout, %d "
+                 "frames missed, %d coalesced): %d deadline misses, late by %.3f ms on average, "
+                 "%.3f ms at most", stats.ticks, sup.state.name, stats.frame_ticks,
+                 stats.timeout_ticks, stats.missed_frames, stats.coalesced,
+                 stats.deadline_misses, stats.mean_late_s * 1e3, stats.max_late_s * 1e3)
         log.info("link: %d frames received, %d sent, %d CRC errors, %d sequence gaps, "
                  "%d reconnects, %d link losses, %d firmware resets", c.frames_rx, c.frames_tx,
                  c.crc_errors, c.seq_gaps, max(0, c.opens - 1), c.link_losses, c.firmware_resets)
@@ -361,6 +364,7 @@ def run_daemon_command(cfg, args) -> int:
     try:
         return _run_service(service, cfg, url, args)
     finally:
+        service.notifier.close()
         _unlock_memory()  # the process goes on (tests, callers): leave it as it was
         for signo, handler in previous.items():
             signal.signal(signo, handler)
@@ -389,17 +393,26 @@ def _trajectory(cfg, args):
     from .trajectories import build
 
     target, points = getattr(args, "target", None), getattr(args, "waypoints", None)
+    dwell_s, loop = getattr(args, "dwell_s", None), bool(getattr(args, "loop", False))
+    sizes = {k: v for k, v in sizing.size_options(args).items() if v is not None}
     if target is not None or points is not None:
         if target is not None and points is not None:
             raise UsageError("give --target or --waypoints, not both")
+        if getattr(args, "scenario", "hold") != "hold" or sizes:
+            raise UsageError("--target/--waypoints plan their own moves: drop --scenario and "
+                             "its size options")
+        if target is not None and (dwell_s is not None or loop):
+            raise UsageError("--dwell-s and --loop go with --waypoints, not --target")
         pts = [sizing.parse_point_mm(target)] if target is not None else sizing.parse_points_mm(points)
-        traj = sizing.waypoint_trajectory(cfg, pts, dwell_s=getattr(args, "dwell_s", 0.0) or 0.0,
-                                          loop=bool(getattr(args, "loop", False)))
-        print(f"balancer: {len(traj.moves)} planned move(s), {traj.duration_s:.2f} s "
-              f"from t = {sizing.START_DELAY_S:g} s", file=sys.stderr)
+        traj = sizing.waypoint_trajectory(cfg, pts, dwell_s=1.0 if dwell_s is None else dwell_s,
+                                          loop=loop)
+        log.info("%d planned move(s), %.2f s from t = %g s", len(traj.moves), traj.duration_s,
+                 sizing.START_DELAY_S)
         return traj
+    if dwell_s is not None or loop:
+        raise UsageError("--dwell-s and --loop go with --waypoints")
     sc, notes = sizing.size_scenario(args.scenario, cfg, **sizing.size_options(args))
     for n in notes:
-        print(f"balancer: {n}", file=sys.stderr)
+        log.warning("%s", n)   # a move slowed to what the rig can follow
     spec = sc.trajectory  # the scenario's reference, without its world
     return build(spec.kind, spec.args, cfg)

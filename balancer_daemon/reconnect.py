@@ -1,4 +1,10 @@
-"""When the link tries to reopen a port that failed or vanished: exponential backoff.
+"""When the link tries to reopen a port that failed or vanished.
+
+A device that has just vanished (a USB hiccup, a cable pulled and pushed back, a board
+re-enumerating after a reset) is likely back within seconds, and every 50 ms of waiting is
+50 ms of a levelled plate: it is retried every ``min_s`` for :data:`QUICK_WINDOW_S`.  One
+absent for longer (unplugged for the day) is retried with an exponential backoff up to
+``max_s``, so a missing device costs next to nothing.
 
 The link asks :meth:`ReconnectPolicy.next_attempt` when it may try again, and tells the
 policy how each attempt went (:meth:`attempt_failed`, :meth:`connected`).  All times are
@@ -9,29 +15,38 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["ReconnectPolicy"]
+__all__ = ["ReconnectPolicy", "QUICK_WINDOW_S"]
+
+#: For this long after a device vanished (or the first open failed) it is retried every
+#: ``min_s``; the backoff starts after.
+QUICK_WINDOW_S = 5.0
 
 
 class ReconnectPolicy:
-    """Exponential backoff between attempts to open the port.
+    """Quick retries for a just-vanished device, exponential backoff for a long-absent one.
 
-    Quick when a USB hub hiccups, gentle when the rig is unplugged for the day: the wait
-    starts at ``min_s``, doubles after each failure up to ``max_s``, and drops back to
-    ``min_s`` once a session is up.
+    The wait is ``min_s`` while the device has been gone less than ``quick_window_s``;
+    after that it doubles after each failure up to ``max_s``.  A session coming up resets
+    both.
 
     Parameters
     ----------
     min_s, max_s : float
         Bounds of the wait between two attempts, s (``0 < min_s <= max_s``).
+    quick_window_s : float
+        How long after the loss the device is retried every ``min_s``, s.
     """
 
-    __slots__ = ("min_s", "max_s", "_delay_s", "_next_s", "attempts")
+    __slots__ = ("min_s", "max_s", "quick_window_s", "_delay_s", "_next_s", "_gone_since",
+                 "attempts")
 
-    def __init__(self, min_s: float, max_s: float):
+    def __init__(self, min_s: float, max_s: float, quick_window_s: float = QUICK_WINDOW_S):
         self.min_s = float(min_s)
         self.max_s = float(max_s)
+        self.quick_window_s = float(quick_window_s)
         self._delay_s = self.min_s
         self._next_s = -math.inf  # the first attempt is due at once
+        self._gone_since: float | None = None  # when the device was lost (None: connected)
         #: Attempts started so far (the first open included).
         self.attempts = 0
 
@@ -54,10 +69,14 @@ class ReconnectPolicy:
 
         Returns the time of the next attempt, s.
         """
+        if self._gone_since is None:
+            self._gone_since = now
         self._next_s = now + self._delay_s
-        self._delay_s = min(self.max_s, self._delay_s * 2.0)
+        if now - self._gone_since >= self.quick_window_s:
+            self._delay_s = min(self.max_s, self._delay_s * 2.0)
         return self._next_s
 
     def connected(self) -> None:
-        """A session came up: the next failure waits ``min_s`` again."""
+        """A session came up: the next loss starts quick again."""
         self._delay_s = self.min_s
+        self._gone_since = None

@@ -4,6 +4,14 @@ The loop is pure; this is the small impure shell around it, and it is the same s
 rig, against the simulated rig behind a pty, and in lock-step virtual time: only the clock
 and the link it is given differ.
 
+The sensor is the clock: :meth:`Runner.run` blocks on the port (``link.wait_until``) and runs
+one tick per BALL frame, as soon as it is decoded.  If no frame comes within
+:data:`FRAME_TIMEOUT_PERIODS` control periods of the last tick, it ticks anyway (the loop
+predicts and commands, the runner counts a missed frame), so a lost frame never stalls the
+plate and a closed link still runs its timers.  Lock-step drivers follow the same rule with
+:meth:`Runner.service` and :attr:`Runner.due_s`: a virtual clock jumps to the next frame's
+arrival or to the timeout, whichever comes first.
+
 Per tick (:meth:`Runner.tick`), in this order:
 
 1. ``link.poll(now)`` reads what is waiting (never a fixed count);
@@ -15,41 +23,96 @@ Per tick (:meth:`Runner.tick`), in this order:
 4. ``loop.step(now, ball)``, then the command is sent if the link is ready;
 5. the telemetry record goes to ``on_record``.
 
-:meth:`Runner.run` paces ticks on deadlines and, when the host stalls (a stolen CPU),
-resynchronises instead of bursting to catch up.
+When the host stalls (a stolen CPU) several frames may wait in one read: the tick uses the
+newest (older ones are history) and counts the others as ``coalesced``; no burst of stale
+ticks follows.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from typing import Callable
 
 from firmware_protocol import Ball, Message, Status
 
 from .link import LinkEventKind, LinkState
 
-__all__ = ["Runner", "RunStats", "LATE_TICK_S"]
+__all__ = ["Runner", "RunStats", "ResponseHistogram", "LATE_TICK_S", "FRAME_TIMEOUT_PERIODS"]
 
 log = logging.getLogger("balancer.runner")
 
-#: A tick that starts more than this after its deadline is a deadline miss.
+#: A timeout tick that starts more than this after it was due is a deadline miss.
 LATE_TICK_S = 0.001
+#: Tick anyway when no BALL frame came for this many control periods since the last tick.
+FRAME_TIMEOUT_PERIODS = 1.5
+#: A gap of this many timeout ticks in a row (while ready) is logged when frames resume
+#: (two in a row are common with a lossy sensor: not news).
+GAP_LOG_TICKS = 3
+
+
+class ResponseHistogram:
+    """Constant-memory histogram of durations (s): 10 us bins up to 20 ms, one overflow.
+
+    What :meth:`Runner.run` measures per frame tick: from the port turning readable to the
+    command written (the host's own part of the frame-to-command latency).
+    """
+
+    BIN_S = 1e-5
+    BINS = 2000
+
+    __slots__ = ("counts", "n", "max_s")
+
+    def __init__(self):
+        self.counts = [0] * (self.BINS + 1)
+        self.n = 0
+        self.max_s = 0.0
+
+    def add(self, d: float) -> None:
+        k = int(d / self.BIN_S) if d > 0.0 else 0
+        self.counts[k if k < self.BINS else self.BINS] += 1
+        self.n += 1
+        if d > self.max_s:
+            self.max_s = d
+
+    def quantile(self, q: float) -> float | None:
+        """The upper edge of the bin holding the ``q`` quantile, s (None when empty)."""
+        if not self.n:
+            return None
+        rank, seen = math.ceil(q * self.n), 0
+        for k, c in enumerate(self.counts):
+            seen += c
+            if seen >= rank:
+                return self.max_s if k == self.BINS else min((k + 1) * self.BIN_S, self.max_s)
+        return self.max_s
 
 
 @dataclass
 class RunStats:
-    """Timing of a run, for the note and the benchmark."""
+    """Timing of a run, for the note and the benchmark.
+
+    ``ticks = frame_ticks + timeout_ticks``; ``missed_frames`` counts the timeout ticks
+    while the link was ready (a BALL that should have come did not); ``coalesced`` the
+    BALL frames superseded by a newer one in the same read; ``deadline_misses`` the
+    timeout ticks that started more than :data:`LATE_TICK_S` after they were due
+    (``max_late_s``, ``late_sum_s`` over those ticks); ``response`` the host's part of
+    each frame tick of :meth:`Runner.run` (port readable -> command written).
+    """
 
     ticks: int = 0
+    frame_ticks: int = 0
+    timeout_ticks: int = 0
+    missed_frames: int = 0
+    coalesced: int = 0
     deadline_misses: int = 0
-    resyncs: int = 0
     max_late_s: float = 0.0
     late_sum_s: float = 0.0
+    response: ResponseHistogram = field(default_factory=ResponseHistogram)
 
     @property
     def mean_late_s(self) -> float:
-        return self.late_sum_s / self.ticks if self.ticks else 0.0
+        return self.late_sum_s / self.timeout_ticks if self.timeout_ticks else 0.0
 
 
 class Runner:
@@ -61,11 +124,13 @@ class Runner:
     link : Link
         Anything with ``poll(now) -> list[Message]``, ``send(msg)``, ``state`` (a
         :class:`~balancer_daemon.link.LinkState`) and ``drain_events()`` (the serial link,
-        over a real port or a loopback cable).
+        over a real port or a loopback cable); :meth:`run` also needs
+        ``wait_until(deadline)`` (block until bytes wait or the clock reaches it).
     clock : MonotonicClock or VirtualClock
-        ``now()`` and ``sleep_until(t)``.
+        ``now()`` (the link's ``wait_until`` does the waiting).
     period_s : float
-        Control period (1 / controller.rate_hz).
+        Control period (1 / controller.rate_hz): the frame timeout is
+        :data:`FRAME_TIMEOUT_PERIODS` of it.
     on_record : callable(record), optional
         Receives every telemetry record (a ring buffer's ``append``).
     on_tick : callable(now, record), optional
@@ -83,6 +148,12 @@ class Runner:
         self.on_record = on_record
         self.on_tick = on_tick
         self.stats = RunStats()
+        self.timeout_s = FRAME_TIMEOUT_PERIODS * period_s
+        #: When the next tick is due if no frame comes (None: at once).
+        self.due_s: float | None = None
+        self._balls = 0
+        self._missed_run = 0                  # timeout ticks in a row while ready
+        self._last_frame_s: float | None = None
         self._link_state = None
         self.events: list[tuple[float, str]] = []
         self.last_status: Status | None = None
@@ -99,11 +170,47 @@ class Runner:
         log.info("state %s -> %s at %.3f s: %s", frm.name, to.name, t, reason)
 
     # ------------------------------------------------------------------ one tick
+    def service(self, now: float):
+        """Poll; tick if a BALL came, or if the frame timeout (:attr:`due_s`) has passed.
+
+        Returns the tick's telemetry record, or None when there was nothing to tick for
+        (no frame yet, or only STATUS / handshake traffic)."""
+        ball = self._receive(now)
+        due = self.due_s
+        if ball is None:
+            if due is not None and now < due:
+                return None
+            self._count_timeout(now, due)
+        else:
+            self.stats.frame_ticks += 1
+            self._frames_resumed(now)
+        self.stats.ticks += 1
+        return self._step(now, ball)
+
+    def _frames_resumed(self, now: float) -> None:
+        """A BALL after timeout ticks: say how long the frames stopped (once per gap)."""
+        missed = self._missed_run
+        if missed >= GAP_LOG_TICKS and self._last_frame_s is not None:
+            gap_ms = (now - self._last_frame_s) * 1e3
+            self.events.append((now, f"BALL frames resumed after {gap_ms:.0f} ms "
+                                     f"({missed} timeout ticks)"))
+            log.info("BALL frames resumed after %.0f ms (%d timeout ticks)", gap_ms, missed)
+        self._missed_run = 0
+        self._last_frame_s = now
+
     def tick(self, now: float):
-        """Poll, follow the link, dispatch, step, send.  Returns the loop's telemetry record."""
+        """Poll, follow the link, dispatch, step, send, whatever came: one unconditional
+        tick (not counted in :attr:`stats`, which times the run).  Returns the loop's
+        telemetry record."""
+        return self._step(now, self._receive(now))
+
+    def _receive(self, now: float) -> Ball | None:
         messages = self.link.poll(now)
         self._follow_link(now)
-        ball = self._dispatch(now, messages)
+        return self._dispatch(now, messages)
+
+    def _step(self, now: float, ball: Ball | None):
+        self.due_s = now + self.timeout_s
         command, record = self.loop.step(now, ball)
         if command is not None and self.link.state is LinkState.READY:
             self.link.send(command)
@@ -113,18 +220,38 @@ class Runner:
             self.on_tick(now, record)
         return record
 
+    def _count_timeout(self, now: float, due: float | None) -> None:
+        s = self.stats
+        s.timeout_ticks += 1
+        if due is None:
+            return                          # the first tick: nothing was due yet
+        if self.link.state is LinkState.READY:
+            s.missed_frames += 1
+            self._missed_run += 1
+        late = now - due
+        if late > 0.0:
+            s.late_sum_s += late
+            if late > s.max_late_s:
+                s.max_late_s = late
+            if late > LATE_TICK_S:
+                s.deadline_misses += 1
+
     def _dispatch(self, now: float, messages) -> Ball | None:
         """Each message to its handler; returns the newest BALL of this poll (or None)."""
         self._ball = None
+        self._balls = 0
         handlers = self.handlers
         for msg in messages:
             handler = handlers.get(type(msg))
             if handler is not None:
                 handler(now, msg)
+        if self._balls > 1:
+            self.stats.coalesced += self._balls - 1
         return self._ball
 
     def _on_ball(self, now: float, msg: Ball) -> None:
         self._ball = msg  # only the newest counts: older ones are already history
+        self._balls += 1
 
     def _follow_link(self, now: float) -> None:
         for event in self.link.drain_events():
@@ -153,44 +280,26 @@ class Runner:
             self.events.append((now, "firmware watchdog tripped: plate levelled by the rig"))
             log.warning("firmware watchdog tripped")
 
-    # ------------------------------------------------------------------ paced run
-    def run(self, duration_s: float | None = None, should_stop: Callable[[], bool] | None = None) -> RunStats:
-        """Tick at ``period_s`` on deadlines until ``duration_s`` passes or ``should_stop()``."""
-        start = self.clock.now()
-        deadline = start
+    # ------------------------------------------------------------------ the run
+    def run(self, duration_s: float | None = None,
+            should_stop: Callable[[], bool] | None = None) -> RunStats:
+        """Tick on every BALL frame (and on the frame timeout) until ``duration_s`` passes
+        or ``should_stop()``.  Blocks in ``link.wait_until`` between ticks."""
+        clock, link = self.clock, self.link
+        start = clock.now()
+        end = start + duration_s if duration_s is not None else math.inf
         while True:
             if should_stop is not None and should_stop():
                 break
-            now = self.clock.now()
-            if duration_s is not None and now - start >= duration_s:
+            now = clock.now()
+            if now >= end:
                 break
-            now = self._wait_for_tick(deadline)
-            self._count(now - deadline)
-            self.tick(now)
-            deadline = self._next_deadline(now, deadline)
+            due = self.due_s
+            if due is None or due > now:
+                link.wait_until(min(end, due if due is not None else now))
+                now = clock.now()
+            frames = self.stats.frame_ticks
+            self.service(now)
+            if self.stats.frame_ticks != frames:
+                self.stats.response.add(clock.now() - now)
         return self.stats
-
-    def _wait_for_tick(self, deadline: float) -> float:
-        """Block until the tick due at ``deadline``; returns the time it starts at."""
-        self.clock.sleep_until(deadline)
-        return self.clock.now()
-
-    def _next_deadline(self, now: float, deadline: float) -> float:
-        """The deadline after ``deadline``, for a tick that started at ``now``."""
-        deadline += self.period_s
-        if now - deadline > self.period_s:
-            # We fell more than a whole period behind (the host stole the CPU): start
-            # afresh from now rather than firing a burst of stale ticks.
-            self.stats.resyncs += 1
-            deadline = now + self.period_s
-        return deadline
-
-    def _count(self, late: float) -> None:
-        s = self.stats
-        s.ticks += 1
-        late = max(0.0, late)
-        s.late_sum_s += late
-        s.max_late_s = max(s.max_late_s, late)
-        if late > LATE_TICK_S:
-            s.deadline_misses += 1
-

@@ -62,15 +62,15 @@ estimator:
   # dead_time_s:               s     scan -> servo motion predicted across; absent (null) =
   #                                   sensor latency + mean PWM wait + servo.dead_time_s
   measurement_model: cell      #       cell (ball is in this grid cell) | gaussian (default cell)
-  lost_after_missing: 10       # frames missing/absent frames before "ball lost" (default 10)
+  lost_after_missing: 10       # frames missing (NaN, gap) frames before "ball lost"; no ball seen: at once (default 10)
   lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)
   plate_rate_model: true       #        the turning plate flings the ball from its hinge (default true)
 
 controller:
   rate_hz: 200.0            # Hz     control rate (default 200)
-  kp: 28.0                  # 1/s^2  m/s^2 per m of error (default 40)
-  ki: 3.0                   # 1/s^3  integral gain (default 5)
-  kd: 10.0                  # 1/s    m/s^2 per m/s of velocity error, < 14 here (default 12)
+  kp: 25.6                  # 1/s^2  m/s^2 per m of error (default 40)
+  ki: 2.56                  # 1/s^3  integral gain (default 5)
+  kd: 9.6                   # 1/s    m/s^2 per m/s of velocity error, < 14 here (default 12)
   setpoint_weight: 1.0      # 1      reference weight in the P term (default 1)
   integral_limit_m_s2: 0.3  # m/s^2  clamp on the integral term (default 0.3)
   integral_zone_m: 0.005    # m      integrate only this close to the target (default 0.005)
@@ -87,6 +87,8 @@ serial:
 sim:
   plant_rate_hz: 400.0      # Hz     plant RK4 rate, a multiple of control/PWM/scan rates (default 400)
   seed: 0                   #        random seed of the simulated rig (default 0)
+  emulate_wire: true        #        bytes take 10/baudrate s each on the simulated line (default true)
+  usb_latency_s: 0.0        # s      USB-serial adapter latency on every delivery (default 0)
 
 daemon:
   log_level: info           #        debug | info | warning | error (default info)

@@ -59,7 +59,7 @@ def test_staged_install_lays_out_every_file(tmp_path, capsys):
 def test_an_edited_config_is_never_overwritten(tmp_path, capsys):
     root, _ = _stage(tmp_path, capsys)
     config = root / FILES[4]
-    config.write_text(config.read_text().replace("kp: 28.0", "kp: 33.0"))
+    config.write_text(config.read_text().replace("kp: 25.6", "kp: 33.0"))
     unit = root / FILES[0]
     unit.write_text("stale\n")
     root, out = _stage(tmp_path, capsys)
@@ -162,7 +162,10 @@ def test_the_wheel_carries_config_protocol_templates_and_licence(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for need in ("balancer_daemon/data/balancer.yaml", "balancer_daemon/data/balancer.service",
                  "balancer_daemon/data/70-balancer.rules", "balancer_daemon/py.typed",
-                 "firmware_protocol/PROTOCOL.md", "firmware_protocol/vectors.json"):
+                 "firmware_protocol/PROTOCOL.md", "firmware_protocol/vectors.json",
+                 # the firmware's sources, which --firmware native|avr compiles
+                 "firmware_protocol/c/bal_fw.c", "firmware_protocol/c/bal_wire.h",
+                 "firmware_protocol/arduino/main.c", "firmware_protocol/arduino/simavr/avr_rig.c"):
         assert need in names, need
     assert any(n.endswith(".dist-info/licenses/LICENSE") or n.endswith(".dist-info/LICENSE")
                for n in names)
@@ -240,7 +243,7 @@ def test_the_installed_unit_lets_tune_save_replace_the_config(tmp_path):
 def test_install_with_config_installs_that_config_once_it_validates(tmp_path, capsys,
                                                                     reference_config_path):
     mine = tmp_path / "mine.yaml"
-    mine.write_text(reference_config_path.read_text().replace("kp: 28.0", "kp: 45.0", 1))
+    mine.write_text(reference_config_path.read_text().replace("kp: 25.6", "kp: 45.0", 1))
     assert "kp: 45.0" in mine.read_text()
     root, _ = _stage(tmp_path, capsys, "--config", str(mine))
     assert (root / FILES[4]).read_text() == mine.read_text()

@@ -465,6 +465,7 @@ def test_a_cut_frame_is_followed_by_a_delimiter(fault):
 ])
 def test_device_errors_never_escape_and_reconnect_with_backoff(error):
     link, rig, clock = ready_link(reconnect_min_s=0.05, reconnect_max_s=0.4)
+    link.reconnect.quick_window_s = 0.2    # quick retries for 0.2 s, then the backoff
     rig.port.fail = error
     assert link.poll(clock.advance(0.001)) == []
     assert link.state == "closed" and link.counters.device_errors == 1
@@ -477,7 +478,8 @@ def test_device_errors_never_escape_and_reconnect_with_backoff(error):
         if any(e.kind == "reconnect_attempt" for e in link.drain_events()):
             attempts.append(round(clock.now(), 3))
     gaps = [round(b - a, 2) for a, b in zip(attempts, attempts[1:])]
-    assert gaps[:4] == [0.1, 0.2, 0.4, 0.4]  # doubles from reconnect_min_s, capped at max
+    # every reconnect_min_s while just vanished, then doubling, capped at reconnect_max_s
+    assert gaps[:3] == [0.05, 0.05, 0.05] and gaps[4:8] == [0.1, 0.2, 0.4, 0.4]
     assert link.counters.open_failures == len(attempts)
     rig.open_error = None
     for _ in range(50):

@@ -1,8 +1,11 @@
-"""The runner: link state -> loop calls, commands sent only when ready, deadline pacing."""
+"""The runner: link state -> loop calls, commands sent only when ready, one tick per frame."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+import pytest
 
 from balancer_daemon.clock import VirtualClock
 from balancer_daemon.link import LinkEvent, LinkState
@@ -92,40 +95,97 @@ def test_servo_fault_in_status_faults_the_loop_once(clock):
     assert len(faults) == 1 and "servo fault" in faults[0][2]
 
 
-class StallingClock(VirtualClock):
-    """Virtual time; sleeping to a chosen deadline oversleeps by ``stall`` (a stolen CPU)."""
+class FramedLink(FakeLink):
+    """A ready link whose BALL frames arrive at given virtual times; ``wait_until`` moves
+    the clock to the next arrival or the deadline (what select on a port does)."""
 
-    def __init__(self, stall_at: float, stall: float, late: float = 0.0):
-        super().__init__(0.0)
-        self.stall_at, self.stall, self.late = stall_at, stall, late
+    def __init__(self, clock, arrivals, oversleep=None):
+        super().__init__()
+        self.clock, self.arrivals = clock, sorted(arrivals)
+        self.state = LinkState.READY
+        self.seq = 0
+        self.oversleep = oversleep or {}        # {deadline: extra s}: a stolen CPU
 
-    def sleep_until(self, t):
-        super().sleep_until(t)
-        self.advance(self.late)
-        if self.stall_at is not None and t >= self.stall_at:
-            self.advance(self.stall)
-            self.stall_at = None
+    def wait_until(self, deadline):
+        nxt = self.arrivals[0] if self.arrivals else math.inf
+        wake = min(deadline, nxt)
+        self.clock.sleep_until(wake + self.oversleep.pop(round(wake, 6), 0.0))
+        return nxt <= deadline
+
+    def poll(self, now):
+        out = []
+        while self.arrivals and self.arrivals[0] <= now:
+            self.arrivals.pop(0)
+            self.seq += 1
+            out.append(_ball(self.seq))
+        return out
 
 
-def test_run_paces_on_deadlines_counts_misses_and_resyncs_after_a_stall():
-    link, loop = FakeLink(), FakeLoop()
-    clock = StallingClock(stall_at=0.050, stall=0.030, late=0.0002)
+def test_run_ticks_once_per_frame_as_soon_as_it_arrives(clock):
+    arrivals = [0.0013 + 0.005 * k for k in range(20)]
+    link, loop = FramedLink(clock, arrivals), FakeLoop()
+    records = []
+    stats = Runner(loop, link, clock, 0.005, on_record=records.append).run(duration_s=0.1)
+    ticked = [rec.t for rec in records]
+    assert ticked[0] == 0.0 and loop.frames[0] is None            # the start: at once
+    assert ticked[1:21] == pytest.approx(arrivals, abs=1e-12)     # then no wait, no drift
+    assert [f.seq for f in loop.frames[1:21]] == list(range(1, 21))
+    assert stats.frame_ticks == 20 and stats.missed_frames == 0 and stats.deadline_misses == 0
+
+
+def test_a_missing_frame_ticks_anyway_one_and_a_half_periods_later(clock):
+    arrivals = [0.001 + 0.005 * k for k in range(10) if k != 4]     # frame 4 lost
+    link, loop = FramedLink(clock, arrivals), FakeLoop()
+    records = []
+    stats = Runner(loop, link, clock, 0.005, on_record=records.append).run(duration_s=0.05)
+    ticked = [rec.t for rec in records][1:]         # after the start tick at 0
+    assert ticked[3:6] == pytest.approx([0.016, 0.016 + 0.0075, 0.026])
+    assert loop.frames[1:][4] is None               # predict and command without a frame
+    assert stats.missed_frames == 1 and stats.timeout_ticks == 1 + 1     # + the start tick
+    assert stats.deadline_misses == 0
+
+
+def test_a_host_stall_coalesces_frames_and_a_late_timeout_is_a_deadline_miss(clock):
+    arrivals = [0.001 + 0.005 * k for k in range(8)]
+    # the wait for frame 3 (due at 11 ms) oversleeps by 12 ms: frames 3-5 pile up; after the
+    # last frame the timeout tick due at 0.036 + 0.0075 starts 3 ms late
+    link = FramedLink(clock, arrivals, oversleep={0.011: 0.012, 0.0435: 0.003})
+    loop = FakeLoop()
+    stats = Runner(loop, link, clock, 0.005).run(duration_s=0.05)
+    assert stats.coalesced == 2                     # frames 3 and 4: history by then
+    assert [f.seq for f in loop.frames[1:5]] == [1, 2, 5, 6]
+    assert stats.deadline_misses == 1 and stats.max_late_s == pytest.approx(0.003)
+
+
+def test_a_closed_link_still_ticks_on_the_timeout_to_run_its_timers(clock):
+    link, loop = FramedLink(clock, []), FakeLoop()
+    link.state = LinkState.CLOSED
+    stats = Runner(loop, link, clock, 0.005).run(duration_s=0.1)
+    assert stats.ticks == stats.timeout_ticks == 14 and stats.missed_frames == 0
+    assert link.sent == []
+
+
+def test_run_stops_when_asked(clock):
+    link, loop = FramedLink(clock, [0.005 * k for k in range(1, 50)]), FakeLoop()
     r = Runner(loop, link, clock, 0.005)
-    stats = r.run(duration_s=0.2)
-    ticks = [f for f in loop.frames]
-    # one stall of 30 ms: one late tick, then a fresh schedule instead of a burst of six
-    assert stats.deadline_misses == 1 and stats.resyncs == 1
-    assert 0.0302 - 1e-9 <= stats.max_late_s <= 0.0302 + 1e-9
-    assert stats.ticks == len(ticks)
-    assert 33 <= stats.ticks <= 35                # 40 deadlines minus the ~6 skipped
-
-
-def test_run_stops_when_asked():
-    link, loop = FakeLink(), FakeLoop()
-    r = Runner(loop, link, VirtualClock(), 0.005)
     stops = iter([False, False, False, True])
     stats = r.run(should_stop=lambda: next(stops))
     assert stats.ticks == 3 and stats.deadline_misses == 0
+
+
+def test_service_ticks_on_a_frame_or_on_the_timeout_only(clock):
+    link, loop = FakeLink(), FakeLoop()
+    r = Runner(loop, link, clock, 0.005)
+    link.state = LinkState.READY
+    assert r.service(0.0) is not None               # nothing due yet: the first tick
+    assert r.due_s == pytest.approx(0.0075)
+    link.inbox = [Status(watchdog_tripped=False, servo_fault=False, level_active=False,
+                         bad_frames_rx=0, commands_rejected=0)]
+    assert r.service(0.003) is None                 # STATUS only: no tick
+    link.inbox = [_ball(1)]
+    assert r.service(0.004).t == 0.004 and r.due_s == pytest.approx(0.0115)
+    assert r.service(0.0116).t == 0.0116            # the timeout
+    assert r.stats.frame_ticks == 1 and r.stats.missed_frames == 1
 
 
 def test_a_fault_that_persists_across_a_reconnect_is_reported_again():
@@ -158,3 +218,23 @@ def test_supervisor_transitions_are_logged_with_their_reason(caplog, cfg, clock)
     lines = [rec.getMessage() for rec in caplog.records if rec.getMessage().startswith("state ")]
     assert lines[0].startswith("state DISCONNECTED -> HANDSHAKE at 0.000 s: ")
     assert lines[1].startswith("state HANDSHAKE -> LEVEL at 0.005 s: ")
+
+
+def test_response_histogram_quantiles_in_constant_memory():
+    from balancer_daemon.runner import ResponseHistogram
+
+    h = ResponseHistogram()
+    assert h.quantile(0.5) is None
+    for d in [0.0001] * 98 + [0.0005, 0.05]:
+        h.add(d)
+    assert h.n == 100 and len(h.counts) == ResponseHistogram.BINS + 1
+    assert h.quantile(0.5) == pytest.approx(0.00011)     # the bin's upper edge
+    assert h.quantile(0.99) == pytest.approx(0.00051) and h.max_s == 0.05
+    assert h.quantile(1.0) == 0.05                       # beyond the bins: the largest seen
+
+
+def test_run_measures_the_hosts_part_of_each_frame_tick(clock):
+    link, loop = FramedLink(clock, [0.001 + 0.005 * k for k in range(10)]), FakeLoop()
+    stats = Runner(loop, link, clock, 0.005).run(duration_s=0.05)
+    assert stats.response.n == stats.frame_ticks == 10   # virtual time: no time passes
+    assert stats.response.max_s == 0.0

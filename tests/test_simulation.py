@@ -41,7 +41,9 @@ def test_ball_stays_on_the_plate_and_commands_stay_in_limits(cfg, runs, name):
     balancing = [r for r in result.records if r.state == "BALANCING"]
     assert len(balancing) > 0.9 * len(result.records)
     assert all(math.isfinite(r.phi_x) and math.isfinite(r.phi_y) for r in balancing)
-    assert m["ticks"] == int(round(SCENARIOS[name].duration_s * cfg.controller.rate_hz))
+    # one tick per BALL frame (the scan rate), plus the start and the handshake's timeouts
+    frames = SCENARIOS[name].duration_s * cfg.sensor.scan_rate_hz
+    assert abs(m["ticks"] - frames) <= 3 and m["timeout_ticks"] <= 3
     # the supervisor went through the handshake to balancing, and stayed there
     states = [str(tr[2]) for tr in result.transitions]
     assert states[-1].endswith("BALANCING") or "balancing" in states[-1].lower()
@@ -52,22 +54,22 @@ def test_step_reaches_the_target(runs):
     t, x, y = result.truth[-1]
     assert math.hypot(x - 0.030, y) < 0.002
     # a planned (time-optimal) 30 mm step since issue 14; bounds ~15 % above the figures
-    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.40   # measures 0.35 s
-    assert m["overshoot_pct"] < 1.56                                          # 1.35 %
-    assert m["steady_state_rms_mm"] < 0.07                                    # 0.060 mm
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.41   # measures 0.35 s
+    assert m["overshoot_pct"] < 1.49                                          # 1.30 %
+    assert m["steady_state_rms_mm"] < 0.052                                   # 0.044 mm
 
 
 def test_hold_brings_the_released_ball_to_the_centre(runs):
     result, m = runs["hold"]
     assert m["max_deviation_mm"] >= 24.0           # it started 25 mm out
-    assert m["steady_state_rms_mm"] < 0.11                                    # 0.094 mm
-    assert m["settling_time_s"] is not None and m["settling_time_s"] < 1.23   # 1.07 s (1 mm)
+    assert m["steady_state_rms_mm"] < 0.13                                    # 0.115 mm
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 2.01   # 1.75 s (1 mm)
 
 
 def test_circle_is_tracked(runs):
     _, m = runs["circle"]
-    # the robust gains (bringup, issue 12) give up circle tracking: 0.29 -> 0.58 mm
-    assert m["tracking_rms_mm"] < 0.67                                        # 0.583 mm
+    # the robust gains (bringup, issue 12) give up circle tracking: 0.29 -> 0.70 mm
+    assert m["tracking_rms_mm"] < 0.81                                        # 0.699 mm
 
 
 def test_disturbance_kicks_are_rejected(runs):
@@ -75,7 +77,7 @@ def test_disturbance_kicks_are_rejected(runs):
     assert 3.0 < m["max_deviation_mm"]             # the kicks really moved the ball
     assert m["max_deviation_mm"] < 16.9                                       # 14.7 mm
     # the estimator's plate-rotation model (estimator.plate_rate_model) costs ~0.08 s here
-    assert all(v is not None and v < 0.64 for v in m["kick_resettle_s"])     # 0.42, 0.55 s
+    assert all(v is not None and v < 0.75 for v in m["kick_resettle_s"])     # 0.44, 0.65 s
 
 
 def test_lockstep_is_deterministic(cfg):
@@ -91,7 +93,9 @@ def test_noisy_sensor_with_dropouts_still_balances(cfg):
     result = run_lockstep(noisy, "hold", duration_s=5.0, seed=7)
     m = score(noisy, "hold", result)
     assert result.fell_off_at is None
-    assert m["steady_state_rms_mm"] < 0.30                                    # 0.254 mm
+    # 0.570 mm with sensor-clocked ticks on the emulated line (seed 7 is the worst of seeds
+    # 1-8: 0.26-0.57, mean 0.385; the fixed-rate loop gave 0.254 here, mean 0.339)
+    assert m["steady_state_rms_mm"] < 0.66
 
 
 def test_sim_command_writes_json_csv_and_plot(tmp_path, capsys):
@@ -122,7 +126,9 @@ def test_realtime_over_a_pty(cfg):
     result = run_realtime(cfg, "hold", duration_s=1.5, lead_s=0.5)
     m = score(cfg, "hold", result)
     assert result.fell_off_at is None and not m["ball_lost"]
-    assert 250 <= m["ticks"] <= 301
+    # a tick per frame, plus at most one timeout tick per 1.5 periods without one (load)
+    assert 250 <= m["frame_ticks"] <= 1.5 * cfg.sensor.scan_rate_hz + 1
+    assert m["timeout_ticks"] <= 1.5 * cfg.controller.rate_hz / 1.5 + 1
     # the ball released 25 mm out was caught and brought in
     t, x, y = result.truth[-1]
     assert math.hypot(x, y) < 0.010

@@ -27,7 +27,7 @@ from balancer_daemon.control import MAX_LINE_BYTES
 from balancer_daemon.tune import ControlClient, parse_assignment, step_metrics
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_GAINS = ["kp=28", "ki=3", "kd=10", "setpoint_weight=1", "feedforward=true"]
+DEFAULT_GAINS = ["kp=25.6", "ki=2.56", "kd=9.6", "setpoint_weight=1", "feedforward=true"]
 
 
 def _wait(what: str, cond, timeout_s: float, proc=None):
@@ -247,7 +247,7 @@ def test_save_round_trips_the_file_with_its_comments(daemon, capsys):
     assert diff[0][1].startswith("  kd: 11.5 ") and diff[0][0].split("#")[1] == diff[0][1].split("#")[1]
     assert load_config(cfg_path).controller.kd == 11.5
     assert "nothing written" in tune(capsys, "tune", "save", "--config", str(cfg_path))[1]
-    assert tune(capsys, "tune", "set", "kd=10", "--config", str(cfg_path))[0] == 0
+    assert tune(capsys, "tune", "set", "kd=9.6", "--config", str(cfg_path))[0] == 0
 
 
 def test_sighup_reloads_the_tuning_and_save_follows_the_file(daemon, capsys):
@@ -263,7 +263,7 @@ def test_sighup_reloads_the_tuning_and_save_follows_the_file(daemon, capsys):
     assert code == 0, err                          # the reloaded file is the one compared
     assert load_config(cfg_path).controller.kp == 41.0
     assert load_config(cfg_path).controller.kd == 11.75
-    assert tune(capsys, "tune", "set", "kp=28", "kd=10", "--config", str(cfg_path))[0] == 0
+    assert tune(capsys, "tune", "set", "kp=25.6", "kd=9.6", "--config", str(cfg_path))[0] == 0
     assert tune(capsys, "tune", "save", "--config", str(cfg_path))[0] == 0
 
 
@@ -299,7 +299,7 @@ def test_status_and_analyze(daemon, capsys):
     code, out, _ = tune(capsys, "tune", "status", "--config", str(cfg_path))
     assert code == 0 and out.startswith("state BALANCING") and "firmware build" in out
     code, out, _ = tune(capsys, "tune", "analyze", "--json", "--config", str(cfg_path))
-    assert code == 0 and json.loads(out)["current"]["kp"] == 28.0
+    assert code == 0 and json.loads(out)["current"]["kp"] == 25.6
     code, out, err = tune(capsys, "tune", "analyze", "--design", "ts=0.6", "po=3", "--apply",
                           "--config", str(cfg_path))
     assert code == 0, err
@@ -308,7 +308,7 @@ def test_status_and_analyze(daemon, capsys):
     with ControlClient(sock) as cl:
         live = cl.call("get", keys=["kp", "ki", "kd"])["values"]
     assert live == {k: pytest.approx(proposed[k]) for k in ("kp", "ki", "kd")}
-    assert live["kp"] != 28.0
+    assert live["kp"] != 25.6
     assert tune(capsys, "tune", "set", *DEFAULT_GAINS, "--config", str(cfg_path))[0] == 0
 
 
@@ -332,7 +332,7 @@ def test_tune_set_changes_the_gain_without_a_jump(daemon, capsys):
     assert code == 0, err
     assert out.strip() == "kp = 45.0"
     code, out, _ = tune(capsys, "tune", "get", "kp", "ki", "--config", str(cfg_path), "--json")
-    assert json.loads(out) == {"kp": 45.0, "ki": 3.0}            # DEFAULT_GAINS' ki
+    assert json.loads(out) == {"kp": 45.0, "ki": 2.56}            # DEFAULT_GAINS' ki
     # last of the module: kp 40 -> 100 -> 40 mid-transient leaves part of the transferred
     # P difference in the integral, which the integral zone then freezes (found here; the
     # controller's business)
