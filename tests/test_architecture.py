@@ -65,7 +65,7 @@ def module_imports(name: str) -> set[str]:
 
 #: The estimator package's modules (one concern each, see its ``__init__``).
 ESTIMATOR_MODULES = {"ball", "sensor_clock", "servo_model", "kalman", "measurement", "track",
-                     "predictor", "rolling", "timing"}
+                     "predictor", "rolling", "timing", "plate_rate", "maneuver"}
 
 
 def test_the_estimator_package_holds_its_modules():

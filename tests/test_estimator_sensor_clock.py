@@ -42,3 +42,19 @@ def test_a_clock_step_restarts_the_offset_and_a_nan_host_time_is_ignored():
     assert c.offset_s == off and not c.restarted
     c.reset()
     assert c.offset_s is None and c.t_s == 0.0
+
+
+def test_frame_fields_reads_numbers_and_refuses_what_is_not():
+    from types import SimpleNamespace
+
+    from firmware_protocol import Ball
+
+    from balancer_daemon.estimator.sensor_clock import frame_fields
+
+    assert frame_fields(Ball(5000, 0.01, -0.02, True, 3)) == (5000, 0.01, -0.02, True)
+    duck = SimpleNamespace(sensor_time_us=2**32 + 7, x_m="0.5", y_m=1, ball_present=1)
+    assert frame_fields(duck) == (7, 0.5, 1.0, True)          # wrapped to u32, converted
+    for bad in (SimpleNamespace(sensor_time_us="x", x_m=0.0, y_m=0.0, ball_present=True),
+                SimpleNamespace(sensor_time_us=1, x_m=None, y_m=0.0, ball_present=True),
+                object()):
+        assert frame_fields(bad) is None

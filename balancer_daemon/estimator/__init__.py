@@ -11,6 +11,8 @@ module                 concern
 :mod:`.track`          gating, re-acquisition, ball loss; :class:`FrameStatus`
 :mod:`.predictor`      the dead-time predictor (state when a command takes effect)
 :mod:`.timing`         the loop timing derived from the config
+:mod:`.plate_rate`     the turning plate's fling on the ball, in the process model
+:mod:`.maneuver`       optional covariance widening when the model missed a kick
 =====================  ==================================================================
 """
 

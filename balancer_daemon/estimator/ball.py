@@ -52,38 +52,28 @@ Units: SI (m, m/s, m/s^2, s, rad).  No numpy on this path.
 from __future__ import annotations
 
 import math
-from collections import deque
 from operator import attrgetter
 
-from ..model import InverseModel, RigParams, friction_phi_2d, plate_rate_accel
+from ..model import InverseModel, RigParams, friction_phi_2d
+from . import maneuver as _mv
 from .kalman import AxisKalman, both_finite, measurement_variance
+from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
+from .plate_rate import PLATE_RATE_WINDOW_S, PlateRateModel
 from .predictor import DeadTimePredictor
 from .rolling import RollingGeometry
-from .sensor_clock import SensorClock
+from .sensor_clock import SensorClock, frame_fields
 from .servo_model import ServoCommandModel
 from .timing import EstimatorTiming
 from .track import ACQUIRE_FRAMES, FrameStatus, TrackPolicy
 
 __all__ = ["BallEstimator", "ROLLING_GEOMETRY", "MAX_GAP_S", "INITIAL_VELOCITY_STD_M_S",
-           "MANEUVER_SIGMA", "MANEUVER_AGE_S", "maneuver_noise"]
+           "MANEUVER_SIGMA", "MANEUVER_AGE_S", "maneuver_noise", "PLATE_RATE_WINDOW_S"]
 
 #: Model the rolling geometry: the filter runs on the rolling centre ``xi = x + r theta``,
 #: whose acceleration is the still-plate forward model exactly.  Without it the model misses
 #: the zero pair at ``+-sqrt(5 g / (7 r))``.
 ROLLING_GEOMETRY = True
-#: Per-axis normalised innovation beyond which a manoeuvre (a velocity jump the model did
-#: not see) is assumed and the covariance widened, so the filter follows a kick at the first
-#: beam crossing.  Off (inf) by default: with frame dropouts, false alarms on the quantised
-#: readings cascade into a limit cycle (e.g. 3.0 suits a sensor with few dropouts).
-MANEUVER_SIGMA = math.inf
-#: Assumed age of a manoeuvre when it is first noticed, s: on a 2.5 mm grid a kicked ball
-#: shows up at the next beam boundary, on average about three scans after the kick.
-MANEUVER_AGE_S = 0.015
-#: The servo-angle model's rate in the plate's rotation term (``estimator.plate_rate_model``)
-#: is its secant over this window, s: the 200 Hz command jitter, which the 50 Hz PWM never
-#: passes on to the plate, must not add a spurious ``theta'^2``.
-PLATE_RATE_WINDOW_S = 0.010
 #: Gap in the sensor timeline beyond which the filter restarts from the new frame.
 MAX_GAP_S = 0.25
 #: Standard deviation of the velocity when the filter starts on a first frame, m/s.
@@ -100,23 +90,6 @@ _REJECTED, _REACQUIRED = FrameStatus.REJECTED, FrameStatus.REACQUIRED
 _TRACK_FIGURES = ("gate_sigma", "lost_after_missing", "lost_after_rejected", "outliers",
                   "missing", "late", "reacquisitions", "accepted", "consecutive_missing",
                   "consecutive_rejected", "consistent_frames", "lost", "lost_reason")
-
-
-def maneuver_noise(y: float, S: float, on: bool) -> tuple[float, float, float]:
-    """Process noise ``(q00, q01, q11)`` for a manoeuvre seen as the innovation ``y`` (m) of
-    variance ``S`` (m^2) beyond :data:`MANEUVER_SIGMA` (``on``; zeros otherwise).
-
-    The model missed something, typically a kick: a velocity jump ``dv`` some time ``T``
-    ago, seen now as ``y ~ dv T``.  Its covariance ``sigma^2 [[T^2, T], [T, 1]]`` with
-    ``sigma ~ |y| / T`` couples the position innovation into the velocity (``dv ~ y / T``)
-    in this very update.  Only the excess over the threshold is blamed on a kick: noise that
-    barely crosses it adds almost nothing, a real kick (``|y| >>`` threshold) nearly all of
-    ``y / T``.
-    """
-    T = MANEUVER_AGE_S
-    e = abs(y) - MANEUVER_SIGMA * math.sqrt(S)
-    q = e * e / (T * T) if on else 0.0
-    return (q * T * T, q * T, q)
 
 
 def _snapshot(kf: AxisKalman, updated: bool):
@@ -187,7 +160,7 @@ class BallEstimator:
         self.servo = ServoCommandModel(tm.servo_tau_s)
         # the turning plate flings the ball from its hinge (model.plate_rate_accel): the servo
         # model's recent angles (t, phi_x, phi_y) give its rate; None when not modelled
-        self._angle_hist = deque() if bool(getattr(est, "plate_rate_model", True)) else None
+        self._plate = PlateRateModel(p) if bool(getattr(est, "plate_rate_model", True)) else None
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
         self.kx = AxisKalman(self.R)
         self.ky = AxisKalman(self.R)
@@ -206,8 +179,8 @@ class BallEstimator:
         (link down, firmware reset)."""
         self.clock.reset()
         self.servo.reset()
-        if self._angle_hist is not None:
-            self._angle_hist.clear()
+        if self._plate is not None:
+            self._plate.reset()
         self._roll_now()
         self.reset()
 
@@ -287,19 +260,10 @@ class BallEstimator:
             self.track.silence(now, self.initialized)
             self.status = _NONE
             return _NONE
-        try:
-            raw = frame.sensor_time_us
-            if raw.__class__ is not int:
-                raw = int(raw)
-            raw &= 0xFFFF_FFFF
-            zx, zy = frame.x_m, frame.y_m
-            if zx.__class__ is not float:
-                zx = float(zx)
-            if zy.__class__ is not float:
-                zy = float(zy)
-            present = frame.ball_present is True or bool(frame.ball_present)
-        except (TypeError, ValueError, AttributeError, OverflowError):
+        fields = frame_fields(frame)
+        if fields is None:
             return self._missing("unreadable frame")
+        raw, zx, zy, present = fields
         track = self.track
         # ---- sensor timeline
         clock = self.clock
@@ -357,9 +321,10 @@ class BallEstimator:
         dx2, dy2 = yx * yx / sx, yy * yy / sy
         if track.gated_out(now, dx2 + dy2, zx, zy):
             return self._reject(now, t, zx, zy)
-        k2 = MANEUVER_SIGMA * MANEUVER_SIGMA
+        k2 = _mv.MANEUVER_SIGMA * _mv.MANEUVER_SIGMA      # (read through the module: patchable)
         if dx2 > k2 or dy2 > k2:
-            self._maneuver(yx, sx, yy, sy, dx2 > k2, dy2 > k2)
+            _mv.widen(kx, ky, yx, sx, yy, sy, dx2 > k2, dy2 > k2, self.trace)
+            self.maneuvers += 1
         mx, my = self.measurement.update(kx, ky, zx + ox, zy + oy)
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
@@ -373,17 +338,6 @@ class BallEstimator:
         self.status = _ACCEPTED
         return _ACCEPTED
 
-    def _maneuver(self, yx: float, sx: float, yy: float, sy: float, on_x: bool, on_y: bool
-                  ) -> None:
-        """Widen the covariance for a kick (see :func:`maneuver_noise`)."""
-        kx, ky = self.kx, self.ky
-        qx, qy = maneuver_noise(yx, sx, on_x), maneuver_noise(yy, sy, on_y)
-        kx.add_noise(*qx)
-        ky.add_noise(*qy)
-        self.maneuvers += 1
-        if self.trace is not None:
-            self.trace.append(("noise", qx, qy, (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
-
     def _predict(self, t1: float) -> None:
         """Predict both filters from ``t_filter`` to ``t1`` through the servo-angle model."""
         dt = t1 - self.t_filter
@@ -393,8 +347,10 @@ class BallEstimator:
         # friction acts on the velocity relative to the plate, x' = xi' - r theta'
         fx, fy = friction_phi_2d(kx.vel - self._oxd, ky.vel - self._oyd, self.model)
         cx = cy = 0.0
-        if self._angle_hist is not None:
-            cx, cy = self._plate_rate(kx.pos - self._ox, ky.pos - self._oy)
+        plate = self._plate
+        if plate is not None:
+            s = self.servo
+            cx, cy = plate.accel(self.t_filter, s.px, s.py, kx.pos - self._ox, ky.pos - self._oy)
         mx, my = self._advance_servo(t1)
         # u = forward_model(mean angle, x') + plate_rate_accel: the acceleration of xi the
         # model expects (m/s^2)
@@ -411,22 +367,7 @@ class BallEstimator:
     @property
     def plate_rate_model(self) -> bool:
         """The process model includes the plate's rotation (``estimator.plate_rate_model``)."""
-        return self._angle_hist is not None
-
-    def _plate_rate(self, x: float, y: float) -> tuple[float, float]:
-        """``model.plate_rate_accel`` at the ball ``(x, y)`` (m) and the servo model's present
-        angles, their rate the secant over ``PLATE_RATE_WINDOW_S`` (m/s^2)."""
-        t, s = self.t_filter, self.servo
-        px, py = s.px, s.py
-        hist = self._angle_hist
-        hist.append((t, px, py))
-        while len(hist) > 1 and hist[0][0] < t - PLATE_RATE_WINDOW_S - 1e-9:
-            hist.popleft()
-        t0, qx, qy = hist[0]
-        span = t - t0
-        if not span > 0.0:
-            return 0.0, 0.0
-        return plate_rate_accel(x, y, px, py, (px - qx) / span, (py - qy) / span, self.params)
+        return self._plate is not None
 
     def _skip(self) -> None:
         self.kx.skip_update()

@@ -14,7 +14,7 @@ Units: s (µs for the raw u32).
 
 from __future__ import annotations
 
-__all__ = ["SensorClock", "CLOCK_DRIFT_PPM", "CLOCK_RESYNC_S"]
+__all__ = ["SensorClock", "CLOCK_DRIFT_PPM", "CLOCK_RESYNC_S", "frame_fields"]
 
 #: The offset estimate decays at this rate (ppm) so it can follow a clock drifting slower.
 CLOCK_DRIFT_PPM = 200.0
@@ -100,3 +100,22 @@ class SensorClock:
             self.offset_s = sample if sample > decayed else decayed
         self._offset_host_t = now
         return t
+
+
+def frame_fields(frame) -> tuple[int, float, float, bool] | None:
+    """``(sensor_time_us & 0xFFFFFFFF, x_m, y_m, ball_present)`` of a BALL frame, or None when
+    a field cannot be read as a number (a duck-typed frame from a test or another link): the
+    estimator counts that as an unreadable frame and never raises."""
+    try:
+        raw = frame.sensor_time_us
+        if raw.__class__ is not int:
+            raw = int(raw)
+        zx, zy = frame.x_m, frame.y_m
+        if zx.__class__ is not float:
+            zx = float(zx)
+        if zy.__class__ is not float:
+            zy = float(zy)
+        present = frame.ball_present is True or bool(frame.ball_present)
+    except (TypeError, ValueError, AttributeError, OverflowError):
+        return None
+    return raw & 0xFFFF_FFFF, zx, zy, present
