@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench bench-all soak lint clean venv firmware-test firmware-lib firmware-avr firmware-simavr
+.PHONY: demo test test-slow bench bench-all robustness soak lint clean venv firmware-test firmware-lib firmware-avr firmware-simavr
 
 venv: $(STAMP)
 
@@ -33,6 +33,10 @@ bench: $(STAMP)
 # every detailed benchmark (codec, link, loop, simulator physics, closed-loop targets)
 bench-all: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# the README's robustness table: the daemon on rigs that differ from its config (lock-step)
+robustness: $(STAMP)
+	nice -n 10 $(PY) benchmarks/bench_robustness.py
 
 # the daemon against the pty rig in real time with light faults; SOAK_S seconds (default 600)
 SOAK_S ?= 600

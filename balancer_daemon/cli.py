@@ -99,6 +99,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="wanted 2%% settling time in seconds (default 0.5)")
     p.add_argument("--overshoot", type=float, default=2.0, metavar="PCT",
                    help="wanted overshoot in %% (default 2)")
+    p.add_argument("--dead-time-range", metavar="LO,HI",
+                   help="check the proposal on the lock-step simulation with this much unmodelled "
+                        "servo dead time (s), e.g. 0,0.06; also reports the simulated delay margin")
+    p.add_argument("--lag-range", metavar="LO,HI",
+                   help="... and this range of true over believed servo lag, e.g. 1,2")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=cmd_design)
 
@@ -115,10 +120,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON ('-' for stdout)")
     p.add_argument("--csv", metavar="FILE", help="write the per-tick telemetry as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the run")
+    p.add_argument("--plant-config", metavar="FILE",
+                   help="simulate the rig described by FILE (how the rig IS) while the daemon "
+                        "runs with --config (what it BELIEVES); default: the same file")
     _add_sizes(p)
     _add_firmware(p)
     _add_faults(p)
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("identify", help="measure the rig: axes, zero offsets, dead time, lag, ...",
+                       description="Run a short, safe experiment on the rig (ball on the plate, "
+                                   "near the centre; the daemon stopped) and estimate the sensor "
+                                   "axes, servo zero offsets, dead time, servo lag, backlash, "
+                                   "rolling resistance and sensor noise, each with an uncertainty.")
+    _add_config(p)
+    p.add_argument("--port", metavar="URL", help="pyserial URL or device path (default serial.url)")
+    p.add_argument("--plant-config", metavar="FILE",
+                   help="no rig: run against the simulated rig of FILE in virtual time")
+    p.add_argument("--write", metavar="FILE",
+                   help="write a copy of the config with the identified values (comments kept)")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--plot", metavar="FILE.png", help="write a figure of the fit")
+    p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("simrig", help="start the simulated rig on a pseudo-terminal",
                        description="Start the simulated rig on a pty and print its path; "
@@ -231,12 +254,29 @@ def cmd_design(args) -> int:
         raise UsageError(f"--settling-time must be > 0 s, got {args.settling_time}")
     if not 0 <= args.overshoot < 100:
         raise UsageError(f"--overshoot must be in [0, 100) %, got {args.overshoot}")
+    dead = lag = None
+    if args.dead_time_range or args.lag_range:
+        from .robustness import parse_range
+        try:
+            dead = parse_range(args.dead_time_range, "--dead-time-range") if args.dead_time_range else None
+            lag = parse_range(args.lag_range, "--lag-range") if args.lag_range else None
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
     design = propose_gains(cfg, args.settling_time, args.overshoot)
+    check_text, check = "", None
+    if dead is not None or lag is not None:
+        from .robustness import design_check
+        check_text, check = design_check(cfg, design.kp, design.ki, design.kd,
+                                         design.delay_margin_s, dead, lag)
     if args.json:
-        print(json.dumps(design.to_dict() if hasattr(design, "to_dict") else vars(design),
-                         default=_jsonable, indent=2))
+        out = design.to_dict() if hasattr(design, "to_dict") else vars(design)
+        if check is not None:
+            out["range_check"] = check
+        print(json.dumps(out, default=_jsonable, indent=2))
     else:
         print(format_design(design))
+        if check_text:
+            print(check_text)
     return EXIT_OK
 
 
@@ -279,6 +319,7 @@ def _delegate(module: str, function: str) -> Callable[[argparse.Namespace], int]
 
 
 cmd_sim = _delegate(".simulation", "run_scenario_command")
+cmd_identify = _delegate(".identify", "run_identify_command")
 cmd_simrig = _delegate(".sim.pty_rig", "run_simrig_command")
 cmd_run = _delegate(".daemon", "run_daemon_command")
 cmd_demo = _delegate(".simulation", "run_demo_command")

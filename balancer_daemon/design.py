@@ -18,7 +18,8 @@ quantised sensor then drives a limit cycle whose size is set by the gain margin.
                                                   |  (x, x') when the command takes effect
                                      u = kp (b r - x_p) + ki/s (r - x_p) + kd (0 - x_p')
 
-* ``d_m = estimator.dead_time_s - d_s`` is the delay the estimator *assumes* for a command,
+* ``d_m = D - d_s`` is the delay the estimator *assumes* for a command (``D`` =
+  ``model.estimator_dead_time_s``),
   ``d_pwm = 1/(2 pwm_rate)`` the true mean wait for a PWM frame, ``T/2`` the control period's
   hold (common to both); every delay is a ``control.pade`` approximation.
 * The Kalman filter is the continuous observer whose error poles equal those of the

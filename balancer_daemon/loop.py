@@ -29,11 +29,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from firmware_protocol import Level, Servo
+from firmware_protocol import Ball, Level, Servo
 
 from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
-from .model import InverseModel, RigParams, feedforward_accel
+from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_axis,
+                    sensor_to_plate)
 from .supervisor import State, Supervisor
 from .trajectories import Hold
 
@@ -62,7 +63,8 @@ class TelemetryRecord:
     x_ref, y_ref : float
         Reference at ``t`` (not previewed), m: comparable with the ball at ``t``.
     phi_x, phi_y : float
-        Commanded servo angles, rad (0 for Level(), NaN when nothing is sent).
+        Commanded servo angles from the believed level pose, rad (the command sent adds
+        ``servo.zero_offset_rad``; 0 for Level(), NaN when nothing is sent).
     p_x, i_x, d_x, ff_x, p_y, i_y, d_y, ff_y : float
         Controller terms, m/s^2 of ball acceleration (``phi = alpha * (p + i + d + ff)``
         before the limits); NaN outside BALANCING.
@@ -100,6 +102,13 @@ class TelemetryRecord:
     y_pred: float = _NAN
 
 
+#: Tell the estimator the command less the integral term (the integral as the level-offset
+#: estimate), so an undeclared level offset does not bias the estimator's tilt model.  Off:
+#: it only pays with a fast integral (ki 15-30, zone 10-15 mm: a 0.03 rad offset trimmed in
+#: 2-4 s instead of never), which on the reference rig costs the hold's settling (0.9 ->
+#: 2-3 s) and the kicks' (benchmarks/bench_robustness.py).  Candidate config key
+#: ``estimator.integral_as_level``.
+INTEGRAL_AS_LEVEL = False
 _LEVEL_CMD = Level()
 _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
@@ -160,12 +169,17 @@ class ControlLoop:
         self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
         self.t0 = float(t0)
         self.preview_s = self.estimator.actuator_delay_s
-        self.ff_lead_s = float(cfg.servo.time_constant_s)
+        self.ff_lead_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0
         self.ticks = 0
         self.last_error = ""
         self._last_now: float | None = None
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
+        # beliefs about the rig: the sensor's axes are undone on every frame, the level pose
+        # is added to every command (the controller and the estimator work from level)
+        self.sensor_axes = parse_axes(cfg.sensor.axes)
+        self._remap = self.sensor_axes != ((0, 1.0), (1, 1.0))
+        self.zero_offset = per_axis(cfg.servo.zero_offset_rad)
         self._jerk = getattr(self.trajectory, "jerk", None)
 
     # ------------------------------------------------------------------ link events
@@ -282,6 +296,8 @@ class ControlLoop:
             return _LEVEL_CMD, self._record(now, False, 0.0, 0.0, None)
 
         est = self.estimator
+        if self._remap and frame is not None:
+            frame = self._to_plate(frame)
         status = est.process(now, frame)
         present = status in _BALL_SEEN
         ctl = self.controller
@@ -324,8 +340,24 @@ class ControlLoop:
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
         else:
             phx, phy = ctl.level(dt)
-        est.command(now, phx, phy)
-        return Servo(phx, phy), self._record(now, present, phx, phy, pred)
+        if state is _S_BAL and INTEGRAL_AS_LEVEL:
+            # the integral trims what the believed level pose misses: the plate's true level
+            # is (about) where the integral has put it, so the estimator's servo model is told
+            # the command less the integral's share -- its model of the tilt stays right
+            a = self.model.alpha
+            est.command(now, phx - a * ctl.pid_x.i, phy - a * ctl.pid_y.i)
+        else:
+            est.command(now, phx, phy)
+        zx, zy = self.zero_offset
+        return Servo(phx + zx, phy + zy), self._record(now, present, phx, phy, pred)
+
+    def _to_plate(self, frame):
+        """A BALL frame in the plate's axes (``sensor.axes`` undone)."""
+        try:
+            x, y = sensor_to_plate(self.sensor_axes, float(frame.x_m), float(frame.y_m))
+        except (TypeError, ValueError, AttributeError):
+            return frame             # unreadable: the estimator counts it as missing
+        return Ball(frame.sensor_time_us, x, y, frame.ball_present, frame.beam_count, frame.seq)
 
     def _record(self, now: float, present: bool, phx: float, phy: float, pred) -> TelemetryRecord:
         est = self.estimator

@@ -79,8 +79,11 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, loop_factory: Callable | None = None,
                  progress: Callable[[float, float], None] | None = None,
                  firmware_kind: str = "python", faults=None,
-                 record_frames: bool = False) -> RunResult:
+                 record_frames: bool = False, plant_cfg=None) -> RunResult:
     """Run a scenario in virtual time: firmware, cable, link, runner, loop — no sleeping.
+
+    ``cfg`` is what the daemon believes; ``plant_cfg`` how the simulated rig is (``cfg`` by
+    default).
 
     The sensor is the clock here too: the virtual clock jumps to the moment the next bytes
     reach the host (the line's baud rate and latency included, see :mod:`.sim.wire`) or
@@ -95,10 +98,11 @@ def run_lockstep(cfg, scenario: Scenario | str, duration_s: float | None = None,
     """
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
-    seed = cfg.sim.seed if seed is None else seed
+    plant_cfg = cfg if plant_cfg is None else plant_cfg
+    seed = plant_cfg.sim.seed if seed is None else seed
     period = 1.0 / cfg.controller.rate_hz
     clock = VirtualClock(0.0)
-    rig = LockstepRig(cfg, sc.world, clock.now, seed=seed, faults=faults,
+    rig = LockstepRig(plant_cfg, sc.world, clock.now, seed=seed, faults=faults,
                       record_frames=record_frames, firmware_kind=firmware_kind)
     link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock, opener=rig.opener)
     loop = (loop_factory or ControlLoop)(cfg, trajectory_of(sc, cfg), t0=0.0)
@@ -148,10 +152,12 @@ def _rig_stats(firmware, injector) -> dict:
 
 def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                  seed: int | None = None, lead_s: float = 1.0,
-                 firmware_kind: str = "python", faults: str | None = None) -> RunResult:
+                 firmware_kind: str = "python", faults: str | None = None,
+                 plant_cfg=None) -> RunResult:
     """Run a scenario in real time: ``balancer simrig`` in a child process behind a pty,
     the daemon loop in this one over the pty path, both on CLOCK_MONOTONIC.  The rig gets
-    this very ``cfg``; ``faults`` is a fault SPEC for it (see :mod:`.sim.faults`)."""
+    ``plant_cfg`` (how the rig is; this very ``cfg`` by default), the daemon ``cfg`` (what
+    it believes); ``faults`` is a fault SPEC for the rig (see :mod:`.sim.faults`)."""
     sc = get_scenario(scenario)
     duration = sc.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
@@ -166,7 +172,8 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                "--epoch", repr(epoch), "--duration", repr(duration + lead_s + 1.0),
                "--firmware", firmware_kind, "--stats", str(stats_path),
                # the rig gets this very config (with any in-memory overrides), not a file's
-               "--config", str(_write_config(cfg, Path(tmp) / "rig.yaml"))]
+               "--config", str(_write_config(cfg if plant_cfg is None else plant_cfg,
+                                             Path(tmp) / "rig.yaml"))]
         if faults:
             cmd += ["--faults", faults]
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -318,16 +325,25 @@ def _progress(sim_t: float, duration: float) -> None:
     print(f"  ... {sim_t:.0f} of {duration:.0f} simulated s", file=sys.stderr, flush=True)
 
 
-def _run(cfg, name: "str | Scenario", mode: str, duration, seed, firmware_kind: str = "python",
-         faults: str | None = None):
+def _run(cfg, name: "str | Scenario", mode: str, duration, seed, plant_cfg=None,
+         firmware_kind: str = "python", faults: str | None = None):
     from .sim.faults import parse_faults
 
     plan = parse_faults(faults)          # a bad SPEC is a usage error before anything runs
     if mode == "lockstep":
         long_run = (duration or get_scenario(name).duration_s) >= 60.0
         return run_lockstep(cfg, name, duration, seed, progress=_progress if long_run else None,
-                            firmware_kind=firmware_kind, faults=plan)
-    return run_realtime(cfg, name, duration, seed, firmware_kind=firmware_kind, faults=faults)
+                            firmware_kind=firmware_kind, faults=plan, plant_cfg=plant_cfg)
+    return run_realtime(cfg, name, duration, seed, firmware_kind=firmware_kind, faults=faults,
+                        plant_cfg=plant_cfg)
+
+
+def _plant(args):
+    """The ``--plant-config`` of a command, loaded (None: the simulated rig is the config)."""
+    from .config import load_config
+
+    path = getattr(args, "plant_config", None)
+    return load_config(path) if path else None
 
 
 def _sized(cfg, args, text=None):
@@ -382,12 +398,15 @@ def run_scenario_command(cfg, args) -> int:
 
     text = sys.stderr if "-" in (args.json, args.csv) else sys.stdout  # stdout carries data
     sc = _sized(cfg, args, text)
+    plant = _plant(args)
     try:
-        result = _run(cfg, sc, args.mode, args.duration, args.seed,
+        result = _run(cfg, sc, args.mode, args.duration, args.seed, plant,
                       getattr(args, "firmware", "python"), getattr(args, "faults", None))
     except NativeFirmwareError as exc:
         raise UsageError(str(exc)) from None
     metrics = score(cfg, sc, result)
+    if plant is not None:
+        print(f"simulated rig: {plant.source}; the daemon believes {cfg.source}", file=text)
     print(format_summary(metrics), file=text)
     _outputs(cfg, result, metrics, args.json, args.csv, args.plot)
     for what, path in (("metrics", args.json), ("telemetry", args.csv), ("plot", args.plot)):
@@ -410,3 +429,35 @@ def run_demo_command(cfg, args) -> int:
         print(format_summary(metrics))
         print(f"  plot: {out / (name + '.png')}   metrics: {out / (name + '.json')}")
     return 0
+
+
+# --------------------------------------------------------------------------- identify
+
+def identify_lockstep(cfg, plant_cfg=None, settings=None, seed: int | None = None,
+                      initial=(0.0, 0.0, 0.0, 0.0), max_s: float = 120.0):
+    """Run ``balancer identify``'s experiment in virtual time against the simulated rig
+    built from ``plant_cfg`` (how the rig is; ``cfg`` by default), the experiment believing
+    ``cfg``; driven as :func:`run_lockstep` drives the daemon (the same rig, cable, link and
+    runner).  Returns the finished :class:`~.identify.IdentifyLoop` and the simulated rig."""
+    from .identify import IdentifyLoop, IdentifySettings
+    from .sim.scenarios import World
+
+    plant_cfg = cfg if plant_cfg is None else plant_cfg
+    seed = plant_cfg.sim.seed if seed is None else seed
+    clock = VirtualClock(0.0)
+    rig = LockstepRig(plant_cfg, World("identify", max_s, initial=tuple(initial)), clock.now,
+                      seed=seed)
+    link = Link.from_config(cfg.serial, "loop://simulated-rig", clock=clock, opener=rig.opener)
+    loop = IdentifyLoop(cfg, settings or IdentifySettings(seed=seed))
+    runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz)
+    rig.boot(0.0)
+    t = 0.0
+    while not loop.done:
+        due = runner.due_s if runner.due_s is not None else t
+        t = rig.next_to_host_s(limit=min(due, max_s))
+        if t >= max_s:
+            break
+        clock.sleep_until(t)
+        rig.advance(t)
+        runner.service(t)
+    return loop, rig.rig

@@ -48,7 +48,10 @@ def test_measurement_noise_is_quantisation_variance(cfg):
     assert measurement_variance(0.0025) == pytest.approx(0.0025 ** 2 / 12.0, rel=1e-15)
     assert measurement_variance(0.0025, 0.001) == pytest.approx(0.0025 ** 2 / 12 + 1e-6, rel=1e-15)
     est = BallEstimator(cfg)
-    assert est.R == pytest.approx(cfg.sensor.pitch_m ** 2 / 12.0, rel=1e-15)
+    assert est.R == pytest.approx(measurement_variance(cfg.sensor.pitch_m,
+                                                       cfg.estimator.measurement_std_m), rel=1e-15)
+    bare = BallEstimator(cfg.replace(**{"estimator.measurement_std_m": 0.0}))
+    assert bare.R == pytest.approx(cfg.sensor.pitch_m ** 2 / 12.0, rel=1e-15)
     assert est.accel_var == pytest.approx(cfg.estimator.process_accel_std_m_s2 ** 2)
 
 
@@ -428,7 +431,12 @@ def test_predict_ahead_extrapolates_a_rolling_ball(cfg, scan):
 def test_dead_time_split(cfg):
     est = BallEstimator(cfg)
     assert est.latency_s == pytest.approx(cfg.sensor.latency_scans / cfg.sensor.scan_rate_hz)
-    assert est.actuator_delay_s == pytest.approx(max(0.0, cfg.estimator.dead_time_s - est.latency_s))
+    # derived: latency + mean PWM wait + servo dead time; the actuator part is all but latency
+    assert est.dead_time_s == pytest.approx(est.latency_s + 0.5 / cfg.servo.pwm_rate_hz
+                                            + cfg.servo.dead_time_s)
+    assert est.actuator_delay_s == pytest.approx(est.dead_time_s - est.latency_s)
+    slow = BallEstimator(cfg.replace(**{"servo.dead_time_s": 0.05}))
+    assert slow.actuator_delay_s == pytest.approx(est.actuator_delay_s + 0.05)
     short = BallEstimator(cfg.replace(**{"estimator.dead_time_s": 0.001}))
     assert short.actuator_delay_s == 0.0
 

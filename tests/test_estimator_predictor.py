@@ -78,7 +78,14 @@ def test_timing_from_the_config(cfg):
     scan = 1.0 / cfg.sensor.scan_rate_hz
     assert tm.scan_period_s == scan
     assert tm.latency_s == cfg.sensor.latency_scans * scan
-    assert tm.actuator_delay_s == pytest.approx(max(0.0, cfg.estimator.dead_time_s - tm.latency_s))
+    # estimator.dead_time_s null: latency + mean PWM wait + servo.dead_time_s, entered once each
+    assert tm.dead_time_s == pytest.approx(tm.latency_s + 0.5 / cfg.servo.pwm_rate_hz
+                                           + cfg.servo.dead_time_s)
+    assert tm.actuator_delay_s == pytest.approx(max(0.0, tm.dead_time_s - tm.latency_s))
     assert tm.servo_tau_s == cfg.servo.time_constant_s
+    explicit = EstimatorTiming.from_config(cfg.replace(**{"estimator.dead_time_s": 0.04}))
+    assert explicit.dead_time_s == 0.04
+    uneven = EstimatorTiming.from_config(cfg.replace(**{"servo.time_constant_s": [0.02, 0.04]}))
+    assert uneven.servo_tau_s == pytest.approx(0.03)
     short = EstimatorTiming.from_config(cfg.replace(**{"estimator.dead_time_s": 0.0}))
     assert short.actuator_delay_s == 0.0

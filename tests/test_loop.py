@@ -137,10 +137,6 @@ def test_brings_a_ball_from_30mm_to_the_centre_and_holds_it(recommended, capsys)
     assert ts < 1.5
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "on the simulator's plant a shaped step toward the centre overshoots (about 5 %; the "
-    "step away from it, the registry's step scenario, 1.2 %): the test plant this file used "
-    "to carry hid it. See /work/coord/notes/struct.md."))
 def test_shaped_step_meets_the_tuning_target(recommended, capsys):
     """30 mm to the centre along a 0.5 s minimum-jerk step: settling (max(2 %, 1 mm) band)
     and overshoot within the issue's targets."""
@@ -437,3 +433,32 @@ def test_feedforward_follows_the_plate_rotation_along_a_planned_move(cfg):
         checked += 1
     # the correction (fling + large angle) is several times what friction could hide
     assert checked > 20 and gap > 3 * fric
+
+
+# --------------------------------------------------------------------------- beliefs about the rig
+
+def _level_loop(cfg):
+    loop = ControlLoop(cfg, Hold(0.0, 0.0))
+    loop.link_up(0.0)
+    return loop
+
+
+def test_the_believed_zero_offset_is_added_to_every_command(cfg, period):
+    loop = _level_loop(cfg.replace(**{"servo.zero_offset_rad": [0.02, -0.01]}))
+    cmd = None
+    for k in range(100):                  # level pose, slewed to from the offset
+        cmd, rec = loop.step(k * period, None)
+    assert isinstance(cmd, Servo)
+    assert (cmd.phi_x_rad, cmd.phi_y_rad) == pytest.approx((0.02, -0.01))
+    assert (rec.phi_x, rec.phi_y) == pytest.approx((0.0, 0.0))     # telemetry: from level
+
+
+@pytest.mark.parametrize("axes", ["-x,y", "y,x", "y,-x", "-y,-x"])
+def test_the_believed_sensor_axes_are_undone(cfg, period, axes):
+    from balancer_daemon.model import parse_axes, plate_to_sensor
+
+    loop = _level_loop(cfg.replace(**{"sensor.axes": axes}))
+    a, b = plate_to_sensor(parse_axes(axes), 0.010, -0.020)
+    for k in range(8):
+        loop.step(k * period, Ball(int(k * scan_s(cfg) * 1e6), a, b, True, 16))
+    assert (loop.estimator.z_x, loop.estimator.z_y) == pytest.approx((0.010, -0.020))

@@ -54,30 +54,30 @@ def test_step_reaches_the_target(runs):
     t, x, y = result.truth[-1]
     assert math.hypot(x - 0.030, y) < 0.002
     # a planned (time-optimal) 30 mm step since issue 14; bounds ~15 % above the figures
-    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.39   # measures 0.34 s
-    # sensor-clocked ticks on the emulated 115200 line (+2.0 ms BALL, +1.5 ms SERVO): issue 10
-    assert m["overshoot_pct"] < 1.34                                          # 1.16 %
-    assert m["steady_state_rms_mm"] < 0.18                                    # 0.153 mm
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.41   # measures 0.35 s
+    assert m["overshoot_pct"] < 1.49                                          # 1.30 %
+    assert m["steady_state_rms_mm"] < 0.052                                   # 0.044 mm
 
 
 def test_hold_brings_the_released_ball_to_the_centre(runs):
     result, m = runs["hold"]
     assert m["max_deviation_mm"] >= 24.0           # it started 25 mm out
-    assert m["steady_state_rms_mm"] < 0.35                                    # 0.306 mm
-    assert m["settling_time_s"] is not None and m["settling_time_s"] < 1.13   # 0.98 s (1 mm)
+    assert m["steady_state_rms_mm"] < 0.13                                    # 0.115 mm
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 2.01   # 1.75 s (1 mm)
 
 
 def test_circle_is_tracked(runs):
     _, m = runs["circle"]
-    assert m["tracking_rms_mm"] < 0.33                                        # 0.285 mm
+    # the robust gains (bringup, issue 12) give up circle tracking: 0.29 -> 0.70 mm
+    assert m["tracking_rms_mm"] < 0.81                                        # 0.699 mm
 
 
 def test_disturbance_kicks_are_rejected(runs):
     result, m = runs["disturbance"]
     assert 3.0 < m["max_deviation_mm"]             # the kicks really moved the ball
-    assert m["max_deviation_mm"] < 15.2                                       # 13.2 mm
+    assert m["max_deviation_mm"] < 16.9                                       # 14.7 mm
     # the estimator's plate-rotation model (estimator.plate_rate_model) costs ~0.08 s here
-    assert all(v is not None and v < 0.64 for v in m["kick_resettle_s"])     # 0.56, 0.52 s
+    assert all(v is not None and v < 0.75 for v in m["kick_resettle_s"])     # 0.44, 0.65 s
 
 
 def test_lockstep_is_deterministic(cfg):
@@ -178,3 +178,61 @@ def test_one_registry_entry_is_a_whole_new_scenario(cfg, monkeypatch, capsys):
     m = json.loads(capsys.readouterr().out)
     assert m["scenario"] == name and m["ticks"] == int(cfg.controller.rate_hz)
     assert m["tracking_rms_mm"] is not None and m["settling_time_s"] is None
+
+
+# --------------------------------------------------------------------------- a rig unlike its config
+
+def _write_cfg(path, cfg_path, **changes):
+    """A copy of the YAML at ``cfg_path`` with ``section.key`` values changed."""
+    import yaml
+
+    data = yaml.safe_load(open(cfg_path))
+    for dotted, v in changes.items():
+        sec, key = dotted.split(".")
+        data[sec][key] = v
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_plant_config_simulates_another_rig(cfg):
+    """The daemon believes cfg; the simulated rig has its sensor axes swapped and inverted:
+    the unaware daemon loses the ball, the same daemon told the truth balances it."""
+    plant = cfg.replace(**{"sensor.axes": "y,-x"})
+    unaware = score(cfg, "step", run_lockstep(cfg, "step", plant_cfg=plant))
+    aware = score(plant, "step", run_lockstep(plant, "step", plant_cfg=plant))
+    same = score(cfg, "step", run_lockstep(cfg, "step"))
+    assert unaware["ball_lost"]
+    assert not aware["ball_lost"] and aware["settling_time_s"] == pytest.approx(same["settling_time_s"])
+
+
+def test_sim_command_takes_a_plant_config(tmp_path, capsys):
+    from balancer_daemon.config import default_config_path
+
+    plant = _write_cfg(tmp_path / "plant.yaml", default_config_path(),
+                       **{"servo.zero_offset_rad": [0.03, 0.0]})
+    js = tmp_path / "m.json"
+    assert cli.main(["sim", "--scenario", "hold", "--plant-config", str(plant),
+                     "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    assert f"simulated rig: {plant}" in out
+    tilted = json.loads(js.read_text())
+    assert cli.main(["sim", "--scenario", "hold", "--json", str(js)]) == 0
+    level = json.loads(js.read_text())
+    # the daemon does not know the plate is 30 mrad off level: it holds the ball off centre
+    assert tilted["steady_state_rms_mm"] > 3.0 * level["steady_state_rms_mm"]
+
+
+def test_a_bad_plant_config_is_one_line(tmp_path, capsys):
+    assert cli.main(["sim", "--plant-config", str(tmp_path / "nope.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "nope.yaml: no such file" in err and len(err.strip().splitlines()) == 1
+
+
+def test_sensor_outliers_exercise_the_gate(cfg):
+    """A rig whose grid reports 2 % spurious positions: the estimator gates them out (the
+    daemon is not told) and the ball is held."""
+    plant = cfg.replace(**{"sensor.outlier_prob": 0.02})
+    result = run_lockstep(cfg, "hold", plant_cfg=plant)
+    m = score(cfg, "hold", result)
+    assert not m["ball_lost"] and m["steady_state_rms_mm"] < 1.0
+    assert result.records[-1].outliers > 0.01 * len(result.records)

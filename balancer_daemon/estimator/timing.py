@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..model import estimator_dead_time_s, per_axis
+
 __all__ = ["EstimatorTiming"]
 
 
@@ -22,12 +24,14 @@ class EstimatorTiming:
     latency_s : float
         Sensor latency ``latency_scans / scan_rate_hz``.
     dead_time_s : float
-        ``estimator.dead_time_s``: sensor latency plus mean PWM wait.
+        Scan to servo motion: :func:`~balancer_daemon.model.estimator_dead_time_s`, i.e.
+        ``estimator.dead_time_s`` if set, else sensor latency + mean PWM wait +
+        ``servo.dead_time_s``.
     actuator_delay_s : float
         When a command takes effect after it is issued, as the estimator models it:
         ``max(0, dead_time_s - latency_s)``.
     servo_tau_s : float
-        ``servo.time_constant_s``, the modelled servo lag.
+        ``servo.time_constant_s``, the modelled servo lag (the mean of ``[x, y]``).
     """
 
     scan_period_s: float
@@ -40,7 +44,7 @@ class EstimatorTiming:
     def from_config(cls, cfg) -> "EstimatorTiming":
         scan = 1.0 / cfg.sensor.scan_rate_hz
         latency = cfg.sensor.latency_scans * scan
-        dead = float(cfg.estimator.dead_time_s)
+        dead = estimator_dead_time_s(cfg)
         return cls(scan_period_s=scan, latency_s=latency, dead_time_s=dead,
                    actuator_delay_s=max(0.0, dead - latency),
-                   servo_tau_s=float(cfg.servo.time_constant_s))
+                   servo_tau_s=sum(per_axis(cfg.servo.time_constant_s)) / 2.0)
