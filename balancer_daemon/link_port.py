@@ -16,7 +16,6 @@ import termios
 from typing import Protocol
 
 import serial
-from serial.serialposix import Serial as _PosixSerial
 
 from .link_counters import LinkCounters
 
@@ -34,6 +33,9 @@ _TIOCINQ = getattr(termios, "TIOCINQ", getattr(termios, "FIONREAD", 0x541B))
 _TIOCOUTQ = getattr(termios, "TIOCOUTQ", 0x5411)
 _U32 = struct.Struct("I")
 _ZERO_U32 = bytes(4)
+#: pyserial's port class for device paths, when it is the POSIX one (serial.Serial is
+#: serialposix.Serial there): the only kind read and written on its descriptor.
+_POSIX_SERIAL = serial.Serial if os.name == "posix" else None
 
 
 class SerialLike(Protocol):
@@ -94,7 +96,7 @@ class LinkPort:
         # reads, and its write selects for writability after every write -- three system
         # calls and a dozen Python calls per frame on the path from the BALL to its SERVO.
         # Its subclasses (spy://, ...) and URL handlers keep pyserial's own read and write.
-        self._fd = self._lookup_fd() if type(port) is _PosixSerial else None
+        self._fd = self._lookup_fd() if type(port) is _POSIX_SERIAL else None
 
     def _lookup_fd(self) -> int | None:
         try:
