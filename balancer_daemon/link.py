@@ -27,7 +27,6 @@ turn its bytes into wrong servo commands.
 from __future__ import annotations
 
 import math
-import select
 from collections.abc import Callable
 from enum import Enum
 from typing import Protocol
@@ -71,8 +70,6 @@ __all__ = [
 #: Send a HEARTBEAT when nothing was sent for this long while ready, so that the firmware's
 #: session (SESSION_TIMEOUT_S = 1 s) survives a host that is holding level, not commanding.
 KEEPALIVE_S = 0.25
-#: Longest nap of :meth:`Link.wait_until` on an open port that has no descriptor to wait on.
-NAP_S = 0.0005
 
 
 class LinkState(str, Enum):
@@ -113,7 +110,7 @@ class Link:
         UART baud rate (ignored by USB-CDC, which runs at USB speed).
     link_lost_after_s : float
         Silence (no valid frame) while ready after which the link counts as lost and
-        re-handshakes.  BALL arrives every 5-10 ms, so 0.2 s is twenty-odd missing frames.
+        re-handshakes (a few tens of BALL periods: one lost frame is not a lost link).
     handshake_timeout_s : float
         HELLO is resent this often until IDENTIFY answers.
     reconnect_min_s, reconnect_max_s : float
@@ -246,33 +243,10 @@ class Link:
         return messages
 
     def wait_until(self, deadline: float) -> bool:
-        """Block until bytes wait on the port or the clock reaches ``deadline``.
-
-        On a port with a file descriptor (a device, a pty) this is ``select`` with the
-        time left; on one without (a pyserial URL handler, the lock-step cable) it is the
-        clock's ``sleep_until`` in naps of :data:`NAP_S`, and while closed one sleep to
-        ``deadline``.  Returns whether the port may have bytes (the caller polls either
-        way).  Never raises: an I/O error is left to :meth:`poll`.
-        """
-        clock = self.clock
-        now = clock.now()
-        if not deadline > now:
-            return False
-        port = self._conn.port
-        fd = port.fileno() if port is not None else None
-        if fd is None:
-            wake = deadline if port is None else min(deadline, now + NAP_S)
-            sleep_until = getattr(clock, "sleep_until", None)
-            if sleep_until is not None:
-                sleep_until(wake)
-            return port is not None
-        try:
-            ready, _, _ = select.select([fd], [], [], deadline - now)
-        except (OSError, ValueError):
-            return True          # the descriptor went bad: let poll() find out
-        if ready:
-            port.readable = True
-        return bool(ready)
+        """Block until bytes wait on the port or the clock reaches ``deadline``; returns
+        whether the port may have bytes (the caller polls either way).  Never raises
+        (:meth:`~.link_connection.Connection.wait_readable`)."""
+        return self._conn.wait_readable(self.clock, deadline)
 
     def send(self, message: Message) -> bool:
         """Write one host-to-firmware message; return whether its frame went out whole.

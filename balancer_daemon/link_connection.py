@@ -7,6 +7,7 @@ new or lost port means for the session (handshake, state) is the link's business
 
 from __future__ import annotations
 
+import select
 from collections.abc import Callable
 
 import serial
@@ -16,7 +17,11 @@ from .link_events import EventLog, LinkEventKind
 from .link_port import IO_ERRORS, LinkPort, SerialLike
 from .reconnect import ReconnectPolicy
 
-__all__ = ["Connection"]
+#: Longest nap of :meth:`Connection.wait_readable` on an open port that has no descriptor to
+#: wait on (a pyserial URL handler, the lock-step cable), s.
+NAP_S = 0.0005
+
+__all__ = ["Connection", "NAP_S"]
 
 
 class Connection:
@@ -44,6 +49,33 @@ class Connection:
         self.port: LinkPort | None = None
         #: The host closed the link: never reopen.
         self.closed_by_user = False
+
+    def wait_readable(self, clock, deadline: float) -> bool:
+        """Block until bytes wait on the port or ``clock`` reaches ``deadline``.
+
+        On a port with a file descriptor (a device, a pty) this is ``select`` with the time
+        left; on one without it is the clock's ``sleep_until`` in naps of :data:`NAP_S`, and
+        while closed one sleep to ``deadline``.  Returns whether the port may have bytes.
+        Never raises: an I/O error is left to the next read.
+        """
+        now = clock.now()
+        if not deadline > now:
+            return False
+        port = self.port
+        fd = port.fileno() if port is not None else None
+        if fd is None:
+            wake = deadline if port is None else min(deadline, now + NAP_S)
+            sleep_until = getattr(clock, "sleep_until", None)
+            if sleep_until is not None:
+                sleep_until(wake)
+            return port is not None
+        try:
+            ready, _, _ = select.select([fd], [], [], deadline - now)
+        except (OSError, ValueError):
+            return True          # the descriptor went bad: let poll() find out
+        if ready:
+            port.readable = True
+        return bool(ready)
 
     def open_if_due(self, now: float) -> bool:
         """Try to open the port if it is closed and an attempt is due; returns whether a

@@ -57,3 +57,16 @@ def test_a_lost_port_is_dropped_and_reopened_later_and_close_is_final():
     assert not c.open_if_due(1.05) and c.open_if_due(1.1)
     assert c.close() is True and c.close() is False
     assert not c.open_if_due(100.0)
+
+
+def test_wait_readable_on_a_port_without_a_descriptor_naps_on_the_clock(clock):
+    """No port: one sleep to the deadline; an open port with no descriptor (a URL handler, the
+    lock-step cable): a nap of NAP_S at most, then 'may have bytes'; a past deadline: no wait."""
+    from balancer_daemon.link_connection import NAP_S
+
+    conn, _, _ = _conn(lambda url, baud: Port())
+    assert conn.wait_readable(clock, 0.25) is False and clock.now() == 0.25
+    assert conn.open_if_due(clock.now())
+    assert conn.wait_readable(clock, 1.0) is True and clock.now() == 0.25 + NAP_S
+    t = clock.now()
+    assert conn.wait_readable(clock, t - 0.1) is False and clock.now() == t
