@@ -442,6 +442,7 @@ def run_step_test(cl: ControlClient, cfg, axis: str, amplitude_m: float, repeat:
     cl.call("subscribe", rate_hz=rate, fields=_STEP_FIELDS)
     results = []
     here = origin
+    moved = False
     try:
         for k in range(repeat):
             sign = 1.0 if k % 2 == 0 else -1.0
@@ -451,6 +452,7 @@ def run_step_test(cl: ControlClient, cfg, axis: str, amplitude_m: float, repeat:
                                              "x1": target[0], "y1": target[1], "shape_s": shape_s}}
             _wait_still(cl, here, band, progress, k, repeat)
             t0 = cl.call("set", values={"trajectory": spec})["t0"]
+            moved = True          # from here on the daemon's reference is the step's
             t_step = t0 + lead_s
             recs, dropped = [], 0
             last_shown = -1.0
@@ -470,7 +472,7 @@ def run_step_test(cl: ControlClient, cfg, axis: str, amplitude_m: float, repeat:
     finally:
         try:
             cl.call("unsubscribe")
-            if here != origin:
+            if moved:     # also when a step failed half-way: never leave the ball off origin
                 cl.call("set", values={"setpoint": list(origin)})
         except DaemonError:
             pass
@@ -515,7 +517,8 @@ def _score_step(recs: list, t_step: float, start, target, band: float, dropped: 
     y = [_f(r["y_est"]) for r in after]
     lost = [r for r in after if r["state"] != "BALANCING"]
     if lost or not t:
-        raise DaemonError("the ball was lost during the step" if lost else
+        raise DaemonError(f"the ball was lost during the step ({lost[0]['state']} "
+                          f"{lost[0]['t'] - t_step:+.2f} s after it)" if lost else
                           "no telemetry came during the step")
     # scored along the step: the other axis' own quantisation wander is not the response
     along_x = start[0] != target[0]

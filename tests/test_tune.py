@@ -199,8 +199,16 @@ def test_tune_step_matches_the_lockstep_sim(daemon, capsys, tmp_path):
     balanced(sock)
     assert tune(capsys, "tune", "set", *DEFAULT_GAINS, "--config", str(cfg_path))[0] == 0
     png = tmp_path / "step.png"
-    code, out, err = tune(capsys, "tune", "step", "--axis", "x", "--amplitude-mm", "30",
-                          "--repeat", "4", "--json", "--plot", str(png), "--config", str(cfg_path))
+    for attempt in range(2):
+        code, out, err = tune(capsys, "tune", "step", "--axis", "x", "--amplitude-mm", "30",
+                              "--repeat", "4", "--json", "--plot", str(png), "--config",
+                              str(cfg_path))
+        # a host stall of 50 ms (ten frames: estimator.lost_after_missing) on this shared VM
+        # loses the ball in a real-time run (seen once in about ten full runs); the loss and
+        # its recovery are tested in lock-step (test_sim_faults), so one such run is retried
+        if code == 0 or "the ball was lost during the step" not in err:
+            break
+        balanced(sock)
     assert code == 0, err
     res = json.loads(out)
     pitch = load_config(cfg_path).sensor.pitch_m
