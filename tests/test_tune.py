@@ -413,3 +413,43 @@ def _alpha(cfg_path) -> float:
     from balancer_daemon.model import InverseModel, RigParams
 
     return InverseModel.from_params(RigParams.from_config(load_config(cfg_path))).alpha
+
+
+class _StepDaemon:
+    """A fake control client: balancing at the origin, then the ball is lost 0.1 s into the
+    step (what a host stall does on the real rig)."""
+
+    def __init__(self):
+        self.sets: list[dict] = []
+        self._phase = 0
+
+    def call(self, cmd, **fields):
+        if cmd == "status":
+            return {"state": "BALANCING", "reason": "", "trajectory": {"kind": "Hold"},
+                    "reference": {"x": 0.0, "y": 0.0}, "loop": {"rate_hz": 200}}
+        if cmd == "set":
+            self.sets.append(fields["values"])
+            return {"ok": True, "t0": 1.0}
+        return {"ok": True}
+
+    def events(self, timeout_s=None):
+        self._phase += 1
+        if self._phase == 1:                                   # at rest at the origin
+            for k in range(200):
+                yield {"record": {"t": 0.005 * k, "state": "BALANCING", "x_est": 0.0,
+                                  "y_est": 0.0}}
+        else:                                                  # the step, then the loss
+            for k in range(400):
+                t = 1.0 + 0.005 * k
+                yield {"record": {"t": t, "state": "BALANCING" if t < 1.4 else "BALL_LOST",
+                                  "x_est": 0.0, "y_est": 0.0}}
+
+
+def test_a_step_that_fails_half_way_puts_the_reference_back(cfg):
+    from balancer_daemon.tune import DaemonError, run_step_test
+
+    cl = _StepDaemon()
+    with pytest.raises(DaemonError, match=r"ball was lost during the step \(BALL_LOST \+0\.10 s"):
+        run_step_test(cl, cfg, "x", 0.03, 2, window_s=1.0, shape_s=0.0)
+    assert cl.sets[0]["trajectory"]["args"]["x1"] == pytest.approx(0.03)   # the step went out
+    assert cl.sets[-1] == {"setpoint": [0.0, 0.0]}                          # and came back
