@@ -32,12 +32,13 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
 from firmware_protocol import Ball, Message, Status
 
-from .link import LinkEventKind, LinkState
+from .link import MAX_EVENTS, LinkEventKind, LinkState
 
 __all__ = ["Runner", "RunStats", "ResponseHistogram", "LATE_TICK_S", "FRAME_TIMEOUT_PERIODS"]
 
@@ -156,7 +157,9 @@ class Runner:
         self._missed_run = 0                  # timeout ticks in a row while ready
         self._last_frame_s: float | None = None
         self._link_state = None
-        self.events: list[tuple[float, str]] = []
+        #: ``(t, text)`` of link events and gaps, the newest MAX_EVENTS (a service that runs
+        #: for months must not grow a list without bound).
+        self.events: deque[tuple[float, str]] = deque(maxlen=MAX_EVENTS)
         self.last_status: Status | None = None
         self._ball: Ball | None = None
         self._sent_s: float | None = None     # when this tick's command was written

@@ -238,3 +238,20 @@ def test_run_measures_the_hosts_part_of_each_frame_tick(clock):
     stats = Runner(loop, link, clock, 0.005).run(duration_s=0.05)
     assert stats.response.n == stats.frame_ticks == 10   # virtual time: no time passes
     assert stats.response.max_s == 0.0
+
+
+def test_the_runner_keeps_only_the_newest_events():
+    """A service that runs for months must not grow its event list without bound."""
+    from balancer_daemon.link import MAX_EVENTS
+    from balancer_daemon.runner import Runner
+
+    class _Sup:
+        on_transition = None
+
+    class _Loop:
+        supervisor = _Sup()
+
+    r = Runner(_Loop(), link=None, clock=None, period_s=0.005)
+    for k in range(MAX_EVENTS + 10):
+        r.events.append((float(k), f"event {k}"))
+    assert len(r.events) == MAX_EVENTS and r.events[0] == (10.0, "event 10")
