@@ -20,6 +20,7 @@ from typing import Callable
 
 import serial
 
+from .timeline import advance_below_host
 from .wire import Wire, WireQueue, command_transit_s
 
 __all__ = ["LoopbackEnd", "loopback_pair", "Cable"]
@@ -280,24 +281,10 @@ class LockstepRig:
     def advance_firmware(self, t: float) -> None:
         """Run everything below the host to ``t`` in time order (kicks, faults, the host's
         bytes arriving), without handing the host any bytes."""
-        fw, cable, inj = self.firmware, self.cable, self.injector
-        while True:
-            t_kick = self._kicks[0][0] if self._kicks else math.inf
-            t_fault = inj.next_event_s if inj is not None else math.inf
-            t_rx = cable.next_to_device_s
-            t_ev = min(t_kick, t_fault, t_rx)
-            if t_ev > t:
-                break
-            fw.advance(max(fw.t, t_ev))
-            if t_ev == t_rx:
-                for arrival, data in cable.take_for_device(t_ev):
-                    self._fw_receive(data, arrival)
-            elif t_ev == t_fault:
-                inj.apply_until(t_ev, fw)
-            else:
-                _, dvx, dvy = self._kicks.pop(0)
-                self.rig.kick(dvx, dvy)
-        fw.advance(max(fw.t, t))
+        cable = self.cable
+        advance_below_host(t, self.firmware, self.rig, self._kicks, self.injector,
+                           lambda: cable.next_to_device_s, cable.take_for_device,
+                           self._fw_receive)
 
     def next_to_host_s(self, limit: float) -> float:
         """When the next bytes reach the host, running the firmware ahead (never past

@@ -23,6 +23,7 @@ from ..errors import UsageError
 from .faults import FaultInjector, parse_faults
 from .native_firmware import make_firmware
 from .rig import SimulatedRig
+from .timeline import advance_below_host
 from .wire import LatencyMeter, Wire, WireQueue, command_transit_s
 
 __all__ = ["PtyRig", "open_raw_pty", "run_simrig_command", "TRUTH_STEP_S"]
@@ -187,24 +188,10 @@ class PtyRig:
 
     def _advance(self, t: float) -> None:
         """Kicks, faults and the host's bytes in time order, then the firmware to ``t``."""
-        fw, inj = self.firmware, self.injector
-        while True:
-            t_kick = self._kicks[0][0] if self._kicks else math.inf
-            t_fault = inj.next_event_s if inj is not None else math.inf
-            t_rx = self.to_device.next_arrival_s
-            t_ev = min(t_kick, t_fault, t_rx)
-            if t_ev > t:
-                break
-            fw.advance(max(fw.t, t_ev))
-            if t_ev == t_rx:
-                for arrival, data in self.to_device.take_timed(t_ev):
-                    fw.receive(data, max(fw.t, arrival))
-            elif t_ev == t_fault:
-                inj.apply_until(t_ev, fw)
-            else:
-                _, dvx, dvy = self._kicks.pop(0)
-                self.rig.kick(dvx, dvy)
-        fw.advance(max(fw.t, t))
+        fw, rx = self.firmware, self.to_device
+        advance_below_host(t, fw, self.rig, self._kicks, self.injector,
+                           lambda: rx.next_arrival_s, rx.take_timed,
+                           lambda data, arrival: fw.receive(data, max(fw.t, arrival)))
 
     def _read_host(self) -> None:
         try:
