@@ -177,23 +177,33 @@ def test_identify_over_a_pty_in_real_time(cfg, tmp_path):
     data["servo"]["zero_offset_rad"] = [0.01, 0.0]
     plant = tmp_path / "plant.yaml"
     plant.write_text(yaml.safe_dump(data))
-    link_path = tmp_path / "rig"
-    child = subprocess.Popen([sys.executable, "-m", "balancer_daemon.cli", "simrig", "--config",
-                              str(plant), "--link", str(link_path), "--duration", "30"],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     clock = MonotonicClock()
-    try:
-        t0 = clock.now()
-        while not link_path.exists():
-            assert child.poll() is None and clock.now() - t0 < 15.0, "simrig did not start"
-            clock.sleep_until(clock.now() + 0.01)
-        link = Link.from_config(cfg.serial, str(link_path), clock=clock)
-        loop = IdentifyLoop(cfg, IdentifySettings(balance_s=1.5, excite_s=4.0))
-        Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz).run(20.0, lambda: loop.done)
-        link.level_and_close()
-    finally:
-        child.terminate()
-        child.wait(10)
+
+    def run_once(link_path):
+        child = subprocess.Popen([sys.executable, "-m", "balancer_daemon.cli", "simrig",
+                                  "--config", str(plant), "--link", str(link_path),
+                                  "--duration", "30"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            t0 = clock.now()
+            while not link_path.exists():
+                assert child.poll() is None and clock.now() - t0 < 15.0, "simrig did not start"
+                clock.sleep_until(clock.now() + 0.01)
+            link = Link.from_config(cfg.serial, str(link_path), clock=clock)
+            loop = IdentifyLoop(cfg, IdentifySettings(balance_s=1.5, excite_s=4.0))
+            Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz).run(20.0, lambda: loop.done)
+            link.level_and_close()
+        finally:
+            child.terminate()
+            child.wait(10)
+        return loop
+
+    # a host stall of tens of ms during the shortened tilt test (seen once in about ten full
+    # runs on this shared VM) leaves the axes undecidable and identify refuses to guess (its
+    # safe outcome: a clear message, the plate levelled); one such real-time run is retried
+    loop = run_once(tmp_path / "rig")
+    if loop.phase != "done" and "cannot tell the sensor axes" in str(loop.failure):
+        loop = run_once(tmp_path / "rig2")
     assert loop.phase == "done", loop.failure
     res = analyse(loop)
     assert res.axes == "y,x"
