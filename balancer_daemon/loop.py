@@ -364,9 +364,9 @@ class ControlLoop:
         tr = est.track
         if est.initialized:
             # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
-            kx, ky = est.kx, est.ky
-            xe, vxe = kx.pos - est._ox, kx.vel - est._oxd
-            ye, vye = ky.pos - est._oy, ky.vel - est._oyd
+            kx, ky, pm = est.kx, est.ky, est.process_model
+            xe, vxe = kx.pos - pm.ox, kx.vel - pm.oxd
+            ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
         else:
             xe = vxe = ye = vye = _NAN
         try:

@@ -6,6 +6,7 @@ module                 concern
 :mod:`.ball`           :class:`BallEstimator`, the composition of the parts below
 :mod:`.sensor_clock`   frame timestamps (u32 unwrap) and the host/firmware offset
 :mod:`.servo_model`    the servo angle in effect from the commands sent (delay, lag)
+:mod:`.process_model`  the rolling centre's acceleration over a step; the rolling offsets
 :mod:`.kalman`         :class:`AxisKalman`, the per-axis filter (filterpy's algebra)
 :mod:`.measurement`    measurement update strategies by name (``cell``, ``gaussian``)
 :mod:`.track`          gating, re-acquisition, ball loss; :class:`FrameStatus`
@@ -22,6 +23,7 @@ from .kalman import AxisKalman, measurement_variance
 from .measurement import (MEASUREMENT_MODEL, MEASUREMENT_MODELS, MeasurementModel,
                           make_measurement_model, truncated_normal_moments)
 from .predictor import DeadTimePredictor
+from .process_model import ProcessModel
 from .sensor_clock import CLOCK_DRIFT_PPM, CLOCK_RESYNC_S, SensorClock
 from .servo_model import ServoCommandModel
 from .timing import EstimatorTiming
@@ -32,4 +34,4 @@ __all__ = ["AxisKalman", "BallEstimator", "FrameStatus", "ACQUIRE_FRAMES", "REAC
            "make_measurement_model", "truncated_normal_moments", "friction_phi_2d",
            "ROLLING_GEOMETRY", "MAX_GAP_S", "INITIAL_VELOCITY_STD_M_S", "CLOCK_DRIFT_PPM",
            "CLOCK_RESYNC_S", "measurement_variance", "SensorClock", "ServoCommandModel",
-           "DeadTimePredictor", "EstimatorTiming", "TrackPolicy"]
+           "DeadTimePredictor", "EstimatorTiming", "TrackPolicy", "ProcessModel"]

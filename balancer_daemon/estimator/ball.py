@@ -26,6 +26,7 @@ The parts, composed here
 ------------------------
 * :class:`~.sensor_clock.SensorClock`: frame timestamps and the host/firmware offset;
 * :class:`~.servo_model.ServoCommandModel`: the servo angle from the commands sent;
+* :class:`~.process_model.ProcessModel`: ``u_k`` above, and the rolling offsets ``xi - x``;
 * two :class:`~.kalman.AxisKalman` filters;
 * the measurement update, a strategy named by ``estimator.measurement_model``
   (:mod:`.measurement`);
@@ -54,16 +55,15 @@ from __future__ import annotations
 import math
 from operator import attrgetter
 
-from ..model import InverseModel, RigParams, friction_phi_2d
+from ..model import InverseModel, RigParams
 from . import maneuver as _mv
 from .kalman import AxisKalman, both_finite, measurement_variance
 from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
-from .plate_rate import PLATE_RATE_WINDOW_S, PlateRateModel
+from .plate_rate import PLATE_RATE_WINDOW_S
 from .predictor import DeadTimePredictor
-from .rolling import RollingGeometry
+from .process_model import ProcessModel
 from .sensor_clock import SensorClock, frame_fields
-from .servo_model import ServoCommandModel
 from .timing import EstimatorTiming
 from .track import ACQUIRE_FRAMES, FrameStatus, TrackPolicy
 
@@ -114,7 +114,7 @@ class BallEstimator:
     ----------
     kx, ky : AxisKalman
         The per-axis filters (state at the last measurement's sensor time).
-    clock, servo, measurement, track, predictor
+    clock, servo, process_model, measurement, track, predictor
         The parts (see the module doc); ``measurement_model`` is the strategy's name.
     R, accel_var : float
         Measurement variance (m^2) and process noise variance ((m/s^2)^2).
@@ -144,10 +144,12 @@ class BallEstimator:
         self.timing = tm = EstimatorTiming.from_config(cfg)
         self.scan_period_s = tm.scan_period_s
         self.actuator_delay_s = tm.actuator_delay_s
-        # rolling geometry: the ball centre relative to the plate is x = xi - r_ball theta(phi)
-        self.rolling = RollingGeometry(p.r_ball if ROLLING_GEOMETRY else 0.0, p.r_p, p.d,
-                                       tm.servo_tau_s)
-        self._ainv = 1.0 / self.model.alpha
+        # rolling geometry: the ball centre relative to the plate is x = xi - r_ball theta(phi);
+        # the turning plate flings the ball from its hinge (model.plate_rate_accel) if modelled
+        self.process_model = pm = ProcessModel.for_rig(
+            p, self.model, tm.servo_tau_s, rolling=ROLLING_GEOMETRY,
+            plate_rate=bool(getattr(est, "plate_rate_model", True)))
+        self.servo, self.rolling = pm.servo, pm.rolling
         # the cell of a reading, widened by any extra sensor noise (2 sigma)
         self.measurement = make_measurement_model(
             str(getattr(est, "measurement_model", MEASUREMENT_MODEL)), self.R,
@@ -157,10 +159,6 @@ class BallEstimator:
                                  est.lost_after_missing, est.lost_after_rejected,
                                  self.scan_period_s)
         self.clock = SensorClock(tm.latency_s)
-        self.servo = ServoCommandModel(tm.servo_tau_s)
-        # the turning plate flings the ball from its hinge (model.plate_rate_accel): the servo
-        # model's recent angles (t, phi_x, phi_y) give its rate; None when not modelled
-        self._plate = PlateRateModel(p) if bool(getattr(est, "plate_rate_model", True)) else None
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
         self.kx = AxisKalman(self.R)
         self.ky = AxisKalman(self.R)
@@ -178,10 +176,7 @@ class BallEstimator:
         """Forget everything but the totals: ball, sensor clock, servo model, command history
         (link down, firmware reset)."""
         self.clock.reset()
-        self.servo.reset()
-        if self._plate is not None:
-            self._plate.reset()
-        self._roll_now()
+        self.process_model.reset()
         self.reset()
 
     def reset(self, reason: str = "") -> None:
@@ -199,30 +194,14 @@ class BallEstimator:
         tr = self.track
         return self.initialized and not tr.lost and tr.consistent_frames >= ACQUIRE_FRAMES
 
-    def _roll_now(self) -> None:
-        """Cache the rolling offsets ``xi - x`` of the servo model's present state."""
-        s = self.servo
-        self._ox, self._oxd, self._oy, self._oyd = self.rolling.offsets(s.px, s.py, s.cx, s.cy)
-
-    def _advance_servo(self, t1: float) -> tuple[float, float]:
-        """Move the servo model to ``t1``; the mean angles over the step (rad)."""
-        s = self.servo
-        h = t1 - s.t
-        if not h > 0.0:
-            return s.px, s.py
-        r = s.integrate(s.t, t1, True, False)
-        # _roll_now, inlined (per-tick path)
-        self._ox, self._oxd, self._oy, self._oyd = self.rolling.offsets(s.px, s.py, s.cx, s.cy)
-        return r[0] / h, r[1] / h
-
     @property
     def state(self) -> tuple[float, float, float, float]:
         """Filtered ``(x, vx, y, vy)`` of the ball relative to the plate at the last
         measurement (NaN before any): ``x = xi - r theta``, ``x' = xi' - r theta'``."""
         if not self.initialized:
             return (math.nan, math.nan, math.nan, math.nan)
-        kx, ky = self.kx, self.ky
-        return (kx.pos - self._ox, kx.vel - self._oxd, ky.pos - self._oy, ky.vel - self._oyd)
+        kx, ky, pm = self.kx, self.ky, self.process_model
+        return (kx.pos - pm.ox, kx.vel - pm.oxd, ky.pos - pm.oy, ky.vel - pm.oyd)
 
     @property
     def offset_s(self) -> float | None:
@@ -236,13 +215,9 @@ class BallEstimator:
         if not (now - now == 0.0 and phi_x - phi_x == 0.0 and phi_y - phi_y == 0.0):   # finite
             return
         off = self.clock.offset_s
-        if off is None:
-            # no sensor time yet: nothing to schedule against; assume the servo got there
-            self.servo.assume(phi_x, phi_y)
-            self._roll_now()
-            return
-        if self.servo.plan(now + off + self.actuator_delay_s, phi_x, phi_y):
-            self._roll_now()
+        # no sensor time yet: nothing to schedule against; assume the servo got there
+        self.process_model.command(None if off is None else now + off + self.actuator_delay_s,
+                                   phi_x, phi_y)
 
     # ------------------------------------------------------------------ frames
     def process(self, now: float, frame) -> FrameStatus:
@@ -275,12 +250,8 @@ class BallEstimator:
             self.z_x = self.z_y = math.nan
             return self.status
         gap_frames = int((t_new - clock.prev_t_s) / self.scan_period_s + 0.5) - 1
-        if clock.restarted:
-            # first frame, or the host clock stepped: commands planned on the old mapping
-            # are void (the servo-angle model itself lives on sensor time and stays)
-            self.servo.clear_plan()
-            if first:
-                self.servo.t = t_new
+        if clock.restarted:             # first frame, or the host clock stepped
+            self.process_model.clock_restarted(t_new, first)
         if gap_frames > 0:
             track.gap(gap_frames)
         usable = present and zx - zx == 0.0 and zy - zy == 0.0
@@ -289,7 +260,7 @@ class BallEstimator:
             self.initialized = False
             track.consistent_frames = 0
         if not self.initialized:
-            self._advance_servo(t_new)          # keep the servo-angle model in step
+            self.process_model.advance(t_new)   # keep the servo-angle model in step
             if not usable:
                 return self._missing("ball absent" if not present else "NaN position")
             self.z_x, self.z_y = zx, zy
@@ -313,7 +284,8 @@ class BallEstimator:
         self.z_x, self.z_y = zx, zy
         t = t_new
         # ---- gate:  y = z - H x,  S = H P H' + R  (on the rolling centre xi = x + r theta)
-        ox, oy = self._ox, self._oy
+        pm = self.process_model
+        ox, oy = pm.ox, pm.oy
         kx, ky = self.kx, self.ky
         R = self.R
         yx, sx = zx + ox - kx.pos, kx.P00 + R
@@ -339,24 +311,11 @@ class BallEstimator:
         return _ACCEPTED
 
     def _predict(self, t1: float) -> None:
-        """Predict both filters from ``t_filter`` to ``t1`` through the servo-angle model."""
-        dt = t1 - self.t_filter
-        if self.servo.t < self.t_filter:
-            self._advance_servo(self.t_filter)
+        """Predict both filters from ``t_filter`` to ``t1`` through the process model."""
+        t0 = self.t_filter
+        dt = t1 - t0
         kx, ky = self.kx, self.ky
-        # friction acts on the velocity relative to the plate, x' = xi' - r theta'
-        fx, fy = friction_phi_2d(kx.vel - self._oxd, ky.vel - self._oyd, self.model)
-        cx = cy = 0.0
-        plate = self._plate
-        if plate is not None:
-            s = self.servo
-            cx, cy = plate.accel(self.t_filter, s.px, s.py, kx.pos - self._ox, ky.pos - self._oy)
-        mx, my = self._advance_servo(t1)
-        # u = forward_model(mean angle, x') + plate_rate_accel: the acceleration of xi the
-        # model expects (m/s^2)
-        ainv = self._ainv
-        ux = (mx - fx) * ainv + cx
-        uy = (my - fy) * ainv + cy
+        ux, uy = self.process_model.accel(t0, t1, kx.pos, kx.vel, ky.pos, ky.vel)
         kx.predict(dt, ux, self.accel_var)
         ky.predict(dt, uy, self.accel_var)
         self.t_filter = t1
@@ -367,7 +326,7 @@ class BallEstimator:
     @property
     def plate_rate_model(self) -> bool:
         """The process model includes the plate's rotation (``estimator.plate_rate_model``)."""
-        return self._plate is not None
+        return self.process_model.plate is not None
 
     def _skip(self) -> None:
         self.kx.skip_update()
@@ -377,10 +336,10 @@ class BallEstimator:
 
     def _start(self, now: float, t: float, zx: float, zy: float, vx: float, vy: float,
                v_var: float) -> None:
-        if self.servo.t < t:
-            self._advance_servo(t)
-        self.kx.initialize(zx + self._ox, vx + self._oxd, self.R, v_var)
-        self.ky.initialize(zy + self._oy, vy + self._oyd, self.R, v_var)
+        pm = self.process_model
+        pm.catch_up(t)
+        self.kx.initialize(zx + pm.ox, vx + pm.oxd, self.R, v_var)
+        self.ky.initialize(zy + pm.oy, vy + pm.oyd, self.R, v_var)
         self.t_filter = t
         self.initialized = True
         self.track.started(now)
@@ -416,12 +375,12 @@ class BallEstimator:
         if not self.initialized or off is None or not now - now == 0.0:
             return (math.nan, math.nan, math.nan, math.nan)
         t = self.t_filter
-        if self.servo.t < t:
-            self._advance_servo(t)
+        pm = self.process_model
+        pm.catch_up(t)
         kx, ky = self.kx, self.ky
         pr = self.predictor
         ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                          kx.vel - self._oxd, ky.vel - self._oyd)
+                          kx.vel - pm.oxd, ky.vel - pm.oyd)
         self.predicted_xi = pr.xi
         return ball
 
