@@ -14,9 +14,11 @@ State machine (``link.state``)::
       |                    +------- silence > link_lost_after_s, or BOOT (firmware reset)
       +--- I/O error (device unplugged): retry opening with exponential backoff
 
-Its parts: :mod:`.link_port` (the open port: reads, whole-frame writes, frame numbers),
+Its parts: :mod:`.link_session` (the state machine above: handshake, timers, the dispatch
+of received frames by type), :mod:`.link_tx` (frames out), :mod:`.link_connection` and
+:mod:`.link_port` (the port across reconnects; reads, whole-frame writes, frame numbers),
 :mod:`.reconnect` (when to reopen a port), :mod:`.link_counters` (what is counted); this
-module keeps the session: handshake, timers, and the dispatch of received frames by type.
+module puts them together behind the link's API.
 
 Exceptions: serial and OS errors never leave :meth:`poll` or :meth:`send` (they become
 ``device_lost`` events and a reconnect).  The one exception :meth:`poll` raises is
@@ -28,29 +30,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from enum import Enum
 from typing import Protocol
 
-from firmware_protocol import (
-    FIRMWARE_TO_HOST,
-    HOST_TO_FIRMWARE,
-    Boot,
-    FrameDecoder,
-    Heartbeat,
-    Hello,
-    Identify,
-    Level,
-    Message,
-    Servo,
-    encode,
-)
+from firmware_protocol import HOST_TO_FIRMWARE, FrameDecoder, Identify, Level, Message, Servo
 
 from .clock import MonotonicClock
-from .handshake import Handshake, ProtocolMismatch
+from .handshake import ProtocolMismatch
 from .link_connection import Connection
-from .link_counters import LinkCounters, SeqTracker
+from .link_counters import LinkCounters
 from .link_events import MAX_EVENTS, EventLog, LinkEvent, LinkEventKind
 from .link_port import IO_ERRORS, TX_QUEUE_LIMIT_BYTES, SerialLike, open_serial
+from .link_session import LinkState, Session
+from .link_tx import Transmitter
 from .reconnect import ReconnectPolicy
 
 __all__ = [
@@ -70,17 +61,7 @@ __all__ = [
 #: Send a HEARTBEAT when nothing was sent for this long while ready, so that the firmware's
 #: session (SESSION_TIMEOUT_S = 1 s) survives a host that is holding level, not commanding.
 KEEPALIVE_S = 0.25
-
-
-class LinkState(str, Enum):
-    """Where the link is.  A ``str`` enum: ``link.state == "ready"`` works."""
-
-    CLOSED = "closed"
-    HANDSHAKING = "handshaking"
-    READY = "ready"
-
-    def __str__(self) -> str:
-        return self.value
+_READY = LinkState.READY
 
 
 class Clock(Protocol):
@@ -144,29 +125,17 @@ class Link:
                         reconnect_max_s=reconnect_max_s, keepalive_s=keepalive_s)
         self.url = url
         self.baudrate = int(baudrate)
-        self.link_lost_after_s = float(link_lost_after_s)
-        self.keepalive_s = float(keepalive_s)
         self.clock: Clock = clock if clock is not None else MonotonicClock()
         #: When to (re)open the port after a failure.
         self.reconnect = ReconnectPolicy(reconnect_min_s, reconnect_max_s)
-
-        self.state = LinkState.CLOSED
-        #: The last IDENTIFY the firmware sent (kept across resets until a new one arrives).
-        self.identify: Identify | None = None
-        #: The ProtocolMismatch that stopped the link, if any.
-        self.mismatch: ProtocolMismatch | None = None
         self.decoder = FrameDecoder(on_drop=self._on_drop)
         self.counters = LinkCounters(dropped=self.decoder.dropped)  # the decoder's live dict
-        self._seq = SeqTracker(self.counters)
         self._events = EventLog(MAX_EVENTS)
         self._conn = Connection(url, self.baudrate, opener if opener is not None else open_serial,
                                 self.reconnect, self.counters, self._events)
-        self._handshake = Handshake(handshake_timeout_s)
-        # received firmware messages by type; any other type goes to _rx_other
-        self._rx_handlers: dict[type, Callable[[float, Message], bool]] = {
-            Boot: self._rx_boot, Identify: self._rx_identify}
-        self._last_rx_s = -math.inf
-        self._last_tx_s = -math.inf
+        self._tx = Transmitter(self._conn, self.counters, self._device_lost, keepalive_s)
+        self._session = Session(self._tx, self._conn, self.counters, self._events, self.reconnect,
+                                handshake_timeout_s, link_lost_after_s)
 
     @classmethod
     def from_config(cls, serial_cfg, url: str, *, clock: "Clock",
@@ -188,6 +157,33 @@ class Link:
 
     # ------------------------------------------------------------------ public API
     @property
+    def state(self) -> LinkState:
+        """Where the link is (:class:`LinkState`)."""
+        return self._session.state
+
+    @state.setter
+    def state(self, value: LinkState) -> None:
+        self._session.state = value
+
+    @property
+    def identify(self) -> Identify | None:
+        """The last IDENTIFY the firmware sent (kept across resets until a new one arrives)."""
+        return self._session.identify
+
+    @property
+    def mismatch(self) -> ProtocolMismatch | None:
+        """The ProtocolMismatch that stopped the link, if any."""
+        return self._session.mismatch
+
+    @property
+    def link_lost_after_s(self) -> float:
+        return self._session.link_lost_after_s
+
+    @property
+    def keepalive_s(self) -> float:
+        return self._tx.keepalive_s
+
+    @property
     def reconnect_min_s(self) -> float:
         return self.reconnect.min_s
 
@@ -197,7 +193,7 @@ class Link:
 
     @property
     def handshake_timeout_s(self) -> float:
-        return self._handshake.timeout_s
+        return self._session.handshake.timeout_s
 
     @property
     def is_open(self) -> bool:
@@ -228,18 +224,19 @@ class Link:
         """
         if now is None:
             now = self.clock.now()
-        if self.mismatch is not None:
-            raise self.mismatch
+        session = self._session
+        if session.mismatch is not None:
+            raise session.mismatch
         if self._conn.port is None:
             if not self._conn.open_if_due(now):
                 return []
             self.decoder.reset()  # a partial frame from before belongs to no one
-            self._start_handshake(now)
+            session.start(now)
         messages = self._read(now)
-        if self.mismatch is not None:
-            raise self.mismatch
+        if session.mismatch is not None:
+            raise session.mismatch
         if self._conn.port is not None:
-            self._run_timers(now)
+            session.run_timers(now)
         return messages
 
     def wait_until(self, deadline: float) -> bool:
@@ -265,11 +262,10 @@ class Link:
         """
         if getattr(message, "DIRECTION", None) != HOST_TO_FIRMWARE:
             raise TypeError(f"Link.send takes host-to-firmware messages, not {message!r}")
-        if isinstance(message, Servo) and self.state is not LinkState.READY:
+        if isinstance(message, Servo) and self._session.state is not _READY:
             self.counters.tx_refused += 1
             return False
-        frame = self._encode(message)  # before any I/O: ValueError leaves no trace
-        return self._write(frame, self.clock.now())
+        return self._tx.put(message, self.clock.now())
 
     def wait_ready(self, timeout_s: float) -> bool:
         """Poll until ready or ``timeout_s`` passes (CLI convenience; the loop never needs it).
@@ -292,45 +288,24 @@ class Link:
     def close(self) -> None:
         """Close the port and stay closed (poll() no longer reopens it)."""
         if self._conn.close():
-            self._event(self.clock.now(), LinkEventKind.CLOSED, f"{self.url} closed by the host")
-        self.state = LinkState.CLOSED
+            self._events.add(self.clock.now(), LinkEventKind.CLOSED,
+                             f"{self.url} closed by the host")
+        self._session.state = LinkState.CLOSED
 
     def level_and_close(self) -> None:
         """Send LEVEL (best effort, whatever the state) and close: the orderly way out."""
         if self._conn.port is not None:
-            self._write(self._encode(Level()), self.clock.now())
+            self._tx.put(Level(), self.clock.now())
         self.close()
 
-    # ------------------------------------------------------------------ handshake
+    # ------------------------------------------------------------------ internals
     def _device_lost(self, now: float, exc: BaseException) -> None:
         self._conn.lost(now, exc)
-        self.state = LinkState.CLOSED
-
-    def _start_handshake(self, now: float) -> None:
-        self.state = LinkState.HANDSHAKING
-        self._seq.restart()
-        self._handshake.restart()
-        self._send_hello(now)
-
-    def _send_hello(self, now: float) -> None:
-        if self._handshake.hello_sent(now):
-            n = self._handshake.hellos
-            self._event(now, LinkEventKind.HANDSHAKE_RETRY,
-                        f"no IDENTIFY after {n - 1} HELLO(s); resending")
-        if self._write(self._encode(Hello()), now):
-            self.counters.hellos_sent += 1
-
-    def _refuse(self, now: float, mismatch: ProtocolMismatch) -> None:
-        self.mismatch = mismatch
-        self._event(now, LinkEventKind.PROTOCOL_MISMATCH, str(mismatch))
-        self._conn.drop()
-        self.state = LinkState.CLOSED
+        self._session.state = LinkState.CLOSED
 
     def _on_drop(self, reason: str, frame: bytes) -> None:
-        if self.state is LinkState.HANDSHAKING and self.mismatch is None:
-            self.mismatch = Handshake.mismatch_in_drop(reason, frame)
+        self._session.on_drop(reason, frame)
 
-    # ------------------------------------------------------------------ receiving
     def _read(self, now: float) -> list[Message]:
         try:
             data = self._conn.port.read()
@@ -340,100 +315,12 @@ class Link:
         if not data:
             return []
         out: list[Message] = []
+        session = self._session
         for msg in self.decoder.feed(data):
-            if self.mismatch is not None or self._conn.port is None:
+            if session.mismatch is not None or self._conn.port is None:
                 break
-            if self._accept(now, msg):
+            if session.accept(now, msg):
                 out.append(msg)
-        if self.mismatch is not None and self._conn.port is not None:
-            self._refuse(now, self.mismatch)
+        if session.mismatch is not None and self._conn.port is not None:
+            session.refuse(now, session.mismatch)
         return out
-
-    def _accept(self, now: float, msg: Message) -> bool:
-        """Update state from one decoded frame; return whether the caller gets it."""
-        if msg.DIRECTION != FIRMWARE_TO_HOST:
-            self.counters.ignored_rx += 1  # our own frames echoed (loop://), or a confused peer
-            return False
-        self.counters.frames_rx += 1
-        self._last_rx_s = now
-        return self._rx_handlers.get(type(msg), self._rx_other)(now, msg)
-
-    def _rx_other(self, now: float, msg: Message) -> bool:
-        self._seq.track(msg.seq, self.state is LinkState.READY)
-        if self.state is LinkState.READY:
-            return True
-        self.counters.ignored_rx += 1
-        return False
-
-    def _rx_identify(self, now: float, msg: Identify) -> bool:
-        self._seq.track(msg.seq, self.state is LinkState.READY)
-        mismatch = Handshake.mismatch(msg)
-        if mismatch is not None:
-            self._refuse(now, mismatch)
-            return False
-        was_ready = self.state is LinkState.READY
-        self.identify = msg
-        if not was_ready:
-            self._ready(now, msg)
-        return True
-
-    def _rx_boot(self, now: float, msg: Boot) -> bool:
-        self._seq.restart(msg.seq)  # the firmware's counter restarted
-        detail = f"reset cause {msg.reset_cause}, firmware build 0x{msg.firmware_build:08X}"
-        if self.state is LinkState.READY:
-            self.counters.firmware_resets += 1
-            self._event(now, LinkEventKind.FIRMWARE_RESET, f"firmware reset while ready ({detail})")
-            self._start_handshake(now)  # it just booted and is listening: HELLO right away
-            return True
-        self._event(now, LinkEventKind.BOOT, f"firmware booted ({detail})")
-        self._handshake.restart()  # a fresh start for the firmware, not a retry
-        self._send_hello(now)
-        return False
-
-    def _ready(self, now: float, msg: Identify) -> None:
-        self.state = LinkState.READY
-        self.counters.handshakes += 1
-        self.reconnect.connected()
-        self._handshake.answered()
-        self._event(now, LinkEventKind.READY,
-                    f"firmware build 0x{msg.firmware_build:08X}, protocol {msg.protocol_version}, "
-                    f"schema 0x{msg.schema_hash:08X}, {msg.scan_rate_hz:g} Hz scans, "
-                    f"watchdog {msg.watchdog_s * 1e3:g} ms")
-
-    # ------------------------------------------------------------------ timers
-    def _run_timers(self, now: float) -> None:
-        if self.state is LinkState.HANDSHAKING:
-            if self._handshake.due(now):
-                self._send_hello(now)
-        elif self.state is LinkState.READY:
-            if now - self._last_rx_s > self.link_lost_after_s:
-                self.counters.link_losses += 1
-                self._event(now, LinkEventKind.LINK_LOST,
-                            f"no valid frame for {now - self._last_rx_s:.3f} s; re-handshaking")
-                self._start_handshake(now)
-            elif now - self._last_tx_s >= self.keepalive_s:
-                if self._write(self._encode(Heartbeat()), now):
-                    self.counters.heartbeats_sent += 1
-
-    # ------------------------------------------------------------------ sending
-    def _encode(self, message: Message) -> bytes:
-        port = self._conn.port
-        return encode(message, seq=port.tx_seq if port is not None else 0)
-
-    def _write(self, frame: bytes, now: float) -> bool:
-        port = self._conn.port
-        if port is None:
-            self.counters.tx_dropped += 1
-            return False
-        try:
-            whole = port.write(frame)
-        except IO_ERRORS as exc:
-            self._device_lost(now, exc)
-            self.counters.tx_dropped += 1
-            return False
-        if whole is not None:
-            self._last_tx_s = now  # bytes went out, whole or not
-        return bool(whole)
-
-    def _event(self, now: float, kind: LinkEventKind, detail: str) -> None:
-        self._events.add(now, kind, detail)

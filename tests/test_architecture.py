@@ -9,7 +9,8 @@
   its own);
 * the link's parts stay below it: ``reconnect``, ``link_counters``, ``link_events`` are
   plain Python, ``handshake`` adds the protocol, ``link_port`` and ``link_connection``
-  pyserial; the scenario registry (``sim/scenarios``) is plain data;
+  pyserial, ``link_tx`` (frames out) and ``link_session`` (the state machine) build on
+  those; the scenario registry (``sim/scenarios``) is plain data;
 * the control socket's parts (``control_clients``, ``_subscribe``, ``_recording``,
   ``_requests``) stay below the server: none imports ``control`` or the runner.
 """
@@ -88,7 +89,8 @@ def test_estimator_and_controller_build_on_the_model_only(name):
 
 @pytest.mark.parametrize("name", ["estimator", "controller", "trajectories", "supervisor",
                                   "loop", "clock", "runner", "link", "link_port", "link_counters",
-                                  "reconnect", "link_connection", "link_events", "handshake"])
+                                  "reconnect", "link_connection", "link_events", "handshake",
+                                  "link_tx", "link_session"])
 def test_no_numpy_on_the_per_tick_path(name):
     mods = module_imports(name)
     assert not {m for m in mods if top(m) in ("numpy", "scipy", "filterpy", "control")}
@@ -141,6 +143,12 @@ def test_only_the_clock_reads_time(path):
     ("handshake", {"firmware_protocol"}),
     ("link_connection", {"serial", "balancer_daemon.link_counters", "balancer_daemon.link_events",
                          "balancer_daemon.link_port", "balancer_daemon.reconnect"}),
+    ("link_tx", {"firmware_protocol", "balancer_daemon.link_connection",
+                 "balancer_daemon.link_counters", "balancer_daemon.link_port"}),
+    ("link_session", {"firmware_protocol", "balancer_daemon.handshake",
+                      "balancer_daemon.link_connection", "balancer_daemon.link_counters",
+                      "balancer_daemon.link_events", "balancer_daemon.link_tx",
+                      "balancer_daemon.reconnect"}),
     ("sim/scenarios", set()),
     ("control_clients", set()),
     ("control_recording", {"balancer_daemon.tuning", "balancer_daemon.loop",
