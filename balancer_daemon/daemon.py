@@ -32,6 +32,7 @@ import os
 import signal
 import sys
 from collections.abc import Callable
+from operator import attrgetter
 from pathlib import Path
 
 from .clock import SinceStartClock
@@ -86,9 +87,14 @@ class _ReportingLink:
     def __init__(self, link: Link, on_event: Callable[[object], None]):
         self._link = link
         self._on_event = on_event
+        # the runner's per-tick calls, bound once (through __getattr__ each would be a
+        # failed lookup and a forward on every tick)
+        self.poll, self.send, self.wait_until = link.poll, link.send, link.wait_until
 
     def __getattr__(self, name: str):
         return getattr(self._link, name)
+
+    state = property(attrgetter("_link.state"))
 
     def drain_events(self):
         events = self._link.drain_events()

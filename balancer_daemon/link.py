@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from operator import attrgetter
 from typing import Protocol
 
 from firmware_protocol import HOST_TO_FIRMWARE, FrameDecoder, Identify, Level, Message, Servo
@@ -156,14 +157,12 @@ class Link:
                    reconnect_max_s=s.reconnect_max_s, clock=clock, opener=opener)
 
     # ------------------------------------------------------------------ public API
-    @property
-    def state(self) -> LinkState:
-        """Where the link is (:class:`LinkState`)."""
-        return self._session.state
-
-    @state.setter
-    def state(self, value: LinkState) -> None:
+    def _set_state(self, value: LinkState) -> None:
         self._session.state = value
+
+    # (a C-level getter: the runner reads it every tick)
+    state = property(attrgetter("_session.state"), _set_state,
+                     doc="Where the link is (:class:`LinkState`).")
 
     @property
     def identify(self) -> Identify | None:

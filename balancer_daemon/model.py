@@ -158,6 +158,12 @@ class RigParams:
         return 0.5 * self.m_pinion * self.r_p ** 2
 
     @cached_property
+    def _rate_constants(self) -> tuple[float, float]:
+        """``(r_p / d, L / 2)`` of :func:`plate_rate_accel`, computed once per (frozen)
+        instance (it is on the estimator's per-tick path)."""
+        return self.r_p / self.d, 0.5 * self.L
+
+    @cached_property
     def _plant_constants(self) -> tuple:
         """Constants of :func:`plant_derivatives`, computed once per (frozen) instance."""
         return (self.d, self.r_p, self.r_ball, self.g, self.m_ball, 0.5 * self.L, self.b,
@@ -673,13 +679,12 @@ def plate_rate_accel(x: float, y: float, phi_x: float, phi_y: float, phidot_x: f
     planned move).  The still-plate inverse model leaves them out;
     a feedforward and a predictor that know the plate rate can put them back.
     """
-    kl = p.r_p / p.d
+    kl, half_L = p._rate_constants         # r_p / d, L / 2
     # theta' = kl cos^2(theta) phi' and sin/cos of theta_y without a trig call (the linkage)
     ax_ = kl * phi_x
     txd = kl * phidot_x / (1.0 + ax_ * ax_)
     sty, cty, sly = linkage_sin_cos(phi_y, kl)
     tyd = sly * phidot_y
-    half_L = 0.5 * p.L
     u, v = x - half_L, y - half_L
     k = 5.0 / 7.0
     cross = txd * tyd * cty

@@ -49,7 +49,8 @@ class PlateRateModel:
         ``px, py`` (rad) in effect at sensor time ``t`` (s), which joins the history."""
         hist = self._hist
         hist.append((t, px, py))
-        while len(hist) > 1 and hist[0][0] < t - self.window_s - 1e-9:
+        edge = t - self.window_s - 1e-9
+        while len(hist) > 1 and hist[0][0] < edge:
             hist.popleft()
         t0, qx, qy = hist[0]
         span = t - t0

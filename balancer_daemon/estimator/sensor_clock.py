@@ -96,7 +96,8 @@ class SensorClock:
             self.offset_s = sample
             self.restarted = True
         else:
-            decayed = off - CLOCK_DRIFT_PPM * 1e-6 * max(0.0, now - self._offset_host_t)
+            since = now - self._offset_host_t
+            decayed = off - CLOCK_DRIFT_PPM * 1e-6 * (since if since > 0.0 else 0.0)
             self.offset_s = sample if sample > decayed else decayed
         self._offset_host_t = now
         return t
