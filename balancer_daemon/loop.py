@@ -370,7 +370,8 @@ class ControlLoop:
         else:
             xe = vxe = ye = vye = _NAN
         try:
-            xr, yr = self._sample(now - self.t0)[:2]
+            r = self._sample(now - self.t0)
+            xr, yr = r[0], r[1]
         except Exception:  # pragma: no cover - a broken user trajectory must not stop telemetry
             xr = yr = _NAN
         if pred is not None:

@@ -293,8 +293,7 @@ class BallEstimator:
         dx2, dy2 = yx * yx / sx, yy * yy / sy
         if track.gated_out(now, dx2 + dy2, zx, zy):
             return self._reject(now, t, zx, zy)
-        k = _mv.MANEUVER_SIGMA                 # (read through the module: patchable)
-        k2 = k * k
+        k2 = _mv.MANEUVER_SIGMA * _mv.MANEUVER_SIGMA      # (read through the module: patchable)
         if dx2 > k2 or dy2 > k2:
             _mv.widen(kx, ky, yx, sx, yy, sy, dx2 > k2, dy2 > k2, self.trace)
             self.maneuvers += 1

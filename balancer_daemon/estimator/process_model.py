@@ -118,14 +118,14 @@ class ProcessModel:
               xi_vy: float) -> tuple[float, float]:
         """``(u_x, u_y)`` (m/s^2) over ``[t0, t1]`` (sensor s) from the rolling-centre state
         at ``t0`` (m, m/s); moves the servo model to ``t1``."""
-        if self.servo.t < t0:
+        s = self.servo
+        if s.t < t0:
             self.advance(t0)
         # friction acts on the velocity relative to the plate, x' = xi' - r theta'
         fx, fy = friction_phi_2d(xi_vx - self.oxd, xi_vy - self.oyd, self.model)
         cx = cy = 0.0
         plate = self.plate
         if plate is not None:
-            s = self.servo
             cx, cy = plate.accel(t0, s.px, s.py, xi_x - self.ox, xi_y - self.oy)
         mx, my = self.advance(t1)
         # u = forward_model(mean angle, x') + plate_rate_accel: the acceleration of xi the
