@@ -16,6 +16,7 @@ import pytest
 
 from balancer_daemon.sim.firmware import FIRMWARE_BUILD, FirmwareEmulator
 from balancer_daemon.sim.ir_grid import IRGrid
+from balancer_daemon.sim.rig import SimulatedRig
 from firmware_protocol import (Ball, Boot, Heartbeat, Hello, Identify, Level, ResetCause, Servo,
                                Status, crc16, encode)
 from cobs import cobs
@@ -215,3 +216,25 @@ def test_the_random_input_reaches_every_rule(cfg, library):
 def test_c_core_and_emulator_agree_on_many_more_cases(cfg, library):
     for seed in range(1000, 1000 + 40 * CASES):
         check_seed(cfg, library, seed, STEPS)
+
+
+@pytest.mark.parametrize("kind", ["python", "native"])
+def test_a_servo_between_scans_reaches_the_servo_at_the_next_pwm_frame(cfg, library, kind):
+    """PROTOCOL.md 7.0: a SERVO that arrives between two scans reaches the servo at the next
+    PWM frame edge, not at the next scan (which falls on that edge here, too late for it:
+    the command would wait a whole frame more)."""
+    rig = SimulatedRig(cfg, 0.0, 0.0, seed=1)
+    fw = (FirmwareEmulator(cfg, rig, send=lambda b: None) if kind == "python"
+          else native_firmware.NativeFirmware(cfg, rig, send=lambda b: None, library=library))
+    frame_s = 1.0 / cfg.servo.pwm_rate_hz              # edges at k frames after boot
+    fw.boot(0.0)
+    fw.receive(encode(Hello()), 0.0)
+    # 3 ms before the first edge (between the scans at 15 and 20 ms), well within the slew
+    t_cmd = frame_s - 0.003
+    fw.advance(t_cmd)
+    fw.receive(encode(Servo(0.010, -0.005)), t_cmd)
+    assert (rig.servo_x.target, rig.servo_y.target) == (0.0, 0.0)
+    # one call across the scan and the edge, as lock-step advances a firmware (scan to scan)
+    fw.advance(frame_s + 0.0005)
+    assert rig.servo_x.target == pytest.approx(0.010, abs=1e-6)
+    assert rig.servo_y.target == pytest.approx(-0.005, abs=1e-6)

@@ -10,7 +10,7 @@ pulse widths in Timer1's compare registers (D9, D10) and given to the simulated 
 What this needs, all Debian packages: ``gcc-avr`` and ``avr-libc`` (the image), ``simavr``
 and ``libsimavr-dev`` (the simulator), ``gcc``.  Missing: :class:`AvrFirmwareError`, one line.
 The image carries its rig (``rig_config.h``, read here from the header itself): a config
-whose grid, scan rate, servo angle limit or slew disagrees with it is refused.  The image
+whose grid, scan rate, servo angle limit, slew or PWM rate disagrees with it is refused.  The image
 reports every scan at once (``RIG_LATENCY_SCANS``), whatever ``sensor.latency_scans`` says.
 """
 
@@ -106,16 +106,19 @@ def _load(path: Path) -> ctypes.CDLL:
 
 
 def _check_rig(cfg, rig, image: dict[str, int]) -> None:
-    """Refuse a config whose grid, scan rate, servo limit or slew the image does not have."""
+    """Refuse a config whose grid, scan rate, servo limit, slew or PWM rate the image does not
+    have."""
     have = dict(beams=(rig.grid.beams_x, rig.grid.beams_y),
                 pitch_um=round(cfg.sensor.pitch_m * 1e6),
                 scan_period_us=round(1e6 / cfg.sensor.scan_rate_hz),
                 angle_max_urad=round(cfg.servo.angle_max_rad * 1e6),
-                slew_max_urad_s=round(cfg.servo.slew_max_rad_s * 1e6))
+                slew_max_urad_s=round(cfg.servo.slew_max_rad_s * 1e6),
+                pwm_period_us=round(1e6 / cfg.servo.pwm_rate_hz))
     built = dict(beams=(image["RIG_GRID_BEAMS_X"], image["RIG_GRID_BEAMS_Y"]),
                  pitch_um=image["RIG_GRID_PITCH_UM"], scan_period_us=image["RIG_SCAN_PERIOD_US"],
                  angle_max_urad=image["RIG_SERVO_ANGLE_MAX_URAD"],
-                 slew_max_urad_s=image["RIG_SERVO_SLEW_MAX_URAD_S"])
+                 slew_max_urad_s=image["RIG_SERVO_SLEW_MAX_URAD_S"],
+                 pwm_period_us=image["RIG_PWM_PERIOD_US"])
     for key, value in built.items():
         if have[key] != value:
             raise AvrFirmwareError(f"the AVR image is built for {key} = {value}, the config says "

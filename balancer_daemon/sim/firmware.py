@@ -12,6 +12,10 @@ Behaviour (each rule is PROTOCOL.md's):
   STATUS frame periodically and at once on any flag change;
 * SERVO: clamp to the servo angle limit, limit the slew, apply; feeds the watchdog;
   a command beyond the wire's sane range is refused and counted;
+* servo outputs: slew-limited toward the target from the instant a command arrives; the servo
+  reads its pulse width at its PWM frame edges (``k / servo.pwm_rate_hz`` on the firmware
+  clock), so the firmware writes each frame's pulse width, the output at that instant,
+  PWM_LEAD_US before the frame begins (an event of its own, as a scan is);
 * LEVEL: go to the level pose now (slew-limited) and hold it until the next SERVO;
 * watchdog: no valid SERVO for ``watchdog_s`` while commanded -> level by itself, report;
 * session: no valid frame from the host for SESSION_TIMEOUT_S -> stop streaming;
@@ -43,7 +47,7 @@ from firmware_protocol import (
 
 from .wire import LatencyMeter
 
-__all__ = ["FirmwareEmulator", "FIRMWARE_BUILD", "WATCHDOG_S", "STATUS_PERIOD_S"]
+__all__ = ["FirmwareEmulator", "FIRMWARE_BUILD", "WATCHDOG_S", "STATUS_PERIOD_S", "PWM_LEAD_US"]
 
 #: Build number the emulator reports (IDENTIFY, BOOT).
 FIRMWARE_BUILD = 0x51D0_0001
@@ -54,6 +58,10 @@ STATUS_PERIOD_S = 0.100
 #: Commands beyond this are nonsense rather than aggressive: refused, not clamped.
 SANE_ANGLE_RAD = math.pi / 2
 _LEVEL_POSE = (0.0, 0.0)
+#: The pulse width of a PWM frame is written this long before the frame begins, us: a frame
+#: takes what was written before its edge (a double-buffered compare register), so a value
+#: written at the edge itself would wait a whole frame.  bal_fw.h BAL_FW_PWM_LEAD_US.
+PWM_LEAD_US = 1
 # The firmware's clock counts whole microseconds (PROTOCOL.md 7.0): every time the emulator
 # is given is rounded to one, and every timing rule compares integer microseconds, so the
 # emulator and a C firmware fed the same times take the same decisions to the microsecond.
@@ -91,6 +99,7 @@ class FirmwareEmulator:
         self.send = send
         self.scan_period_us = round(1e6 / cfg.sensor.scan_rate_hz)  # whole us (7.0)
         self.scan_period_s = self.scan_period_us / 1e6
+        self.pwm_period_us = round(1e6 / cfg.servo.pwm_rate_hz)      # whole us (7.0)
         self.latency_scans = cfg.sensor.latency_scans
         self.angle_max_rad = cfg.servo.angle_max_rad
         self.slew_max_rad_s = cfg.servo.slew_max_rad_s
@@ -125,6 +134,8 @@ class FirmwareEmulator:
         self._scans: deque = deque()
         self._next_scan_t = (_us(self.t) + self.scan_period_us) / 1e6
         self._next_status_t = math.inf
+        # PWM frames begin at k * pwm period after the reset (the timer restarts with the MCU)
+        self._next_pwm_t = (_us(self.t) + self.pwm_period_us - PWM_LEAD_US) / 1e6
         self._last_flags = None
 
     def boot(self, t: float, cause: int = ResetCause.POWER_ON) -> None:
@@ -208,7 +219,8 @@ class FirmwareEmulator:
         self.armed = True
         self.level_active = False
         self.watchdog_tripped = False
-        self._update_output(t)
+        # from here the outputs move toward the new target; the servo reads them at the next
+        # PWM event (advance)
 
     def _identify(self) -> Identify:
         grid = self.rig.grid
@@ -242,19 +254,24 @@ class FirmwareEmulator:
 
     @property
     def next_event_s(self) -> float:
-        """When the firmware next does something of its own (a scan, a STATUS), s."""
-        return min(self._next_scan_t, self._next_status_t)
+        """When the firmware next does something of its own (a scan, a STATUS, a PWM frame's
+        pulse width), s."""
+        return min(self._next_scan_t, self._next_status_t, self._next_pwm_t)
 
     def advance(self, t: float) -> None:
-        """Run the firmware (scans, watchdog, session, STATUS) and the rig up to time ``t``."""
+        """Run the firmware (scans, watchdog, session, STATUS, PWM frames) and the rig up to
+        time ``t``."""
         if not self._booted:
             self.boot(self.t)
         t = _on_us_grid(t)
         while True:
-            t_event = min(self._next_scan_t, self._next_status_t, t)
+            t_event = min(self._next_scan_t, self._next_status_t, self._next_pwm_t, t)
             self.rig.advance_to(t_event)
             self.t = t_event
+            # the output now: at a PWM event, the pulse width the servo reads at the next edge
             self._update_output(t_event)
+            if t_event == self._next_pwm_t:
+                self._next_pwm_t = (_us(t_event) + self.pwm_period_us) / 1e6
             self._check_timeouts(t_event)
             if t_event == self._next_scan_t:
                 self._scan(t_event)

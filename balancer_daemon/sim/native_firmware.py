@@ -150,6 +150,7 @@ class _Config(ctypes.Structure):
                 ("servo_angle_max_urad", ctypes.c_uint32),
                 ("servo_slew_max_urad_s", ctypes.c_uint32), ("watchdog_us", ctypes.c_uint32),
                 ("scan_period_us", ctypes.c_uint32), ("scan_rate_mhz", ctypes.c_uint32),
+                ("pwm_period_us", ctypes.c_uint32),
                 ("grid_beams_x", ctypes.c_uint16), ("grid_beams_y", ctypes.c_uint16),
                 ("latency_scans", ctypes.c_uint8)]
 
@@ -266,6 +267,7 @@ class NativeFirmware:
             servo_slew_max_urad_s=_micro(cfg.servo.slew_max_rad_s),
             watchdog_us=100_000, scan_period_us=self.scan_period_us,
             scan_rate_mhz=round(cfg.sensor.scan_rate_hz * 1000),
+            pwm_period_us=round(1e6 / cfg.servo.pwm_rate_hz),
             grid_beams_x=grid.beams_x, grid_beams_y=grid.beams_y, latency_scans=latency)
         self._nbytes = (2 * 64 + 7) // 8
         self.t = 0.0

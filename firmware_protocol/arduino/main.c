@@ -6,7 +6,8 @@
  *
  *   bytes from the UART      -> bal_fw_feed
  *   a scan due               -> read the 74HC165 chain -> bal_fw_tick with the beams
- *   a STATUS due, or 1 ms    -> bal_fw_tick (watchdog, session timeout, servo slew)
+ *   a STATUS or PWM event due, or 1 ms -> bal_fw_tick (watchdog, session timeout, servo slew;
+ *                              the output at a PWM event is the next frame's pulse)
  *   the core's output angles -> Timer1 pulse widths
  *   the core's frames        -> the UART's transmit ring
  *
@@ -36,6 +37,7 @@ static const bal_fw_config_t config = {
     RIG_WATCHDOG_US,           /* watchdog_us */
     RIG_SCAN_PERIOD_US,        /* scan_period_us */
     RIG_SCAN_RATE_MHZ,         /* scan_rate_mhz */
+    RIG_PWM_PERIOD_US,         /* pwm_period_us */
     RIG_GRID_BEAMS_X,          /* grid_beams_x */
     RIG_GRID_BEAMS_Y,          /* grid_beams_y */
     RIG_LATENCY_SCANS          /* latency_scans */

@@ -14,6 +14,7 @@
 #define RIG_WATCHDOG_US 100000UL            /* the spec's 100 ms */
 #define RIG_SCAN_PERIOD_US 5000UL           /* 200 Hz */
 #define RIG_SCAN_RATE_MHZ 200000UL
+#define RIG_PWM_PERIOD_US 20000UL           /* 50 Hz servo frames: Timer1's TOP (hw.c) */
 /* The beams are read at the scan instant and reported at once. */
 #define RIG_LATENCY_SCANS 0u
 

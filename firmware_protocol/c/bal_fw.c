@@ -198,12 +198,16 @@ void bal_fw_boot(bal_fw_t *fw, const bal_fw_config_t *cfg, uint32_t now_us, uint
         fw->cfg.latency_scans = BAL_FW_MAX_LATENCY_SCANS;
     if (fw->cfg.scan_period_us == 0)
         fw->cfg.scan_period_us = 1;
+    if (fw->cfg.pwm_period_us <= BAL_FW_PWM_LEAD_US)
+        fw->cfg.pwm_period_us = BAL_FW_DEFAULT_PWM_PERIOD_US;
     bal_rx_init(&fw->rx, fw->rx_buf, BAL_FW_RX_CAP);
     fw->level_active = 1; /* the boot pose is level (7.1) */
     fw->last_flags = LEVEL_FLAGS_NONE;
     fw->boot_us = now_us;
     fw->last_output_us = now_us;
     fw->next_scan_us = now_us + fw->cfg.scan_period_us;
+    /* PWM frames begin at k * period after the reset (the timer restarts with the MCU) */
+    fw->next_pwm_us = now_us + fw->cfg.pwm_period_us - BAL_FW_PWM_LEAD_US;
     tx_put(fw, &delimiter, 1); /* ends whatever partial frame the host holds */
     m.type = BAL_BOOT;
     m.u.boot.reset_cause = reset_cause;
@@ -232,6 +236,8 @@ static void on_servo(bal_fw_t *fw, const bal_servo_t *s, uint32_t now_us)
     fw->armed = 1;
     fw->level_active = 0;
     fw->watchdog_tripped = 0;
+    /* from here the outputs move toward the new target; the servo reads them at the next
+     * PWM event (bal_fw_tick) */
 }
 
 static void on_message(bal_fw_t *fw, const bal_msg_t *m, uint32_t now_us)
@@ -337,15 +343,29 @@ int bal_fw_scan_due(const bal_fw_t *fw, uint32_t now_us)
 
 uint32_t bal_fw_next_event_us(const bal_fw_t *fw)
 {
-    if (fw->status_due && !reached(fw->next_status_us, fw->next_scan_us))
-        return fw->next_status_us;
-    return fw->next_scan_us;
+    uint32_t next = fw->next_scan_us;
+    if (!reached(fw->next_pwm_us, next))
+        next = fw->next_pwm_us;
+    if (fw->status_due && !reached(fw->next_status_us, next))
+        next = fw->next_status_us;
+    return next;
+}
+
+/* The PWM event: the output just computed is the next frame's pulse; a late tick
+ * resynchronises, as a scan does. */
+static void pwm_event(bal_fw_t *fw, uint32_t now_us)
+{
+    fw->next_pwm_us += fw->cfg.pwm_period_us;
+    if (reached(now_us, fw->next_pwm_us))
+        fw->next_pwm_us = now_us + fw->cfg.pwm_period_us;
 }
 
 void bal_fw_tick(bal_fw_t *fw, uint32_t now_us, const uint8_t *beams)
 {
     /* the order of 7.0: outputs, watchdog, session, flag change, BALL, STATUS */
     update_output(fw, now_us);
+    if (reached(now_us, fw->next_pwm_us))
+        pwm_event(fw, now_us);
     check_timers(fw, now_us);
     if (reached(now_us, fw->next_scan_us))
         scan(fw, now_us, beams);

@@ -9,6 +9,8 @@
  *   bal_fw_tick(fw, now_us, beams);              at every instant bal_fw_next_event_us() names
  *                                                (and whenever convenient in between): moves the
  *                                                outputs, runs the timers, scans if a scan is due
+ *                                                (one event is BAL_FW_PWM_LEAD_US before each PWM
+ *                                                frame: the output then is that frame's pulse)
  *   bal_fw_tx_take(fw, out, max);                bytes to send to the host
  *   fw->output_urad[0..1]                        servo angles to apply (urad from level)
  *
@@ -36,6 +38,12 @@
 #define BAL_FW_MAX_LATENCY_SCANS 4u
 
 #define BAL_FW_STATUS_PERIOD_US 100000UL
+/* A PWM frame takes the pulse width written before its edge (a double-buffered compare
+ * register): the core's PWM event is this long before each edge, so the pulse the servo reads
+ * is the slew-limited output of that instant (sim/firmware.py PWM_LEAD_US). */
+#define BAL_FW_PWM_LEAD_US 1u
+/* Used when the config's pwm_period_us is not above the lead: a hobby servo's 50 Hz. */
+#define BAL_FW_DEFAULT_PWM_PERIOD_US 20000UL
 #define BAL_FW_SESSION_TIMEOUT_US 1000000UL
 
 /* Reset causes of BOOT (PROTOCOL.md 6.1). */
@@ -56,6 +64,7 @@ typedef struct {
     uint32_t watchdog_us;            /* command watchdog, 100 000 by the spec's default */
     uint32_t scan_period_us;         /* whole us between scans (5 000 at 200 Hz) */
     uint32_t scan_rate_mhz;          /* what IDENTIFY reports: 1e9 / scan_period_us */
+    uint32_t pwm_period_us;          /* servo PWM frame, whole us (20 000 at 50 Hz); frames at k * it */
     uint16_t grid_beams_x;           /* odd, <= BAL_FW_MAX_BEAMS_PER_AXIS */
     uint16_t grid_beams_y;
     uint8_t latency_scans;           /* report scan k - latency at scan k (<= BAL_FW_MAX_LATENCY_SCANS) */
@@ -99,6 +108,7 @@ typedef struct {
     /* timers */
     uint32_t boot_us;
     uint32_t next_scan_us;
+    uint32_t next_pwm_us;    /* the next PWM event: BAL_FW_PWM_LEAD_US before a frame edge */
     uint8_t status_due;      /* a STATUS is scheduled at next_status_us (only in a session) */
     uint32_t next_status_us;
     uint8_t last_flags;      /* flags of the last STATUS sent; 0xFF before the first */
@@ -121,7 +131,7 @@ void bal_fw_tick(bal_fw_t *fw, uint32_t now_us, const uint8_t *beams);
 /* 1 when a scan is due at now_us (read the beams, then tick). */
 int bal_fw_scan_due(const bal_fw_t *fw, uint32_t now_us);
 
-/* The next instant at which the firmware must tick: the next scan or a due STATUS. */
+/* The next instant at which the firmware must tick: the next scan, PWM event or due STATUS. */
 uint32_t bal_fw_next_event_us(const bal_fw_t *fw);
 
 /* Take up to max queued bytes for the host; returns how many. */

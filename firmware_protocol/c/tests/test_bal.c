@@ -136,6 +136,7 @@ static bal_fw_config_t reference_config(void)
     c.watchdog_us = 100000UL;
     c.scan_period_us = 5000;
     c.scan_rate_mhz = 200000UL;
+    c.pwm_period_us = 20000UL;
     c.latency_scans = 1;
     return c;
 }
@@ -387,6 +388,27 @@ static void test_servo_is_clamped_and_slew_limited(void)
     CHECK(fw.output_urad[0] == 50000L && fw.output_urad[1] == -20000L);
     host_sends(&fw, BAL_SERVO, -1000000L, 0, 20000);
     CHECK(fw.target_urad[0] == -300000L);
+}
+
+/* A SERVO between scans reaches the servo at the next PWM frame: the core's next event is the
+ * PWM event BAL_FW_PWM_LEAD_US before that frame (not the next scan), and the output then has
+ * moved toward the new target since the SERVO arrived. */
+static void test_servo_reaches_the_next_pwm_frame(void)
+{
+    bal_fw_t fw;
+    bal_fw_config_t c = reference_config();
+    in_session(&fw, &c);
+    run_to(&fw, 17000, NULL);
+    host_sends(&fw, BAL_SERVO, 40000L, -5000L, 17000);
+    CHECK(bal_fw_next_event_us(&fw) == 20000UL - BAL_FW_PWM_LEAD_US);
+    bal_fw_tick(&fw, 20000UL - BAL_FW_PWM_LEAD_US, NULL);
+    /* 2 999 us at 5 rad/s from the arrival: 14 995 urad on x; y is within the slew */
+    CHECK(fw.output_urad[0] == 14995L && fw.output_urad[1] == -5000L);
+    CHECK(bal_fw_next_event_us(&fw) == 20000UL);  /* the scan, then the next frame's event */
+    bal_fw_tick(&fw, 20000UL, NULL);
+    CHECK(bal_fw_next_event_us(&fw) == 25000UL);
+    run_to(&fw, 35000UL, NULL);
+    CHECK(bal_fw_next_event_us(&fw) == 40000UL - BAL_FW_PWM_LEAD_US);
 }
 
 static void test_watchdog_levels_after_more_than_100000_us(void)
@@ -688,6 +710,7 @@ int main(void)
     test_hello_gives_identify_status_and_balls();
     test_servo_refused_outside_a_session();
     test_servo_is_clamped_and_slew_limited();
+    test_servo_reaches_the_next_pwm_frame();
     test_watchdog_levels_after_more_than_100000_us();
     test_level_holds_until_the_next_servo_and_disarms();
     test_level_is_accepted_outside_a_session();
