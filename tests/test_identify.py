@@ -42,7 +42,7 @@ def _identify(cfg, over, seed=0):
     return plant, loop, analyse(loop)
 
 
-def _check_accuracy(cfg, plant, loop, res, extra_dead_s=0.0):
+def _check_accuracy(cfg, plant, loop, res):
     changes = config_changes(cfg, res)
     ident = cfg.replace(**{k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()})
     assert ident.sensor.axes == plant.sensor.axes.replace(" ", "")
@@ -50,7 +50,7 @@ def _check_accuracy(cfg, plant, loop, res, extra_dead_s=0.0):
     for k, fit in enumerate((res.x, res.y)):
         assert fit.lag_s == pytest.approx(true_lag[k], rel=0.25)
         assert fit.zero_offset_rad == pytest.approx(plant.servo.zero_offset_rad[k], abs=0.003)
-    assert ident.servo.dead_time_s == pytest.approx(plant.servo.dead_time_s + extra_dead_s,
+    assert ident.servo.dead_time_s == pytest.approx(plant.servo.dead_time_s,
                                                      abs=0.010)
     assert res.rig_time_s < 60.0
 
@@ -68,11 +68,6 @@ def test_identify_measures_play_and_noise(cfg):
     assert 0.004 <= 0.5 * (res.x.backlash_rad + res.y.backlash_rad) <= 0.02
 
 
-#: The lock-step firmware emulator applies a SERVO at its next event, one scan minus the tick
-#: phase (4.5 ms) after it arrived (BULLETIN 15:00, to be fixed by rt): the simulated rig IS
-#: that much slower than its config says, and identify measures it.  The sweep allows for it.
-EMULATOR_SERVO_DELAY_S = 0.0045
-
 _SWEEP = [pytest.param(name, over, seed, id=f"{name}-{seed}")
           for name, over in RIGS + [("reference", {})] for seed in (0, 1, 2)]
 
@@ -81,7 +76,7 @@ _SWEEP = [pytest.param(name, over, seed, id=f"{name}-{seed}")
 @pytest.mark.parametrize("name,over,seed", _SWEEP)
 def test_identify_accuracy_sweep(cfg, name, over, seed):
     plant, loop, res = _identify(cfg, over, seed)
-    _check_accuracy(cfg, plant, loop, res, extra_dead_s=EMULATOR_SERVO_DELAY_S)
+    _check_accuracy(cfg, plant, loop, res)
 
 
 def test_identify_then_balance_on_the_rig_it_measured(cfg, tmp_path):
