@@ -1,7 +1,10 @@
 """Microseconds per ControlLoop.step (the whole tick: estimator, controller, supervisor,
 telemetry record, command message), on a ball the loop is actually balancing.
 
-    python benchmarks/bench_loop.py [--ticks N]
+    python benchmarks/bench_loop.py [--ticks N] [--set KEY=VALUE ...]
+
+``--set`` overrides a config key (YAML value, e.g. ``--set estimator.plate_rate_model=false``),
+so the cost of a feature, or a run comparable with an older commit's config, is one A/B away.
 
 Frames come from a minimal per-axis plant driven by the loop's own commands (servo lag,
 grid quantisation, one scan of latency) so the estimator and controller run their real
@@ -20,9 +23,11 @@ import sys
 import time
 from pathlib import Path
 
+import yaml
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from balancer_daemon.config import load_config  # noqa: E402
+from balancer_daemon.config import ConfigError, load_config  # noqa: E402
 from balancer_daemon.loop import ControlLoop  # noqa: E402
 from balancer_daemon.model import RigParams, forward_model_exact  # noqa: E402
 from balancer_daemon.trajectories import Circle, Hold  # noqa: E402
@@ -98,8 +103,20 @@ def parts(loop, n: int = 20000) -> dict[str, float]:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ticks", type=int, default=20000)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config key (dotted, YAML value); repeatable")
     args = ap.parse_args()
     cfg = load_config(CONFIG)
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set {item!r}: expected KEY=VALUE")
+        try:
+            cfg = cfg.replace(**{key.strip(): yaml.safe_load(value)})
+        except (TypeError, ValueError, AttributeError, yaml.YAMLError, ConfigError) as exc:
+            ap.error(f"--set {item!r}: " + " ".join(str(exc).split()))
+    if args.set:
+        print("config overrides: " + ", ".join(args.set))
     for traj in (Hold(0.0, 0.0), Circle(0.02, 3.0)):
         best = None
         for _ in range(3):
