@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from firmware_protocol import Ball, Level, Servo
+from firmware_protocol import Ball, Level, servo_command
 
 from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
@@ -349,7 +349,7 @@ class ControlLoop:
         else:
             est.command(now, phx, phy)
         zx, zy = self.zero_offset
-        return Servo(phx + zx, phy + zy), self._record(now, present, phx, phy, pred)
+        return servo_command(phx + zx, phy + zy), self._record(now, present, phx, phy, pred)
 
     def _to_plate(self, frame):
         """A BALL frame in the plate's axes (``sensor.axes`` undone)."""

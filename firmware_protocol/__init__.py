@@ -41,6 +41,7 @@ from .messages import (
     ResetCause,
     Servo,
     Status,
+    servo_command,
 )
 
 __all__ = [
@@ -71,6 +72,7 @@ __all__ = [
     "MessageSpec",
     "ResetCause",
     "Servo",
+    "servo_command",
     "Status",
     "crc16",
     "decode_raw",

@@ -38,6 +38,7 @@ __all__ = [
     "Status",
     "Hello",
     "Servo",
+    "servo_command",
     "Level",
     "Heartbeat",
     "MessageSpec",
@@ -399,6 +400,20 @@ class Servo(Message):
     phi_x_rad: float
     phi_y_rad: float
     seq: int = 0
+
+
+def servo_command(phi_x_rad: float, phi_y_rad: float, *, _new=object.__new__, _cls=Servo,
+                  _x=Servo.phi_x_rad.__set__, _y=Servo.phi_y_rad.__set__,
+                  _seq=Servo.seq.__set__) -> Servo:
+    """``Servo(phi_x_rad, phi_y_rad)`` (``seq`` 0), equal to what the constructor builds, in
+    about half its time: the frozen dataclass's ``__init__`` sets each field through a
+    looked-up ``object.__setattr__``; this sets the slots directly.  For a sender that
+    builds one every tick (the control loop)."""
+    m = _new(_cls)
+    _x(m, phi_x_rad)
+    _y(m, phi_y_rad)
+    _seq(m, 0)
+    return m
 
 
 @dataclass(frozen=True, slots=True)

@@ -66,6 +66,8 @@ def test_truncated_normal_moments_against_quadrature(mu, var, a, b):
     m, v = truncated_normal_moments(mu, var, a, b)
     assert m == pytest.approx(m_ref, rel=1e-6, abs=1e-6 * (b - a))
     assert v == pytest.approx(v_ref, rel=2e-3)
+    # a caller that has sqrt(var) already passes it: the very same result
+    assert truncated_normal_moments(mu, var, a, b, math.sqrt(var)) == (m, v)
 
 
 def test_the_registry_builds_each_strategy_by_name(pitch):

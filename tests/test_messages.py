@@ -59,6 +59,20 @@ def test_every_message_is_frozen_and_ends_with_seq_default_zero(cls):
         message.seq = 1
 
 
+@given(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True))
+@QUICK
+def test_servo_command_is_the_servo_the_constructor_builds(phx, phy):
+    fast, slow = fp.servo_command(phx, phy), Servo(phx, phy)
+    assert type(fast) is Servo
+    assert (fast.phi_x_rad, fast.phi_y_rad, fast.seq) == (slow.phi_x_rad, slow.phi_y_rad, 0)
+    if phx == phx and phy == phy:            # NaN != NaN: equality only without NaN
+        assert fast == slow and hash(fast) == hash(slow)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.phi_x_rad = 0.0
+    if all(abs(v) <= 1.5 for v in (phx, phy)):
+        assert encode(fast, seq=7) == encode(slow, seq=7)
+
+
 def test_field_names_match_the_agreed_api():
     names = {cls: tuple(f.name for f in dataclasses.fields(cls)) for cls in ALL_CLASSES}
     assert names[Boot] == ("reset_cause", "firmware_build", "seq")

@@ -28,6 +28,7 @@ MEASUREMENT_MODEL = "cell"
 
 _SQRT2 = math.sqrt(2.0)
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+_sqrt, _exp, _erfc = math.sqrt, math.exp, math.erfc     # bound once: the per-tick path
 
 
 def _mills(a: float) -> float:
@@ -38,13 +39,15 @@ def _mills(a: float) -> float:
     return 1.0 / f
 
 
-def truncated_normal_moments(mu: float, var: float, a: float, b: float) -> tuple[float, float]:
+def truncated_normal_moments(mu: float, var: float, a: float, b: float,
+                             sd: float | None = None) -> tuple[float, float]:
     """Mean and variance of ``N(mu, var)`` restricted to ``[a, b]`` (``a < b``).
 
     Accurate in the tails (a cell many standard deviations away from the prior): there the
-    one-sided limit with the Mills ratio is used.
+    one-sided limit with the Mills ratio is used.  ``sd``: ``sqrt(var)`` if the caller has
+    it already (the per-tick path).
     """
-    s = math.sqrt(var)
+    s = _sqrt(var) if sd is None else sd
     al, be = (a - mu) / s, (b - mu) / s
     if al >= 4.0 and be - al > 6.0:
         lam = 1.0 / _mills(al)                 # phi(al) / Q(al)
@@ -52,20 +55,22 @@ def truncated_normal_moments(mu: float, var: float, a: float, b: float) -> tuple
     if be <= -4.0 and be - al > 6.0:
         lam = 1.0 / _mills(-be)
         return mu - s * lam, var * max(1.0 - be * lam - lam * lam, 1e-12)
-    pa = math.exp(-0.5 * al * al) * _INV_SQRT_2PI
-    pb = math.exp(-0.5 * be * be) * _INV_SQRT_2PI
+    pa = _exp(-0.5 * al * al) * _INV_SQRT_2PI
+    pb = _exp(-0.5 * be * be) * _INV_SQRT_2PI
     if al >= 0.0:
-        Z = 0.5 * (math.erfc(al / _SQRT2) - math.erfc(be / _SQRT2))
+        Z = 0.5 * (_erfc(al / _SQRT2) - _erfc(be / _SQRT2))
     elif be <= 0.0:
-        Z = 0.5 * (math.erfc(-be / _SQRT2) - math.erfc(-al / _SQRT2))
+        Z = 0.5 * (_erfc(-be / _SQRT2) - _erfc(-al / _SQRT2))
     else:
-        Z = 1.0 - 0.5 * math.erfc(-al / _SQRT2) - 0.5 * math.erfc(be / _SQRT2)
+        Z = 1.0 - 0.5 * _erfc(-al / _SQRT2) - 0.5 * _erfc(be / _SQRT2)
     if not Z > 1e-300:                          # both far in one tail: a point at the edge
         edge = a if al > 0.0 else b
         return edge, var * 1e-12
     r = (pa - pb) / Z
     v = var * (1.0 + (al * pa - be * pb) / Z - r * r)
-    return mu + s * r, max(v, var * 1e-12)
+    floor = var * 1e-12
+    # max(v, floor) without the builtin's call (per-tick path; a NaN v stays NaN as with max)
+    return mu + s * r, (floor if floor > v else v)
 
 
 def cell_pseudo_measurement(mu: float, P00: float, z: float, half_width: float
@@ -81,10 +86,11 @@ def cell_pseudo_measurement(mu: float, P00: float, z: float, half_width: float
     """
     # deep inside the cell (both edges beyond 5 sigma, 6e-7 of the mass outside): the
     # truncation changes nothing worth the arithmetic
-    e = 5.0 * math.sqrt(P00)
+    sd = _sqrt(P00)
+    e = 5.0 * sd
     if z - half_width < mu - e and mu + e < z + half_width:
         return None
-    m, v = truncated_normal_moments(mu, P00, z - half_width, z + half_width)
+    m, v = truncated_normal_moments(mu, P00, z - half_width, z + half_width, sd)
     k0 = 1.0 - v / P00
     if not k0 > 1e-9:
         return None

@@ -50,7 +50,9 @@ class PlateRateModel:
         hist = self._hist
         hist.append((t, px, py))
         edge = t - self.window_s - 1e-9
-        while len(hist) > 1 and hist[0][0] < edge:
+        # (the newest entry, just appended, is never older than the edge: no len() check
+        # needed before the time check, which fails first on the common path)
+        while hist[0][0] < edge and len(hist) > 1:
             hist.popleft()
         t0, qx, qy = hist[0]
         span = t - t0
