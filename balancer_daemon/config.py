@@ -244,6 +244,22 @@ class SimConfig:
                                 "(its latency timer), both directions", default=0.0, min=0, max=1.0)
 
 
+def parse_cpus(text: str) -> set[int]:
+    """``"1"``, ``"0,2"`` -> the CPU numbers (empty text: none).  Raises ValueError."""
+    cpus = {int(part) for part in text.split(",") if part.strip()}
+    if any(c < 0 for c in cpus):
+        raise ValueError("a CPU number is >= 0")
+    return cpus
+
+
+def _cpus_problem(text: str) -> str | None:
+    try:
+        parse_cpus(text)
+    except ValueError:
+        return f"{text!r} is not a comma list of CPU numbers (e.g. \"1\" or \"2,3\")"
+    return None
+
+
 @dataclass(frozen=True)
 class DaemonConfig:
     """Service behaviour."""
@@ -256,6 +272,22 @@ class DaemonConfig:
                                default="/run/balancer/control.sock")
     control_group: str = _key("", "group given the control socket (mode 0660); empty: the "
                               "daemon's own group", default="")
+    spin_before_frame_s: float = _key("s", "wait for the next BALL frame without sleeping from "
+                                      "this long before it is due until as long after it (the "
+                                      "sensor's period is known): the process is awake when it "
+                                      "comes, instead of waking from an idle CPU; costs up to "
+                                      "twice this much CPU per frame; 0: always block in select",
+                                      default=0.0, min=0, max=0.002)
+    gc_in_idle: bool = _key("", "freeze what start-up built out of the garbage collector's "
+                            "sight and run its collections right after a command went out "
+                            "(the same thresholds: memory stays bounded) instead of wherever "
+                            "an allocation crosses them", default=True)
+    realtime_priority: int = _key("", "SCHED_FIFO priority the daemon sets itself at start "
+                                  "(1-99; needs CAP_SYS_NICE or an RLIMIT_RTPRIO); 0: keep the "
+                                  "scheduling it was started with (the systemd unit's "
+                                  "CPUSchedulingPolicy=fifo)", default=0, min=0, max=99)
+    cpu_affinity: str = _key("", "CPUs the daemon pins itself to at start, e.g. \"1\" or "
+                             "\"2,3\"; empty: any", default="", check=_cpus_problem)
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from pathlib import Path
 from .clock import SinceStartClock
 from .config import ConfigError, ConfigLocation, load_config
 from .control import open_control_server
+from .gc_idle import IdleCollector
 from .link import Link, LinkEventKind, ProtocolMismatch, open_serial
 from .logs import apply_config_level
 from .loop import ControlLoop
@@ -76,7 +77,9 @@ def build_runner(cfg, url: str, trajectory=None, clock=None, opener=None, on_tic
         def on_record(record, _append=buffer.append, _hook=on_tick):
             _append(record)
             _hook(record)
-    runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=on_record)
+    runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=on_record,
+                    spin_s=cfg.daemon.spin_before_frame_s,
+                    frame_period_s=1.0 / cfg.sensor.scan_rate_hz)
     return runner, buffer
 
 
@@ -276,12 +279,18 @@ class Service:
         runner = self.build(port)
         remaining = None if deadline is None else max(0.0, deadline - self.clock.now())
         code = 0
+        collector = IdleCollector() if self.cfg.daemon.gc_in_idle else None
+        if collector is not None:
+            collector.start()                       # everything start-up built is frozen
+            runner.idle = collector.collect
         try:
             runner.run(remaining, should_stop=self._poll_signals)
         except ProtocolMismatch as exc:
             log.error("refusing to run: %s", exc)
             code = EXIT_USAGE
         finally:
+            if collector is not None:
+                collector.stop()
             self.notifier.stopping(f"stopping: {runner.loop.supervisor.state.name}")
             runner.link.level_and_close()  # LEVEL first: never leave the plate tilted
             if self.control is not None:
@@ -311,6 +320,30 @@ class Service:
         if self.watchdog is not None:
             log.info("watchdog: %d pings, %d late ticks", self.watchdog.pings,
                      self.watchdog.late_ticks)
+
+
+def apply_scheduling(priority: int, cpus: str, osmod=os) -> list[str]:
+    """``daemon.realtime_priority`` and ``daemon.cpu_affinity``: SCHED_FIFO at ``priority``
+    (0: leave the policy as started) and pinning to ``cpus`` (empty: leave it).  Returns a
+    one-line problem per setting that could not be applied (the daemon runs on without)."""
+    from .config import parse_cpus
+
+    problems = []
+    if priority:
+        try:
+            osmod.sched_setscheduler(0, osmod.SCHED_FIFO, osmod.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            problems.append(f"daemon.realtime_priority {priority}: SCHED_FIFO refused "
+                            f"({getattr(exc, 'strerror', None) or exc}; needs CAP_SYS_NICE or "
+                            f"LimitRTPRIO)")
+    wanted = parse_cpus(cpus)
+    if wanted:
+        try:
+            osmod.sched_setaffinity(0, wanted)
+        except (OSError, AttributeError) as exc:
+            problems.append(f"daemon.cpu_affinity {cpus!r}: refused "
+                            f"({getattr(exc, 'strerror', None) or exc})")
+    return problems
 
 
 def realtime_report() -> tuple[str, str]:
@@ -373,6 +406,8 @@ def run_daemon_command(cfg, args) -> int:
 def _run_service(service: Service, cfg, url: str, args) -> int:
     from .outputs import write_csv_output
 
+    for problem in apply_scheduling(cfg.daemon.realtime_priority, cfg.daemon.cpu_affinity):
+        log.warning("%s", problem)
     sched, memory = realtime_report()
     log.info("config %s (%s)", cfg.source, cfg.origin or "given")
     log.info("controlling the rig at %s at %g Hz; %s; %s", url, cfg.controller.rate_hz, sched,

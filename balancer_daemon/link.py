@@ -242,11 +242,12 @@ class Link:
             self._run_timers(now)
         return messages
 
-    def wait_until(self, deadline: float) -> bool:
+    def wait_until(self, deadline: float, spin: tuple[float, float] | None = None) -> bool:
         """Block until bytes wait on the port or the clock reaches ``deadline``; returns
-        whether the port may have bytes (the caller polls either way).  Never raises
+        whether the port may have bytes (the caller polls either way); within ``spin``
+        ``(from, to)`` it waits without sleeping.  Never raises
         (:meth:`~.link_connection.Connection.wait_readable`)."""
-        return self._conn.wait_readable(self.clock, deadline)
+        return self._conn.wait_readable(self.clock, deadline, spin)
 
     def send(self, message: Message) -> bool:
         """Write one host-to-firmware message; return whether its frame went out whole.

@@ -50,13 +50,19 @@ class Connection:
         #: The host closed the link: never reopen.
         self.closed_by_user = False
 
-    def wait_readable(self, clock, deadline: float) -> bool:
+    def wait_readable(self, clock, deadline: float,
+                      spin: tuple[float, float] | None = None) -> bool:
         """Block until bytes wait on the port or ``clock`` reaches ``deadline``.
 
         On a port with a file descriptor (a device, a pty) this is ``select`` with the time
         left; on one without it is the clock's ``sleep_until`` in naps of :data:`NAP_S`, and
         while closed one sleep to ``deadline``.  Returns whether the port may have bytes.
         Never raises: an I/O error is left to the next read.
+
+        ``spin = (from, to)``: between those clock times the descriptor is polled without
+        sleeping (``select`` with no timeout, again and again), so the process is running
+        when the bytes come instead of being woken from an idle CPU; before and after, it
+        blocks as above.  Ignored on a port without a descriptor.
         """
         now = clock.now()
         if not deadline > now:
@@ -70,12 +76,33 @@ class Connection:
                 sleep_until(wake)
             return port is not None
         try:
-            ready, _, _ = select.select([fd], [], [], deadline - now)
+            ready = self._wait_fd(fd, clock, now, deadline, spin)
         except (OSError, ValueError):
             return True          # the descriptor went bad: let poll() find out
         if ready:
             port.readable = True
-        return bool(ready)
+        return ready
+
+    @staticmethod
+    def _wait_fd(fd: int, clock, now: float, deadline: float,
+                 spin: tuple[float, float] | None) -> bool:
+        """Block until ``spin[0]``, poll until ``spin[1]``, block until ``deadline``."""
+        fds = [fd]
+        if spin is not None:
+            start, stop = spin
+            if stop > deadline:
+                stop = deadline
+            if start > now and stop > start:
+                if select.select(fds, [], [], start - now)[0]:
+                    return True
+                now = clock.now()
+            while now < stop:
+                if select.select(fds, [], [], 0.0)[0]:
+                    return True
+                now = clock.now()
+            if not deadline > now:
+                return False
+        return bool(select.select(fds, [], [], deadline - now)[0])
 
     def open_if_due(self, now: float) -> bool:
         """Try to open the port if it is closed and an attempt is due; returns whether a

@@ -40,7 +40,8 @@ from firmware_protocol import Ball, Message, Status
 
 from .link import MAX_EVENTS, LinkEventKind, LinkState
 
-__all__ = ["Runner", "RunStats", "ResponseHistogram", "LATE_TICK_S", "FRAME_TIMEOUT_PERIODS"]
+__all__ = ["Runner", "RunStats", "ResponseHistogram", "FrameGrid", "LATE_TICK_S",
+           "FRAME_TIMEOUT_PERIODS"]
 
 log = logging.getLogger("balancer.runner")
 
@@ -87,6 +88,55 @@ class ResponseHistogram:
             if seen >= rank:
                 return self.max_s if k == self.BINS else min((k + 1) * self.BIN_S, self.max_s)
         return self.max_s
+
+
+class FrameGrid:
+    """When the next BALL frame is due: the sensor scans on a fixed period, so its frames
+    reach the host on a grid, and the host saw each one at or after it came.
+
+    :meth:`observe` is given the time a frame was seen.  One seen before the grid said
+    moves the grid there at once (a frame is never seen early); one seen late moves it by
+    only ``follow`` of the difference (usually the host woke late, the frame was on time;
+    a clock drift is followed slowly).
+
+    Parameters
+    ----------
+    period_s : float
+        The sensor's frame period, s.
+    follow : float
+        Share of a late sighting the grid moves by, 0-1.
+    """
+
+    __slots__ = ("period_s", "follow", "next_s")
+
+    def __init__(self, period_s: float, follow: float = 0.1):
+        self.period_s = float(period_s)
+        self.follow = float(follow)
+        #: The next frame's expected arrival (None until a frame was seen), s.
+        self.next_s: float | None = None
+
+    def observe(self, t: float) -> None:
+        """A frame was seen at ``t`` (s)."""
+        p, e = self.period_s, self.next_s
+        if e is None:
+            self.next_s = t + p
+            return
+        # the grid point nearest the sighting (frames may have been lost in between)
+        e += round((t - e) / p) * p
+        # early: the grid is there; late: mostly the host's wake-up, partly drift
+        e = t if t < e else e + self.follow * (t - e)
+        self.next_s = e + p
+
+    def window(self, now: float, half_s: float) -> tuple[float, float] | None:
+        """``(from, to)``: ``half_s`` either side of the next grid point not yet passed by
+        more than ``half_s`` at ``now`` (None before the first frame)."""
+        e = self.next_s
+        if e is None:
+            return None
+        if e + half_s < now:
+            # missed frames: the first grid point whose window is still ahead
+            e += math.ceil((now - half_s - e) / self.period_s) * self.period_s
+        return (e - half_s, e + half_s)
 
 
 @dataclass
@@ -138,11 +188,22 @@ class Runner:
     on_tick : callable(now, record), optional
         Called at the end of every tick, after the command went out: the control socket's
         ``ControlServer.service`` (what it changes applies from the next tick on).
+    spin_s : float
+        :meth:`run` waits for the next frame without sleeping from ``spin_s`` before its
+        expected arrival (:class:`FrameGrid`) to ``spin_s`` after (``link.wait_until``'s
+        ``spin``); 0: it always blocks.
+    frame_period_s : float, optional
+        The sensor's frame period (default ``period_s``).
+    idle : callable(), optional
+        Called by :meth:`run` after each tick, once the command is out and the hooks ran:
+        the time until the next frame is the host's idle time (the garbage collector's).
     """
 
     def __init__(self, loop, link, clock, period_s: float,
                  on_record: Callable[[object], None] | None = None,
-                 on_tick: Callable[[float, object], None] | None = None):
+                 on_tick: Callable[[float, object], None] | None = None,
+                 spin_s: float = 0.0, frame_period_s: float | None = None,
+                 idle: Callable[[], None] | None = None):
         self.loop = loop
         self.link = link
         self.clock = clock
@@ -151,6 +212,9 @@ class Runner:
         self.on_tick = on_tick
         self.stats = RunStats()
         self.timeout_s = FRAME_TIMEOUT_PERIODS * period_s
+        self.spin_s = float(spin_s)
+        self.grid = FrameGrid(period_s if frame_period_s is None else frame_period_s)
+        self.idle = idle
         #: When the next tick is due if no frame comes (None: at once).
         self.due_s: float | None = None
         self._balls = 0
@@ -291,7 +355,7 @@ class Runner:
             should_stop: Callable[[], bool] | None = None) -> RunStats:
         """Tick on every BALL frame (and on the frame timeout) until ``duration_s`` passes
         or ``should_stop()``.  Blocks in ``link.wait_until`` between ticks."""
-        clock, link = self.clock, self.link
+        clock = self.clock
         start = clock.now()
         end = start + duration_s if duration_s is not None else math.inf
         while True:
@@ -302,9 +366,9 @@ class Runner:
                 break
             due = self.due_s
             if due is None or due > now:
-                link.wait_until(min(end, due if due is not None else now))
+                self._wait(min(end, due if due is not None else now), now)
                 now = clock.now()
-            frames = self.stats.frame_ticks
+            frames, ticks = self.stats.frame_ticks, self.stats.ticks
             self._sent_s = None
             self.service(now)
             if self.stats.frame_ticks != frames:
@@ -312,4 +376,14 @@ class Runner:
                 # control socket) are not on the path from the BALL to its SERVO
                 sent = self._sent_s
                 self.stats.response.add((clock.now() if sent is None else sent) - now)
+                self.grid.observe(now)
+            if self.idle is not None and self.stats.ticks != ticks:
+                self.idle()
         return self.stats
+
+    def _wait(self, deadline: float, now: float) -> None:
+        spin = self.grid.window(now, self.spin_s) if self.spin_s > 0.0 else None
+        if spin is None:
+            self.link.wait_until(deadline)
+        else:
+            self.link.wait_until(deadline, spin)

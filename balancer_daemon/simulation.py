@@ -30,6 +30,7 @@ from typing import Callable
 
 from . import trajectories as tr
 from .clock import MonotonicClock, VirtualClock
+from .gc_idle import IdleCollector
 from .link import Link
 from .loop import ControlLoop
 from .runner import Runner
@@ -182,13 +183,15 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
             link = Link.from_config(cfg.serial, str(link_path), clock=clock)
             loop = ControlLoop(cfg, trajectory_of(sc, cfg), t0=epoch)
             records: list = []
-            runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=records.append)
+            runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz,
+                            on_record=records.append, spin_s=cfg.daemon.spin_before_frame_s,
+                            frame_period_s=1.0 / cfg.sensor.scan_rate_hz)
             # handshake and level before the scenario starts, then the scored part
             runner.run(duration_s=max(0.0, epoch - clock.now()))
             warm = len(records)
             runner.stats = type(runner.stats)()
             wall0 = clock.now()
-            stats = runner.run(duration_s=duration)
+            stats = _run_collected(runner, duration, cfg.daemon.gc_in_idle)
             wall = clock.now() - wall0
             link.level_and_close()
         finally:
@@ -212,6 +215,20 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
                      duration, fell, events=list(runner.events),
                      transitions=list(loop.supervisor.transitions), link=link,
                      rig_stats=rig_stats, run_stats=stats)
+
+
+def _run_collected(runner, duration_s: float, gc_in_idle: bool):
+    """``runner.run(duration_s)``, with the daemon's garbage-collection policy."""
+    if not gc_in_idle:
+        return runner.run(duration_s=duration_s)
+    collector = IdleCollector()
+    collector.start()
+    runner.idle = collector.collect
+    try:
+        return runner.run(duration_s=duration_s)
+    finally:
+        runner.idle = None
+        collector.stop()
 
 
 def _write_config(cfg, path: Path) -> Path:

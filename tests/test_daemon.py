@@ -451,3 +451,46 @@ def test_run_waits_on_permission_denied_and_says_so_once(capsys):
     warn = [ln for ln in err.splitlines() if "WARNING" in ln]
     assert len(warn) == 1 and f"permission denied on {path}" in warn[0]
     assert "group 'tty'" in warn[0] and "/etc/udev/rules.d/70-balancer.rules" in warn[0]
+
+
+class _SchedOs:
+    """The scheduling calls of ``os``, recorded; ``refuse`` makes them fail as without
+    the privilege."""
+
+    SCHED_FIFO = 1
+
+    def __init__(self, refuse=False):
+        self.refuse, self.calls = refuse, []
+
+    @staticmethod
+    def sched_param(priority):
+        return ("param", priority)
+
+    def sched_setscheduler(self, pid, policy, param):
+        if self.refuse:
+            raise PermissionError(1, "Operation not permitted")
+        self.calls.append(("fifo", pid, policy, param))
+
+    def sched_setaffinity(self, pid, cpus):
+        if self.refuse:
+            raise OSError(22, "Invalid argument")
+        self.calls.append(("cpus", pid, cpus))
+
+
+def test_scheduling_options_set_fifo_and_affinity_or_say_why_not():
+    from balancer_daemon.daemon import apply_scheduling
+
+    fake = _SchedOs()
+    assert apply_scheduling(0, "", fake) == [] and fake.calls == []      # the defaults
+    assert apply_scheduling(20, "1,0", fake) == []
+    assert fake.calls == [("fifo", 0, 1, ("param", 20)), ("cpus", 0, {0, 1})]
+    problems = apply_scheduling(20, "3", _SchedOs(refuse=True))
+    assert len(problems) == 2 and "SCHED_FIFO refused" in problems[0]
+    assert "daemon.cpu_affinity '3'" in problems[1]
+
+
+def test_a_bad_cpu_list_is_a_config_error(cfg):
+    from balancer_daemon.config import ConfigError
+
+    with pytest.raises(ConfigError, match="daemon.cpu_affinity"):
+        cfg.replace(**{"daemon.cpu_affinity": "1,x"})

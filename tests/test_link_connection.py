@@ -70,3 +70,69 @@ def test_wait_readable_on_a_port_without_a_descriptor_naps_on_the_clock(clock):
     assert conn.wait_readable(clock, 1.0) is True and clock.now() == 0.25 + NAP_S
     t = clock.now()
     assert conn.wait_readable(clock, t - 0.1) is False and clock.now() == t
+
+
+class _FdPort(Port):
+    """An open port on one end of a pipe."""
+
+    def __init__(self, fd):
+        self.fd = fd
+
+    def fileno(self):
+        return self.fd
+
+
+class _SteppingClock:
+    """Moves ``step_s`` on each reading: a spin ends without real time passing."""
+
+    def __init__(self, step_s):
+        self.t, self.step_s, self.reads = 0.0, step_s, 0
+
+    def now(self):
+        self.t += self.step_s
+        self.reads += 1
+        return self.t
+
+
+def _pipe_conn():
+    import os
+
+    from balancer_daemon.link_port import LinkPort
+
+    r, w = os.pipe()
+    c, counters, _ = _conn(lambda url, baud: None)
+    c.port = LinkPort(_FdPort(r), counters)
+    c.port._fd = r
+    return c, r, w
+
+
+def test_a_spin_window_polls_until_it_ends_and_sees_bytes_at_once():
+    import os
+
+    c, r, w = _pipe_conn()
+    try:
+        clock = _SteppingClock(1e-5)
+        # nothing comes: polled through the window [0, 1 ms], which is also the deadline
+        assert c.wait_readable(clock, 0.001, spin=(0.0, 0.001)) is False
+        assert clock.t >= 0.001 and clock.reads >= 100
+        os.write(w, b"\x00")
+        clock = _SteppingClock(1e-5)
+        assert c.wait_readable(clock, 0.001, spin=(0.0, 0.001)) is True
+        assert clock.reads <= 2 and c.port.readable
+    finally:
+        os.close(r)
+        os.close(w)
+
+
+def test_bytes_already_waiting_end_the_blocking_part_before_the_window():
+    import os
+
+    c, r, w = _pipe_conn()
+    try:
+        os.write(w, b"\x00")
+        clock = _SteppingClock(1e-6)
+        # the window opens in 1 s: the select before it returns at once on the bytes
+        assert c.wait_readable(clock, 2.0, spin=(1.0, 1.5)) is True and clock.t < 0.001
+    finally:
+        os.close(r)
+        os.close(w)

@@ -255,3 +255,81 @@ def test_the_runner_keeps_only_the_newest_events():
     for k in range(MAX_EVENTS + 10):
         r.events.append((float(k), f"event {k}"))
     assert len(r.events) == MAX_EVENTS and r.events[0] == (10.0, "event 10")
+
+
+def test_frame_grid_follows_early_frames_at_once_and_late_sightings_slowly():
+    from balancer_daemon.runner import FrameGrid
+
+    g = FrameGrid(0.005, follow=0.1)
+    assert g.window(0.0, 0.0005) is None            # no frame seen yet: nothing expected
+    g.observe(0.0010)
+    assert g.next_s == pytest.approx(0.0060)
+    g.observe(0.0070)                               # seen 1 ms late: the host woke late
+    assert g.next_s == pytest.approx(0.0061 + 0.005)
+    g.observe(0.0105)                               # before the grid: the grid is there
+    assert g.next_s == pytest.approx(0.0155)
+    g.observe(0.0255)                               # a frame lost in between: same grid
+    assert g.next_s == pytest.approx(0.0305)
+
+
+def test_frame_grid_window_skips_to_the_first_frame_still_ahead():
+    from balancer_daemon.runner import FrameGrid
+
+    g = FrameGrid(0.005)
+    g.observe(0.001)
+    assert g.window(0.002, 0.0005) == pytest.approx((0.0055, 0.0065))
+    assert g.window(0.0064, 0.0005) == pytest.approx((0.0055, 0.0065))   # still inside
+    assert g.window(0.0070, 0.0005) == pytest.approx((0.0105, 0.0115))   # that one is lost
+
+
+class SpinLink(FramedLink):
+    """Records the spin window of every wait; a wait that blocks (bytes outside any window)
+    oversleeps by the next of ``wakes_s`` (cycled), as a process woken from an idle CPU
+    does; bytes that come within the window are seen at once."""
+
+    def __init__(self, clock, arrivals, wakes_s):
+        super().__init__(clock, arrivals)
+        self.wakes_s, self.spins, self._k = list(wakes_s), [], 0
+
+    def wait_until(self, deadline, spin=None):
+        self.spins.append(spin)
+        nxt = self.arrivals[0] if self.arrivals else math.inf
+        wake = min(deadline, nxt)
+        if wake < deadline and not (spin is not None and spin[0] <= wake <= spin[1]):
+            wake += self.wakes_s[self._k % len(self.wakes_s)]
+            self._k += 1
+        self.clock.sleep_until(wake)
+        return nxt <= deadline
+
+
+def test_run_spins_around_the_expected_frame_and_so_sees_it_on_time(clock):
+    arrivals = [0.0013 + 0.005 * k for k in range(20)]
+    # blocking waits wake 0.8 ms late, but now and then (every third) only 0.1 ms
+    link, loop = SpinLink(clock, arrivals, wakes_s=[0.0008, 0.0008, 0.0001]), FakeLoop()
+    records = []
+    Runner(loop, link, clock, 0.005, on_record=records.append, spin_s=0.0003).run(0.1)
+    ticked = [rec.t for rec in records][1:21]
+    assert ticked[0] == pytest.approx(arrivals[0] + 0.0008)     # no grid yet: a slow wake
+    # one quick wake puts the window over the frames: from then on each is seen on time
+    late = [round(t - a, 6) for t, a in zip(ticked, arrivals)]
+    assert late[:3] == [0.0008, 0.0008, 0.0001] and set(late[3:]) == {0.0}
+    windows = [w for w in link.spins if w is not None]
+    assert all(hi - lo == pytest.approx(0.0006) for lo, hi in windows)
+    assert all(any(lo <= a <= hi for lo, hi in windows) for a in arrivals[3:])
+
+
+def test_run_without_spin_always_blocks(clock):
+    arrivals = [0.0013 + 0.005 * k for k in range(10)]
+    link, loop = SpinLink(clock, arrivals, wakes_s=[0.0008]), FakeLoop()
+    records = []
+    Runner(loop, link, clock, 0.005, on_record=records.append).run(0.05)
+    assert set(link.spins) == {None}
+    assert [rec.t for rec in records][1:11] == pytest.approx([a + 0.0008 for a in arrivals])
+
+
+def test_run_calls_idle_after_every_tick_once_its_command_is_out(clock):
+    link, loop = FramedLink(clock, [0.001 + 0.005 * k for k in range(10)]), FakeLoop()
+    seen = []
+    r = Runner(loop, link, clock, 0.005, idle=lambda: seen.append(len(link.sent)))
+    stats = r.run(duration_s=0.05)
+    assert len(seen) == stats.ticks and seen == sorted(seen) and seen[-1] == len(link.sent)
