@@ -272,12 +272,16 @@ class DaemonConfig:
                                default="/run/balancer/control.sock")
     control_group: str = _key("", "group given the control socket (mode 0660); empty: the "
                               "daemon's own group", default="")
-    spin_before_frame_s: float = _key("s", "wait for the next BALL frame without sleeping from "
-                                      "this long before it is due until as long after it (the "
-                                      "sensor's period is known): the process is awake when it "
-                                      "comes, instead of waking from an idle CPU; costs up to "
-                                      "twice this much CPU per frame; 0: always block in select",
-                                      default=0.0, min=0, max=0.002)
+    spin_before_frame_s: float = _key("s", "under SCHED_FIFO/RR, wait for the next BALL frame "
+                                      "without sleeping from this long before it is due (the "
+                                      "sensor's period is known): the process is running when "
+                                      "it comes instead of being woken from an idle CPU; CPU "
+                                      "for latency; 0 (and always under SCHED_OTHER, where "
+                                      "spinning makes it worse): block in select",
+                                      default=0.0003, min=0, max=0.002)
+    spin_after_frame_s: float = _key("s", "... and on until this long after it is due (a frame "
+                                     "sent late); the wait ends when the frame comes",
+                                     default=0.0015, min=0, max=0.004)
     gc_in_idle: bool = _key("", "freeze what start-up built out of the garbage collector's "
                             "sight and run its collections right after a command went out "
                             "(the same thresholds: memory stays bounded) instead of wherever "

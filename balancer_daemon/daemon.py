@@ -44,7 +44,7 @@ from .loop import ControlLoop
 from .notify import Notifier, WatchdogFeeder, watchdog_period_s
 from .ports import PortFault, probe
 from .reload import apply_reload
-from .runner import Runner
+from .runner import Runner, wait_options
 from .telemetry import TelemetryBuffer
 
 __all__ = ["build_runner", "run_daemon_command", "Service", "SinceStartClock", "EXIT_USAGE",
@@ -78,8 +78,7 @@ def build_runner(cfg, url: str, trajectory=None, clock=None, opener=None, on_tic
             _append(record)
             _hook(record)
     runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz, on_record=on_record,
-                    spin_s=cfg.daemon.spin_before_frame_s,
-                    frame_period_s=1.0 / cfg.sensor.scan_rate_hz)
+                    **wait_options(cfg))
     return runner, buffer
 
 
@@ -89,6 +88,13 @@ class _ReportingLink:
     def __init__(self, link: Link, on_event: Callable[[object], None]):
         self._link = link
         self._on_event = on_event
+        # the runner's calls of every tick, bound once: through __getattr__ each would be
+        # a failed lookup and a forwarding call on the path from a BALL to its SERVO
+        self.poll, self.send, self.wait_until = link.poll, link.send, link.wait_until
+
+    @property
+    def state(self):
+        return self._link.state
 
     def __getattr__(self, name: str):
         return getattr(self._link, name)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
@@ -40,8 +41,8 @@ from firmware_protocol import Ball, Message, Status
 
 from .link import MAX_EVENTS, LinkEventKind, LinkState
 
-__all__ = ["Runner", "RunStats", "ResponseHistogram", "FrameGrid", "LATE_TICK_S",
-           "FRAME_TIMEOUT_PERIODS"]
+__all__ = ["Runner", "RunStats", "ResponseHistogram", "FrameGrid", "wait_options",
+           "LATE_TICK_S", "FRAME_TIMEOUT_PERIODS"]
 
 log = logging.getLogger("balancer.runner")
 
@@ -127,16 +128,39 @@ class FrameGrid:
         e = t if t < e else e + self.follow * (t - e)
         self.next_s = e + p
 
-    def window(self, now: float, half_s: float) -> tuple[float, float] | None:
-        """``(from, to)``: ``half_s`` either side of the next grid point not yet passed by
-        more than ``half_s`` at ``now`` (None before the first frame)."""
+    def window(self, now: float, before_s: float,
+               after_s: float | None = None) -> tuple[float, float] | None:
+        """``(from, to)``: from ``before_s`` before the next grid point to ``after_s``
+        (default ``before_s``) after it, the first such window not over at ``now`` (None
+        before the first frame)."""
         e = self.next_s
         if e is None:
             return None
-        if e + half_s < now:
+        after_s = before_s if after_s is None else after_s
+        if e + after_s < now:
             # missed frames: the first grid point whose window is still ahead
-            e += math.ceil((now - half_s - e) / self.period_s) * self.period_s
-        return (e - half_s, e + half_s)
+            e += math.ceil((now - after_s - e) / self.period_s) * self.period_s
+        return (e - before_s, e + after_s)
+
+
+def wait_options(cfg, realtime: bool | None = None) -> dict:
+    """The :class:`Runner` keywords for how :meth:`Runner.run` waits, from ``daemon.*`` and
+    the sensor's rate.
+
+    The wait without sleeping (``daemon.spin_before_frame_s``) is used only when this
+    process runs under a real-time policy (SCHED_FIFO or SCHED_RR; ``realtime`` None: ask
+    the OS): under SCHED_OTHER a process that spins uses up its share of the CPU, the
+    scheduler then favours the others, and frames are answered later than with a plain
+    block."""
+    if realtime is None:
+        try:
+            realtime = os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+        except (AttributeError, OSError):
+            realtime = False
+    d = cfg.daemon
+    return {"frame_period_s": 1.0 / cfg.sensor.scan_rate_hz,
+            "spin_s": d.spin_before_frame_s if realtime else 0.0,
+            "spin_after_s": d.spin_after_frame_s}
 
 
 @dataclass
@@ -190,10 +214,13 @@ class Runner:
         ``ControlServer.service`` (what it changes applies from the next tick on).
     spin_s : float
         :meth:`run` waits for the next frame without sleeping from ``spin_s`` before its
-        expected arrival (:class:`FrameGrid`) to ``spin_s`` after (``link.wait_until``'s
-        ``spin``); 0: it always blocks.
+        expected arrival (:class:`FrameGrid`) to ``spin_after_s`` after it
+        (``link.wait_until``'s ``spin``; the wait ends when the frame comes); 0: it always
+        blocks.  :func:`wait_options` gives these from the config.
     frame_period_s : float, optional
         The sensor's frame period (default ``period_s``).
+    spin_after_s : float, optional
+        Default ``spin_s``.
     idle : callable(), optional
         Called by :meth:`run` after each tick, once the command is out and the hooks ran:
         the time until the next frame is the host's idle time (the garbage collector's).
@@ -203,6 +230,7 @@ class Runner:
                  on_record: Callable[[object], None] | None = None,
                  on_tick: Callable[[float, object], None] | None = None,
                  spin_s: float = 0.0, frame_period_s: float | None = None,
+                 spin_after_s: float | None = None,
                  idle: Callable[[], None] | None = None):
         self.loop = loop
         self.link = link
@@ -213,6 +241,7 @@ class Runner:
         self.stats = RunStats()
         self.timeout_s = FRAME_TIMEOUT_PERIODS * period_s
         self.spin_s = float(spin_s)
+        self.spin_after_s = self.spin_s if spin_after_s is None else float(spin_after_s)
         self.grid = FrameGrid(period_s if frame_period_s is None else frame_period_s)
         self.idle = idle
         #: When the next tick is due if no frame comes (None: at once).
@@ -382,7 +411,9 @@ class Runner:
         return self.stats
 
     def _wait(self, deadline: float, now: float) -> None:
-        spin = self.grid.window(now, self.spin_s) if self.spin_s > 0.0 else None
+        # frames are expected only from a ready link (handshaking or closed: just block)
+        spin = (self.grid.window(now, self.spin_s, self.spin_after_s)
+                if self.spin_s > 0.0 and self.link.state is LinkState.READY else None)
         if spin is None:
             self.link.wait_until(deadline)
         else:

@@ -33,7 +33,7 @@ from .clock import MonotonicClock, VirtualClock
 from .gc_idle import IdleCollector
 from .link import Link
 from .loop import ControlLoop
-from .runner import Runner
+from .runner import Runner, wait_options
 from .sim import metrics as M
 from .sim.loopback import LockstepRig
 from .sim.scenarios import SCENARIOS, Scenario, get_scenario
@@ -184,8 +184,7 @@ def run_realtime(cfg, scenario: Scenario | str, duration_s: float | None = None,
             loop = ControlLoop(cfg, trajectory_of(sc, cfg), t0=epoch)
             records: list = []
             runner = Runner(loop, link, clock, 1.0 / cfg.controller.rate_hz,
-                            on_record=records.append, spin_s=cfg.daemon.spin_before_frame_s,
-                            frame_period_s=1.0 / cfg.sensor.scan_rate_hz)
+                            on_record=records.append, **wait_options(cfg))
             # handshake and level before the scenario starts, then the scored part
             runner.run(duration_s=max(0.0, epoch - clock.now()))
             warm = len(records)

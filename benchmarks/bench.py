@@ -6,7 +6,8 @@ Rows:
   * loop cost per tick: ``ControlLoop.step`` alone (median, p99; bench_loop's plant);
   * frame-to-command latency over the pty in real time, wire emulation OFF (the host's own
     part), measured by the rig (BALL sent -> the SERVO answering it arrived): p50, p99,
-    max, frames unanswered, deadline misses (timeout ticks late by > 1 ms);
+    max, frames unanswered, deadline misses (timeout ticks late by > 1 ms); scheduled as
+    the systemd unit runs the daemon (SCHED_FIFO, where permitted: ``--latency-fifo``);
   * decoder frames/s (BALL frames through ``FrameDecoder.feed``);
   * lock-step real-time factor (circle, 10 s, best of 3);
   * closed-loop metrics in lock-step and in real time, wire emulation ON (115200 baud).
@@ -27,6 +28,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_latency import fifo_scheduling  # noqa: E402
 from bench_loop import run as run_loop  # noqa: E402
 
 from balancer_daemon.config import load_config  # noqa: E402
@@ -35,6 +37,9 @@ from balancer_daemon.trajectories import Circle  # noqa: E402
 from firmware_protocol import Ball, FrameDecoder, encode  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
+#: The latency run (daemon loop and rig) is scheduled as the systemd unit runs the daemon:
+#: SCHED_FIFO at this priority where permitted (the row says what it got).
+LATENCY_FIFO_PRIORITY = 10
 ROWS: list[tuple[str, str, str, str]] = []
 
 
@@ -124,9 +129,12 @@ def closed_loop(cfg, mode: str, realtime_s: float) -> None:
             f"{c.get('latency_ms_p50')} / {c.get('latency_ms_p99')}")
 
 
-def latency(cfg, seconds: float) -> None:
+def latency(cfg, seconds: float, fifo: int = LATENCY_FIFO_PRIORITY) -> None:
     off = cfg.replace(**{"sim.emulate_wire": False})
-    m = score(off, "circle", run_realtime(off, "circle", duration_s=seconds))
+    with fifo_scheduling(fifo) as sched:
+        result = run_realtime(off, "circle", duration_s=seconds)
+    m = score(off, "circle", result)
+    row("latency runs scheduled as", sched)
     p99, mx, un = m.get("latency_ms_p99"), m.get("latency_ms_max"), m.get("frames_unanswered_pct")
     row("frame-to-command p50, ms (pty, wire off)", m.get("latency_ms_p50"))
     row("frame-to-command p99, ms (pty, wire off)", p99, "<= 0.5", p99 is not None and p99 <= 0.5)
@@ -144,19 +152,21 @@ def main() -> int:
     ap.add_argument("--realtime-s", type=float, default=10.0, help="seconds of each real-time run")
     ap.add_argument("--quick", action="store_true", help="skip the real-time runs")
     ap.add_argument("--latency-only", action="store_true",
-                    help="only the frame-to-command latency run (e.g. under chrt -f 10, which "
-                         "is how a rig's daemon would run: see the README)")
+                    help="only the frame-to-command latency run")
+    ap.add_argument("--latency-fifo", type=int, default=LATENCY_FIFO_PRIORITY,
+                    help="SCHED_FIFO priority of the latency run, as the systemd unit runs the "
+                         "daemon (0: as started)")
     args = ap.parse_args()
     cfg = load_config(CONFIG)
     started = machine()
     if args.latency_only:
-        latency(cfg, args.realtime_s)
+        latency(cfg, args.realtime_s, args.latency_fifo)
     else:
         loop_cost(cfg)
         decoder_rate()
         lockstep_speed(cfg)
         if not args.quick:
-            latency(cfg, args.realtime_s)
+            latency(cfg, args.realtime_s, args.latency_fifo)
         closed_loop(cfg, "lockstep", args.realtime_s)
         if not args.quick:
             closed_loop(cfg, "realtime", args.realtime_s)

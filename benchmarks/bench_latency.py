@@ -16,7 +16,9 @@ figure per variant.  The machine is shared: the load average is printed; nothing
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import resource
 import statistics
 import sys
 from pathlib import Path
@@ -30,8 +32,8 @@ from balancer_daemon.simulation import run_realtime, score  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 FIGURES = ("latency_ms_p50", "latency_ms_p99", "latency_ms_p999", "latency_ms_max",
-           "frames_unanswered_pct", "host_response_ms_p99")
-SHORT = ("p50", "p99", "p99.9", "max", "unans%", "host p99")
+           "frames_unanswered_pct", "host_response_ms_p99", "host_cpu_pct")
+SHORT = ("p50", "p99", "p99.9", "max", "unans%", "host p99", "cpu%")
 
 
 def parse_variant(text: str) -> tuple[str, dict, int]:
@@ -49,15 +51,34 @@ def parse_variant(text: str) -> tuple[str, dict, int]:
     return name or "base", overrides, fifo
 
 
-def one_run(cfg, overrides: dict, fifo: int, seconds: float) -> dict:
-    run_cfg = cfg.replace(**{"sim.emulate_wire": False, **overrides})
+@contextlib.contextmanager
+def fifo_scheduling(priority: int):
+    """This process (and the rig child it starts) under SCHED_FIFO ``priority`` for the
+    block, as the systemd unit runs the daemon (0: unchanged); yields what it runs under."""
     before = os.sched_getscheduler(0), os.sched_getparam(0)
-    if fifo:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
+    label = "SCHED_OTHER"
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            label = f"SCHED_FIFO {priority}"
+        except OSError as exc:
+            label = f"SCHED_OTHER (SCHED_FIFO refused: {exc.strerror})"
     try:
-        m = score(run_cfg, "circle", run_realtime(run_cfg, "circle", duration_s=seconds))
+        yield label
     finally:
         os.sched_setscheduler(0, *before)
+
+
+def one_run(cfg, overrides: dict, fifo: int, seconds: float) -> dict:
+    run_cfg = cfg.replace(**{"sim.emulate_wire": False, **overrides})
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+    with fifo_scheduling(fifo):
+        result = run_realtime(run_cfg, "circle", duration_s=seconds)
+    cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+    m = score(run_cfg, "circle", result)
+    # the daemon side's CPU over the run (its start-up and warm-up included), % of one core
+    used = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    m["host_cpu_pct"] = round(100.0 * used / (seconds + 1.0), 1)
     return {k: m.get(k) for k in FIGURES}
 
 

@@ -24,9 +24,13 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_latency import fifo_scheduling  # noqa: E402
 
 from balancer_daemon.config import load_config  # noqa: E402
 from balancer_daemon.daemon import build_runner  # noqa: E402
+from balancer_daemon.gc_idle import IdleCollector  # noqa: E402
 from balancer_daemon.simulation import SCENARIOS, trajectory_of  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
@@ -57,12 +61,20 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=float(os.environ.get("SOAK_S", 600)))
     ap.add_argument("--faults", default=LIGHT_FAULTS)
     ap.add_argument("--scenario", default="hold", choices=sorted(SCENARIOS))
+    ap.add_argument("--fifo", type=int, default=10,
+                    help="SCHED_FIFO priority of the daemon and the rig, as the systemd unit runs "
+                         "the daemon, where permitted (0: as started)")
     args = ap.parse_args()
+    with fifo_scheduling(args.fifo) as sched:
+        return soak(args, sched)
+
+
+def soak(args, sched: str) -> int:
     cfg = load_config(CONFIG)
     warmup_s = cfg.daemon.telemetry_buffer_s + WARMUP_EXTRA_S
     total = warmup_s + args.seconds
     print(f"soak: {args.seconds:g} s (+{warmup_s:g} s warm-up) of {args.scenario} in real time over "
-          f"a pty, faults {args.faults or 'none'}; load average {loadavg()}", flush=True)
+          f"a pty, faults {args.faults or 'none'}, {sched}; load average {loadavg()}", flush=True)
     with tempfile.TemporaryDirectory(prefix="balancer-soak-") as tmp:
         link_path, stats_path = Path(tmp) / "rig", Path(tmp) / "rig.json"
         cmd = [sys.executable, "-m", "balancer_daemon.cli", "simrig", "--config", str(CONFIG),
@@ -80,6 +92,10 @@ def main() -> int:
                     raise RuntimeError("simrig did not start: " + (child.stderr.read() or ""))
                 time.sleep(0.01)
             runner, _buffer = build_runner(cfg, str(link_path), trajectory_of(args.scenario))
+            collector = IdleCollector() if cfg.daemon.gc_in_idle else None
+            if collector is not None:           # as the daemon's Service.run does
+                collector.start()
+                runner.idle = collector.collect
             try:
                 runner.run(warmup_s)
                 rss0 = rss_mb()
@@ -104,6 +120,8 @@ def main() -> int:
                 rss0 = rss1 = float("nan")
                 ticks0 = misses0 = n_transitions0 = 0
             finally:
+                if collector is not None:
+                    collector.stop()
                 runner.link.level_and_close()
         finally:
             if child.poll() is None:
@@ -127,6 +145,10 @@ def main() -> int:
         ("latency p50, ms", rig.get("latency_ms_p50")), ("latency p99, ms", rig.get("latency_ms_p99")),
         ("latency p99.9, ms", rig.get("latency_ms_p999")), ("latency max, ms", rig.get("latency_ms_max")),
         ("ticks / deadline misses", f"{ticks} / {misses}"),
+        ("host part p99 / max, ms (readable -> sent)",
+         f"{_ms(runner.stats.response.quantile(0.99))} / {_ms(runner.stats.response.max_s)}"),
+        ("garbage collections in the idle time (gen 0/1/2)",
+         "off" if collector is None else "/".join(map(str, collector.collections))),
         ("rig process: latest wake-up, ms / stalls > 20 ms",
          f"{rig.get('rig_late_ms_max')} / {rig.get('rig_stalls_over_20ms')}"),
         ("faults injected", json.dumps(rig.get("faults_injected", {}))),
@@ -145,6 +167,10 @@ def main() -> int:
           f"{RSS_GROWTH_LIMIT_MB:g}), crash {'none' if crashed is None else crashed}, "
           f"ball lost {bool(lost) or rig.get('fell_off_at_s') is not None}")
     return 0 if ok else 1
+
+
+def _ms(s) -> str:
+    return "n/a" if s is None else f"{s * 1e3:.3f}"
 
 
 if __name__ == "__main__":

@@ -136,3 +136,4 @@ def test_bytes_already_waiting_end_the_blocking_part_before_the_window():
     finally:
         os.close(r)
         os.close(w)
+

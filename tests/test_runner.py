@@ -280,6 +280,9 @@ def test_frame_grid_window_skips_to_the_first_frame_still_ahead():
     assert g.window(0.002, 0.0005) == pytest.approx((0.0055, 0.0065))
     assert g.window(0.0064, 0.0005) == pytest.approx((0.0055, 0.0065))   # still inside
     assert g.window(0.0070, 0.0005) == pytest.approx((0.0105, 0.0115))   # that one is lost
+    # a longer wait after the expected time: for a frame sent late
+    assert g.window(0.0070, 0.0005, 0.0015) == pytest.approx((0.0055, 0.0075))
+    assert g.window(0.0076, 0.0005, 0.0015) == pytest.approx((0.0105, 0.0125))
 
 
 class SpinLink(FramedLink):
@@ -333,3 +336,22 @@ def test_run_calls_idle_after_every_tick_once_its_command_is_out(clock):
     r = Runner(loop, link, clock, 0.005, idle=lambda: seen.append(len(link.sent)))
     stats = r.run(duration_s=0.05)
     assert len(seen) == stats.ticks and seen == sorted(seen) and seen[-1] == len(link.sent)
+
+
+def test_run_does_not_spin_for_frames_a_link_that_is_not_ready_cannot_bring(clock):
+    link, loop = SpinLink(clock, [0.0013 + 0.005 * k for k in range(10)], [0.0008]), FakeLoop()
+    r = Runner(loop, link, clock, 0.005, spin_s=0.0003)
+    r.run(0.03)
+    assert any(w is not None for w in link.spins)
+    link.state, link.spins = LinkState.HANDSHAKING, []
+    r.run(0.03)
+    assert link.spins and set(link.spins) == {None}
+
+
+def test_wait_options_spin_only_under_a_real_time_policy(cfg):
+    from balancer_daemon.runner import wait_options
+
+    c = cfg.replace(**{"daemon.spin_before_frame_s": 0.0003})
+    assert wait_options(c, realtime=True)["spin_s"] == 0.0003
+    assert wait_options(c, realtime=False)["spin_s"] == 0.0
+    assert wait_options(c, realtime=True)["frame_period_s"] == 1.0 / c.sensor.scan_rate_hz
