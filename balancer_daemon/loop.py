@@ -35,6 +35,7 @@ from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
 from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_axis,
                     sensor_to_plate)
+from .recovery import KickRecovery
 from .supervisor import State, Supervisor
 from .trajectories import Hold
 
@@ -114,6 +115,7 @@ _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
 #: Frame outcomes in which the sensor saw a ball (telemetry's ``present``).  A tuple, not a
 #: set: membership by identity, without calling the Enum's Python-level ``__hash__``.
+_ACCEPTED = FrameStatus.ACCEPTED
 _BALL_SEEN = (FrameStatus.ACCEPTED, FrameStatus.INITIALIZED, FrameStatus.REJECTED,
               FrameStatus.REACQUIRED)
 
@@ -181,6 +183,8 @@ class ControlLoop:
         self._remap = self.sensor_axes != ((0, 1.0), (1, 1.0))
         self.zero_offset = per_axis(cfg.servo.zero_offset_rad)
         self._jerk = getattr(self.trajectory, "jerk", None)
+        # a kicked ball: met by its crossing times, brought back by a planned move
+        self.recovery = KickRecovery.from_config(cfg) if cfg.controller.kick_recovery else None
 
     # ------------------------------------------------------------------ link events
     def link_handshaking(self, now: float) -> None:
@@ -239,6 +243,8 @@ class ControlLoop:
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
         self._jerk = getattr(self.trajectory, "jerk", None)
+        if self.recovery is not None:
+            self.recovery.reset()
 
     def set_gains(self, kp=None, ki=None, kd=None, setpoint_weight=None) -> None:
         """Change PID gains (physical units), bumplessly."""
@@ -325,6 +331,9 @@ class ControlLoop:
 
         pred = None
         if state is _S_BAL:
+            if status is _ACCEPTED and self.recovery is not None:
+                # a kick corrects the estimator's velocity before the prediction
+                self.recovery.observe(est, est.t_filter, est.z_x, est.z_y)
             pred = est.predict_ahead(now)
             sample = self._sample
             t_ref = now - self.t0 + self.preview_s
@@ -337,9 +346,20 @@ class ControlLoop:
                     # away, through the exact (large-angle) inverse (model.feedforward_accel)
                     jx, jy = self._jerk(t_ff)
                     ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
+            rec = self.recovery
+            if rec is not None:
+                if rec.active:
+                    over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay))
+                    if over is not None:
+                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                        if jx != 0.0 or jy != 0.0:
+                            ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                       self.model)
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
         else:
             phx, phy = ctl.level(dt)
+            if self.recovery is not None:
+                self.recovery.reset()
         if state is _S_BAL and INTEGRAL_AS_LEVEL:
             # the integral trims what the believed level pose misses: the plate's true level
             # is (about) where the integral has put it, so the estimator's servo model is told

@@ -1,0 +1,302 @@
+r"""Kick recovery: a nonlinear reaction to a ball kicked off its reference.
+
+The linear loop (PID on the estimator's state) reacts to a kick as late as the estimator's
+velocity does, and the estimator is slow on purpose: its process noise is small so that the
+quantised readings of a ball at rest do not shake the plate.  A ball kicked from rest on a
+``pitch`` grid tells the grid nothing but "it left its cell" until it crosses the *next*
+boundary one ``pitch`` later; only then do two crossing times give its speed.  This module
+watches those crossings, per axis, and acts in three steps:
+
+1. **brace** (a crossing while the ball was believed at rest): a kick or a slow drift, nobody
+   can tell yet.  Both cost little to brace for: a small brake acceleration against the
+   crossing, ``-brace_accel``, for at most :data:`BRACE_S`, withdrawn at once when the ball
+   crosses back.  Starting the plate early is what the peak after a kick is made of: the
+   plate needs its servo lag and dead time before it tilts at all.
+2. **kick** (a second crossing the same way within :data:`BRACE_S`): the speed is known,
+
+       v = (x_c2 - x_c1) / (t_c2 - t_c1)                  (two boundaries, two times)
+
+   and handed to the estimator (its velocity is corrected by the difference, its velocity
+   variance set to what the crossing times leave, :func:`crossing_speed_var`), so the linear
+   loop brakes on the true speed.
+3. **return** (the braked ball turns, ``v`` through 0, while the reference is at rest): a
+   time-optimal move from the estimated state back to the reference, planned by
+   :func:`~.planner.plan_axis` within :attr:`KickRecovery.limits`; the loop follows it
+   (position, velocity and feedforward acceleration) instead of the resting reference
+   until it ends, so the return is the feedforward's, not a slow linear pull.  A new kick
+   or a reference that starts to move ends it.
+
+The reference the user gave is never changed (telemetry and metrics keep it).  Nothing
+here reads a clock: times are the estimator's sensor times and the loop's ``now``.
+
+Units: m, m/s, m/s^2, s.  Plain floats (per-tick path).
+"""
+
+from __future__ import annotations
+
+import math
+
+from .planner import MoveLimits, plan_axis
+
+__all__ = ["CrossingTracker", "KickRecovery", "crossing_speed_var", "BRACE_S",
+           "REST_SPEED_M_S", "BRACE_ACCEL_M_S2", "RETURN_ACCEL_FRACTION"]
+
+#: Longest a brace lasts without a second crossing, s: a kick slower than ``pitch / BRACE_S``
+#: (0.083 m/s on a 2.5 mm grid) is met at its second crossing; the brace of a drift is over
+#: before the servo has done much of it.
+BRACE_S = 0.03
+#: A kicked axis whose ball has not turned this long after its last crossing goes back to
+#: the linear loop alone, s.
+KICK_S = 0.3
+#: A crossing sooner than this after the axis' previous one is a ball dithering on a
+#: boundary, not a kick from rest: no brace, s.
+QUIET_S = 0.1
+#: A crossing counts as "from rest" when the estimated speed along the axis is below this, m/s.
+REST_SPEED_M_S = 0.02
+#: The brake acceleration of a brace, m/s^2 (against the crossing direction).
+BRACE_ACCEL_M_S2 = 0.3
+#: A kicked ball turns back (the return move starts) when its speed along the kick has
+#: fallen below this fraction of the kick's.
+RETURN_SPEED_FRACTION = 0.1
+#: The return move plans with this fraction of the rig's acceleration and followable jerk.
+RETURN_ACCEL_FRACTION = 0.8
+
+_IDLE, _BRACE, _KICK, _RETURN = 0, 1, 2, 3
+
+
+def crossing_speed_var(pitch_m: float, span_s: float, scan_s: float) -> float:
+    """Variance of the speed from two crossings ``span_s`` apart, each timed to one scan
+    (uniform, variance ``scan^2/12``) (m^2/s^2).
+
+    ``v = pitch / T``: ``dv = pitch / T^2 dT``, ``var(dT) = 2 scan^2 / 12``.
+    """
+    # var(v) = (pitch / T^2)^2 * 2 scan^2 / 12
+    return (pitch_m / (span_s * span_s)) ** 2 * scan_s * scan_s / 6.0
+
+
+class CrossingTracker:
+    """The cell-boundary crossings of one axis' quantised reading.
+
+    Parameters
+    ----------
+    pitch_m : float
+        Grid pitch, m: readings are cell centres (odd multiples of ``pitch / 2``) or, for a
+        ball exactly on a beam, the boundary itself.
+
+    Attributes
+    ----------
+    z : float
+        The last reading, m (NaN before any).
+    t_c, x_c : float
+        Time (s, the scan's sensor time less half a scan) and boundary (m) of the last crossing.
+    direction : int
+        +1 / -1: the last crossing's direction; 0 before any.
+    """
+
+    __slots__ = ("pitch", "z", "t_c", "x_c", "direction")
+
+    def __init__(self, pitch_m: float):
+        self.pitch = float(pitch_m)
+        self.reset()
+
+    def reset(self) -> None:
+        self.z = math.nan
+        self.t_c = self.x_c = math.nan
+        self.direction = 0
+
+    def observe(self, t_s: float, z_m: float, scan_s: float) -> int:
+        """A reading ``z_m`` scanned at ``t_s``: +1 / -1 when it crossed a boundary upward /
+        downward since the last reading, else 0."""
+        z0, self.z = self.z, z_m
+        if not (z0 - z0 == 0.0) or abs(z_m - z0) < 0.25 * self.pitch:
+            return 0
+        p = self.pitch
+        # the last boundary passed: below the new reading going up, above it going down
+        if z_m > z0:
+            d, x = 1, p * math.floor(z_m / p + 1e-9)
+        else:
+            d, x = -1, p * math.ceil(z_m / p - 1e-9)
+        # the crossing happened between the two scans: the middle of the last scan period
+        self.t_c, self.x_c, self.direction = t_s - 0.5 * scan_s, x, d
+        return d
+
+
+class _Axis:
+    """One axis' recovery state."""
+
+    __slots__ = ("cross", "state", "t1", "x1", "d", "v", "accel", "profile", "t0")
+
+    def __init__(self, pitch_m: float):
+        self.cross = CrossingTracker(pitch_m)
+        self.reset()
+
+    def reset(self) -> None:
+        self.cross.reset()
+        self.state = _IDLE
+        self.t1 = self.x1 = math.nan
+        self.d = 0
+        self.v = 0.0
+        self.accel = 0.0
+        self.profile = None
+        self.t0 = 0.0
+
+
+class KickRecovery:
+    """Brace, kick and return (see the module doc), both axes.
+
+    Parameters
+    ----------
+    pitch_m : float
+        Grid pitch, m.
+    scan_s : float
+        Scan period, s.
+    limits : planner.MoveLimits
+        Per-axis limits of the return move.
+    brace_accel_m_s2 : float
+        Brake acceleration of a brace, m/s^2 (0: no brace, the kick is met at the second
+        crossing).
+
+    Attributes
+    ----------
+    kicks, braces, returns : int
+        Kicks confirmed, braces started, return moves planned (totals).
+    """
+
+    def __init__(self, pitch_m: float, scan_s: float, limits: MoveLimits,
+                 brace_accel_m_s2: float = BRACE_ACCEL_M_S2):
+        self.pitch = float(pitch_m)
+        self.scan_s = float(scan_s)
+        self.limits = limits
+        self.brace_accel = float(brace_accel_m_s2)
+        self.axes = (_Axis(pitch_m), _Axis(pitch_m))
+        self.kicks = self.braces = self.returns = 0
+
+    @classmethod
+    def from_config(cls, cfg) -> "KickRecovery":
+        """The recovery of the rig of ``cfg``: its grid, and the return move within
+        :data:`RETURN_ACCEL_FRACTION` of its acceleration and followable jerk."""
+        from .model import RigLimits
+
+        rl = RigLimits.from_config(cfg)
+        f = RETURN_ACCEL_FRACTION
+        lim = MoveLimits(f * rl.accel_max_m_s2, f * rl.jerk_follow_m_s3)
+        return cls(cfg.sensor.pitch_m, 1.0 / cfg.sensor.scan_rate_hz, lim,
+                   cfg.controller.kick_brace_m_s2)
+
+    def reset(self) -> None:
+        """Forget both axes (ball lost, new ball, a new trajectory)."""
+        for ax in self.axes:
+            ax.reset()
+
+    @property
+    def active(self) -> bool:
+        """Any axis bracing, kicked or returning."""
+        return self.axes[0].state != _IDLE or self.axes[1].state != _IDLE
+
+    # ------------------------------------------------------------------ per frame
+    def observe(self, est, t_s: float, zx: float, zy: float) -> None:
+        """An accepted reading ``(zx, zy)`` (m) scanned at sensor time ``t_s``; ``est`` is
+        the estimator (its velocity is corrected on a kick)."""
+        s = est.state
+        self._axis(est, 0, t_s, zx, s[1])
+        self._axis(est, 1, t_s, zy, s[3])
+
+    def _axis(self, est, i: int, t: float, z: float, v_est: float) -> None:
+        ax = self.axes[i]
+        c = ax.cross
+        t_before = c.t_c
+        d = c.observe(t, z, self.scan_s)
+        st = ax.state
+        if st == _BRACE and t - ax.t1 > BRACE_S:
+            ax.state, ax.accel = _IDLE, 0.0             # no second crossing: a drift
+            st = _IDLE
+        elif st == _KICK and t - ax.t1 > KICK_S:
+            ax.state = _IDLE                            # never turned: the loop's again
+            st = _IDLE
+        if d == 0 or st == _RETURN:
+            return                  # (a returning ball's crossings are its move's feedback)
+        if st == _BRACE:
+            span = c.t_c - ax.t1
+            if d == ax.d and span > 0.0:
+                # v = (x_c2 - x_c1) / (t_c2 - t_c1)
+                v = (c.x_c - ax.x1) / span
+                self._kick(est, i, v, crossing_speed_var(self.pitch, span, self.scan_s))
+                ax.v = abs(v)
+                ax.state, ax.accel, ax.t1 = _KICK, 0.0, c.t_c
+            else:
+                ax.state, ax.accel = _IDLE, 0.0         # crossed back: it was a drift
+            return
+        if st == _KICK:
+            return                  # braking, then turning: the return starts in command()
+        # from rest, and not a ball dithering on a boundary: brace
+        quiet = not t_before - t_before == 0.0 or c.t_c - t_before > QUIET_S
+        if quiet and abs(v_est) < REST_SPEED_M_S:
+            ax.state, ax.t1, ax.x1, ax.d = _BRACE, c.t_c, c.x_c, d
+            ax.accel = -d * self.brace_accel
+            self.braces += 1
+
+    def _kick(self, est, i: int, v: float, var: float) -> None:
+        kf = est.kx if i == 0 else est.ky
+        s = est.state
+        dv = v - (s[1] if i == 0 else s[3])
+        # the rolling-centre velocity moves with the ball's: xi' = x' + r theta'
+        kf.initialize(kf.pos, kf.vel + dv, kf.P00, max(var, kf.P11), kf.P01)
+        self.kicks += 1
+
+    # ------------------------------------------------------------------ per tick
+    def command(self, t_ref: float, lead_s: float, pred, ref) -> tuple | None:
+        """What to follow at ``t_ref`` instead of ``ref``, or None to follow ``ref``.
+
+        Parameters
+        ----------
+        t_ref : float
+            Trajectory time of the moment this tick's command takes effect, s.
+        lead_s : float
+            How much later the feedforward acceleration is read (the servo lag), s.
+        pred : tuple of 4 floats
+            ``(x, vx, y, vy)`` predicted for that moment, m and m/s.
+        ref : tuple of 6 floats
+            The reference ``(x, y, vx, vy, ax, ay)``: position and velocity at ``t_ref``,
+            the feedforward acceleration at ``t_ref + lead_s``; at rest when the last four
+            are 0.
+
+        Returns
+        -------
+        tuple of 8 floats or None
+            ``(x, y, vx, vy, ax, ay, jx, jy)``: a brace adds its brake to ``ref``'s
+            acceleration; a returning axis follows its move (the acceleration and jerk
+            ``lead_s`` later, for the feedforward).
+        """
+        at_rest = ref[2] == 0.0 and ref[3] == 0.0 and ref[4] == 0.0 and ref[5] == 0.0
+        out = [ref[0], ref[1], ref[2], ref[3], ref[4], ref[5], 0.0, 0.0]
+        changed = False
+        for i, ax in enumerate(self.axes):
+            st = ax.state
+            if st == _IDLE:
+                continue
+            if st == _BRACE:
+                if ax.accel != 0.0:
+                    out[4 + i] += ax.accel
+                    changed = True
+                continue
+            if not at_rest:
+                ax.state, ax.profile = _IDLE, None       # the reference moves: its loop's job
+                continue
+            if st == _KICK:
+                x, v = pred[2 * i], pred[2 * i + 1]
+                if v * ax.d > RETURN_SPEED_FRACTION * ax.v:
+                    continue                     # still braking on the true speed
+                # the ball has turned: the fastest way back to the resting reference
+                ax.profile = plan_axis(x, v, 0.0, ref[i], self.limits)
+                ax.t0, ax.state = t_ref, _RETURN
+                self.returns += 1
+            p = ax.profile
+            tau = t_ref - ax.t0
+            if tau >= p.duration_s or p.x1 != ref[i]:
+                ax.state, ax.profile = _IDLE, None
+                continue
+            px, pv, _pa = p.at(tau)
+            pa = p.at(tau + lead_s)[2]
+            out[i], out[2 + i], out[4 + i], out[6 + i] = px, pv, pa, p.jerk_at(tau + lead_s)
+            changed = True
+        return tuple(out) if changed else None
