@@ -217,7 +217,7 @@ class ControllerConfig:
     kick_recovery: bool = _key("", "meet a kicked ball by its beam-crossing times and plan its "
                                "return (recovery.py, docs/MOTION.md)", default=True)
     kick_brace_m_s2: float = _key("m/s^2", "brake acceleration on a crossing from rest, until "
-                                  "the next crossing says kick or drift (0: none)", default=0.3, min=0)
+                                  "the next crossing says kick or drift (0: none)", default=0.0, min=0)
 
 
 @dataclass(frozen=True)

@@ -39,12 +39,18 @@ import math
 from .planner import MoveLimits, plan_axis
 
 __all__ = ["CrossingTracker", "KickRecovery", "crossing_speed_var", "BRACE_S",
-           "REST_SPEED_M_S", "BRACE_ACCEL_M_S2", "RETURN_ACCEL_FRACTION"]
+           "REST_SPEED_M_S", "BRACE_ACCEL_M_S2", "RETURN_ACCEL_FRACTION", "KICK_SPEED_M_S"]
 
 #: Longest a brace lasts without a second crossing, s: a kick slower than ``pitch / BRACE_S``
 #: (0.083 m/s on a 2.5 mm grid) is met at its second crossing; the brace of a drift is over
 #: before the servo has done much of it.
 BRACE_S = 0.03
+#: Slowest kick, m/s: two crossings closer in speed than this (a fine grid, a slow drift)
+#: are the linear loop's.
+KICK_SPEED_M_S = 0.05
+#: Fewest scans between the two crossings of a kick: on a grid fine enough to be crossed
+#: sooner, the crossing times tell the speed no better than the estimator already knows it.
+MIN_SPAN_SCANS = 3
 #: A kicked axis whose ball has not turned this long after its last crossing goes back to
 #: the linear loop alone, s.
 KICK_S = 0.3
@@ -53,13 +59,17 @@ KICK_S = 0.3
 QUIET_S = 0.1
 #: A crossing counts as "from rest" when the estimated speed along the axis is below this, m/s.
 REST_SPEED_M_S = 0.02
-#: The brake acceleration of a brace, m/s^2 (against the crossing direction).
-BRACE_ACCEL_M_S2 = 0.3
+#: The brake acceleration of a brace, m/s^2 (against the crossing direction).  Off by
+#: default: every slow drift across a beam gets braced too, and on the reference rig that
+#: costs the hold more than it gains the kick (docs/MOTION.md, "Kick recovery").
+BRACE_ACCEL_M_S2 = 0.0
 #: A kicked ball turns back (the return move starts) when its speed along the kick has
 #: fallen below this fraction of the kick's.
 RETURN_SPEED_FRACTION = 0.1
-#: The return move plans with this fraction of the rig's acceleration and followable jerk.
-RETURN_ACCEL_FRACTION = 0.8
+#: The return move plans with this fraction of the rig's acceleration and followable jerk:
+#: a faster return lands the ball off target (the estimator lags a fast move by about a
+#: cell) and resettles later.
+RETURN_ACCEL_FRACTION = 0.4
 
 _IDLE, _BRACE, _KICK, _RETURN = 0, 1, 2, 3
 
@@ -217,9 +227,9 @@ class KickRecovery:
             return                  # (a returning ball's crossings are its move's feedback)
         if st == _BRACE:
             span = c.t_c - ax.t1
-            if d == ax.d and span > 0.0:
-                # v = (x_c2 - x_c1) / (t_c2 - t_c1)
-                v = (c.x_c - ax.x1) / span
+            # v = (x_c2 - x_c1) / (t_c2 - t_c1)
+            v = (c.x_c - ax.x1) / span if span > 0.0 else 0.0
+            if d == ax.d and abs(v) >= KICK_SPEED_M_S and span >= MIN_SPAN_SCANS * self.scan_s:
                 self._kick(est, i, v, crossing_speed_var(self.pitch, span, self.scan_s))
                 ax.v = abs(v)
                 ax.state, ax.accel, ax.t1 = _KICK, 0.0, c.t_c

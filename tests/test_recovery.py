@@ -1,0 +1,149 @@
+"""Kick recovery: crossing times, the kick's speed into the estimator, the return move."""
+
+import math
+
+import pytest
+
+from balancer_daemon import recovery as R
+from balancer_daemon.config import load_config
+from balancer_daemon.estimator.kalman import AxisKalman
+from balancer_daemon.planner import MoveLimits, plan_axis
+from balancer_daemon.simulation import run_lockstep, score
+
+P = 0.0025          # pitch, m
+SCAN = 0.005        # scan period, s
+LIM = MoveLimits(0.6, 8.0)
+
+
+class Est:
+    """The two filters and the ``state`` view the recovery reads (a ball at rest at 0)."""
+
+    def __init__(self, vx=0.0, vy=0.0):
+        self.kx, self.ky = AxisKalman(1e-7), AxisKalman(1e-7)
+        self.kx.initialize(0.0, vx, 1e-7, 1e-6)
+        self.ky.initialize(0.0, vy, 1e-7, 1e-6)
+
+    @property
+    def state(self):
+        return (self.kx.pos, self.kx.vel, self.ky.pos, self.ky.vel)
+
+
+def feed(rec, est, readings):
+    for t, zx in readings:
+        rec.observe(est, t, zx, -0.00125)
+
+
+def test_crossing_speed_variance_is_the_timing_error_through_pitch_over_span():
+    # (pitch / T^2)^2 * scan^2 / 6 = (0.0025 / 0.025^2)^2 * 0.005^2 / 6
+    assert R.crossing_speed_var(P, 0.025, SCAN) == pytest.approx(16.0 * 25e-6 / 6.0, rel=1e-12)
+
+
+def test_tracker_reports_the_boundary_crossed_and_half_a_scan_earlier():
+    c = R.CrossingTracker(P)
+    assert c.observe(1.0, 0.00125, SCAN) == 0                # first reading: nothing to compare
+    assert c.observe(1.005, 0.00125, SCAN) == 0
+    assert c.observe(1.010, 0.00375, SCAN) == 1
+    assert (c.t_c, c.x_c) == (pytest.approx(1.0075), pytest.approx(0.0025))
+    assert c.observe(1.015, 0.00125, SCAN) == -1
+    assert c.x_c == pytest.approx(0.0025)
+    assert c.observe(1.020, -0.00125, SCAN) == -1              # across the beam at 0
+    assert c.x_c == pytest.approx(0.0)
+    assert c.observe(1.025, 0.0, SCAN) == 1                    # onto the beam itself
+    assert c.x_c == pytest.approx(0.0)
+
+
+def test_two_crossings_one_pitch_25_ms_apart_set_the_estimator_to_0_1_m_s():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.010, 0.00375), (2.015, 0.00375),
+                    (2.020, 0.00375), (2.025, 0.00375), (2.030, 0.00625)])
+    # crossings of 2.5 mm at 2.0025 and of 5 mm at 2.0275: (0.005 - 0.0025) / 0.025
+    assert est.kx.vel == pytest.approx(0.1, rel=1e-9)
+    assert est.kx.P11 == pytest.approx(max(1e-6, R.crossing_speed_var(P, 0.025, SCAN)))
+    assert est.ky.vel == 0.0
+    assert (rec.kicks, rec.braces) == (1, 1)
+    assert rec.active
+
+
+def test_a_second_crossing_after_the_brace_window_is_a_drift():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    late = 2.005 + R.BRACE_S + 0.01
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (late, 0.00625)])
+    assert rec.kicks == 0 and est.kx.vel == 0.0
+    assert not rec.active
+
+
+def test_no_kick_from_a_moving_ball_or_a_crossing_back():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est(vx=2 * R.REST_SPEED_M_S)
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
+    assert rec.braces == 0 and rec.kicks == 0
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.015, 0.00125), (2.030, -0.00125)])
+    assert rec.kicks == 0 and est.kx.vel == 0.0
+
+
+def test_the_brace_brakes_against_the_crossing_until_the_window_ends():
+    rec, est = R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375)])
+    ref = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert rec.command(0.1, 0.02, (0.003, 0.0, 0.0, 0.0), ref) == (0.0, 0.0, 0.0, 0.0, -0.3, 0.0,
+                                                                    0.0, 0.0)
+    feed(rec, est, [(2.005 + R.BRACE_S + 0.001, 0.00375)])
+    assert rec.command(0.1, 0.02, (0.003, 0.0, 0.0, 0.0), ref) is None
+
+
+def test_the_turned_ball_follows_the_planned_return_to_the_resting_reference():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
+    ref = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # still fast along the kick: braking on the corrected state, the reference unchanged
+    assert rec.command(1.0, 0.02, (0.006, 0.05, 0.0, 0.0), ref) is None
+    # turned (below RETURN_SPEED_FRACTION of 0.1 m/s): the fastest way back, from that state
+    out = rec.command(1.1, 0.02, (0.009, 0.005, 0.0, 0.0), ref)
+    prof = plan_axis(0.009, 0.005, 0.0, 0.0, LIM)
+    assert out[0] == prof.x0 and out[2] == prof.v0
+    assert out[4] == pytest.approx(prof.at(0.02)[2], abs=0) and out[6] == prof.jerk_at(0.02)
+    later = rec.command(1.2, 0.02, (0.0, 0.0, 0.0, 0.0), ref)
+    x, v, _a = prof.at(1.2 - 1.1)
+    assert (later[0], later[2]) == (x, v) and later[1] == 0.0
+    assert rec.returns == 1
+    # a moving reference ends it: the trajectory's own loop takes over
+    assert rec.command(1.25, 0.02, (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)) is None
+    assert not rec.active
+
+
+def test_the_return_ends_with_its_move():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
+    ref = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    rec.command(1.0, 0.02, (0.009, 0.0, 0.0, 0.0), ref)
+    T = plan_axis(0.009, 0.0, 0.0, 0.0, LIM).duration_s
+    assert rec.command(1.0 + T - 1e-3, 0.02, (0.0, 0.0, 0.0, 0.0), ref) is not None
+    assert rec.command(1.0 + T, 0.02, (0.0, 0.0, 0.0, 0.0), ref) is None
+    assert not rec.active
+
+
+def _peak_and_kicks(cfg):
+    from balancer_daemon.loop import ControlLoop
+
+    loops = []
+
+    def factory(c, tr_, t0=0.0):
+        loops.append(ControlLoop(c, tr_, t0))
+        return loops[-1]
+
+    m = score(cfg, "disturbance", run_lockstep(cfg, "disturbance", loop_factory=factory))
+    rec = loops[0].recovery
+    return m, (rec.kicks, rec.returns) if rec is not None else (0, 0)
+
+
+def test_on_the_reference_rig_both_kicks_are_met_and_the_ball_comes_back_sooner():
+    cfg = load_config()
+    on, (kicks, returns) = _peak_and_kicks(cfg)
+    off, _ = _peak_and_kicks(cfg.replace(**{"controller.kick_recovery": False}))
+    assert (kicks, returns) == (2, 2)
+    assert not on["ball_lost"]
+    # lock-step figures (recovery on / off): peak 12.49 / 14.71 mm, worst resettle
+    # 0.427 / 0.647 s; bounds ~15 % above the measured figures
+    assert on["max_deviation_mm"] < 14.4 < off["max_deviation_mm"]
+    assert max(on["kick_resettle_s"]) < 0.49 < max(off["kick_resettle_s"])
+    assert math.isfinite(on["max_deviation_mm"])
