@@ -35,9 +35,9 @@ from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
 from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_axis,
                     sensor_to_plate)
-from .recovery import KickRecovery
+from .recovery import KickRecovery, Replanner
 from .supervisor import State, Supervisor
-from .trajectories import Hold
+from .trajectories import Hold, Move, Step, planning_limits
 
 __all__ = ["ControlLoop", "TelemetryRecord"]
 
@@ -132,6 +132,14 @@ def _sampler(trajectory):
     return sample
 
 
+def _move_end(trajectory):
+    """``(x1, y1)`` where a planned single move (:class:`~.trajectories.Step` planned,
+    :class:`~.trajectories.Move`) comes to rest, else None."""
+    if isinstance(trajectory, Move) or (isinstance(trajectory, Step) and trajectory.planned):
+        return (trajectory.x1, trajectory.y1)
+    return None
+
+
 class ControlLoop:
     """The daemon's control loop: estimator + controller + supervisor, time injected.
 
@@ -185,6 +193,9 @@ class ControlLoop:
         self._jerk = getattr(self.trajectory, "jerk", None)
         # a kicked ball: met by its crossing times, brought back by a planned move
         self.recovery = KickRecovery.from_config(cfg) if cfg.controller.kick_recovery else None
+        # a move the rig does not follow is re-planned, not chased
+        self.replanner = Replanner(planning_limits(cfg))
+        self._end = _move_end(self.trajectory)
 
     # ------------------------------------------------------------------ link events
     def link_handshaking(self, now: float) -> None:
@@ -245,6 +256,8 @@ class ControlLoop:
         self._jerk = getattr(self.trajectory, "jerk", None)
         if self.recovery is not None:
             self.recovery.reset()
+        self.replanner.reset()
+        self._end = _move_end(self.trajectory)
 
     def set_gains(self, kp=None, ki=None, kd=None, setpoint_weight=None) -> None:
         """Change PID gains (physical units), bumplessly."""
@@ -346,6 +359,14 @@ class ControlLoop:
                     # away, through the exact (large-angle) inverse (model.feedforward_accel)
                     jx, jy = self._jerk(t_ff)
                     ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
+                if self._end is not None:
+                    # a move the ball does not follow is re-planned from the ball, slower
+                    over = self.replanner.command(t_ref, self.ff_lead_s, pred,
+                                                  (rx, ry, rvx, rvy, ax, ay), self._end)
+                    if over is not None:
+                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                        ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                   self.model)
             rec = self.recovery
             if rec is not None:
                 if rec.active:

@@ -310,3 +310,93 @@ class KickRecovery:
             out[i], out[2 + i], out[4 + i], out[6 + i] = px, pv, pa, p.jerk_at(tau + lead_s)
             changed = True
         return tuple(out) if changed else None
+
+
+
+#: A planned move is re-planned when the ball lags it by more than this along its motion,
+#: m: above what a planned move leaves on a rig its config describes (about 4 mm at most).
+REPLAN_LAG_M = 0.005
+#: Each re-plan scales the acceleration and jerk limits by this...
+REPLAN_SHRINK = 0.5
+#: ... down to this scale at most (a move re-planned that slow is followed as it is).
+REPLAN_FLOOR = 0.3
+
+
+class Replanner:
+    r"""Re-plans a move the ball does not follow, from where the ball is, slower.
+
+    A rig with more dead time or lag than its config says follows a planned move late; the
+    feedback then chases a reference that runs away, saturates, and throws the ball past the
+    target (off the plate for a long move).  When the ball's lag behind the reference along
+    the reference's velocity,
+
+        e = (r - x) . v_r / |v_r|,
+
+    exceeds :data:`REPLAN_LAG_M`, the rest of the move is planned afresh from the predicted
+    state ``(x, v)`` to the move's end, per axis (:func:`~.planner.plan_axis`), within the
+    limits times :data:`REPLAN_SHRINK` (again on each re-plan), and followed until it ends.
+    A rig that follows its moves never triggers it.
+
+    Parameters
+    ----------
+    limits : planner.MoveLimits
+        The limits the moves were planned with.
+
+    Attributes
+    ----------
+    replans : int
+    scale : float
+        The limits' scale of the move being followed (1 when none).
+    """
+
+    __slots__ = ("limits", "profiles", "t0", "scale", "replans", "end")
+
+    def __init__(self, limits: MoveLimits):
+        self.limits = limits
+        self.replans = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.profiles = None
+        self.t0 = 0.0
+        self.scale = 1.0
+        self.end = None
+
+    @property
+    def active(self) -> bool:
+        return self.profiles is not None
+
+    def command(self, t_ref: float, lead_s: float, pred, ref, end) -> tuple | None:
+        """What to follow at ``t_ref`` instead of ``ref`` (as :meth:`KickRecovery.command`)
+        for a move ending at rest at ``end = (x1, y1)`` (m), or None to follow ``ref``."""
+        prof = self.profiles
+        if prof is not None:
+            tau = t_ref - self.t0
+            if tau >= max(prof[0].duration_s, prof[1].duration_s) or end != self.end:
+                self.reset()
+                return None
+            out = self._sample(prof, tau, lead_s)
+        else:
+            out = ref
+        vx, vy = out[2], out[3]
+        speed = math.hypot(vx, vy)
+        if speed > 0.0:
+            # e = (r - x) . v_r / |v_r|
+            e = ((out[0] - pred[0]) * vx + (out[1] - pred[2]) * vy) / speed
+            if e > REPLAN_LAG_M and self.scale > REPLAN_FLOOR:
+                self.scale *= REPLAN_SHRINK
+                lim = self.limits.scaled(self.scale)
+                prof = (plan_axis(pred[0], pred[1], 0.0, end[0], lim),
+                        plan_axis(pred[2], pred[3], 0.0, end[1], lim))
+                self.profiles, self.t0, self.end = prof, t_ref, end
+                self.replans += 1
+                return self._sample(prof, 0.0, lead_s)
+        return out if self.profiles is not None else None
+
+    @staticmethod
+    def _sample(prof, tau: float, lead_s: float) -> tuple:
+        px, py = prof
+        x, vx, _ax = px.at(tau)
+        y, vy, _ay = py.at(tau)
+        t = tau + lead_s
+        return (x, y, vx, vy, px.at(t)[2], py.at(t)[2], px.jerk_at(t), py.jerk_at(t))
