@@ -147,3 +147,58 @@ def test_on_the_reference_rig_both_kicks_are_met_and_the_ball_comes_back_sooner(
     assert on["max_deviation_mm"] < 14.4 < off["max_deviation_mm"]
     assert max(on["kick_resettle_s"]) < 0.49 < max(off["kick_resettle_s"])
     assert math.isfinite(on["max_deviation_mm"])
+
+
+def test_a_move_the_ball_follows_is_never_replanned():
+    rp = R.Replanner(LIM)
+    # the ball 4 mm behind a reference moving at 0.2 m/s along +x: within REPLAN_LAG_M
+    ref = (0.010, 0.0, 0.2, 0.0, 0.5, 0.0)
+    assert rp.command(1.0, 0.02, (0.006, 0.2, 0.0, 0.0), ref, (0.04, 0.0)) is None
+    # ahead of it, however far: not a lag
+    assert rp.command(1.0, 0.02, (0.030, 0.2, 0.0, 0.0), ref, (0.04, 0.0)) is None
+    assert rp.replans == 0 and not rp.active
+
+
+def test_a_lagging_ball_gets_the_rest_of_the_move_from_where_it_is_at_half_the_limits():
+    rp = R.Replanner(LIM)
+    ref = (0.010, 0.0, 0.2, 0.0, 0.5, 0.0)
+    pred = (0.004, 0.05, 0.001, 0.0)            # 6 mm behind
+    out = rp.command(1.0, 0.02, pred, ref, (0.04, 0.0))
+    px = plan_axis(0.004, 0.05, 0.0, 0.04, LIM.scaled(0.5))
+    py = plan_axis(0.001, 0.0, 0.0, 0.0, LIM.scaled(0.5))
+    assert out == (px.x0, py.x0, px.v0, py.v0, px.at(0.02)[2], py.at(0.02)[2],
+                   px.jerk_at(0.02), py.jerk_at(0.02))
+    assert (rp.replans, rp.scale) == (1, 0.5)
+    # followed from then on (the original reference no longer matters)
+    later = rp.command(1.1, 0.02, (px.at(0.1)[0], px.at(0.1)[1], 0.0, 0.0), ref, (0.04, 0.0))
+    assert later[0] == px.at(1.1 - 1.0)[0]
+    # ends with its move
+    T = max(px.duration_s, py.duration_s)
+    assert rp.command(1.0 + T, 0.02, (0.04, 0.0, 0.0, 0.0), (0.04, 0.0, 0.0, 0.0, 0.0, 0.0),
+                      (0.04, 0.0)) is None
+    assert not rp.active
+
+
+def test_replans_stop_at_the_floor():
+    rp = R.Replanner(LIM)
+    ref = (0.010, 0.0, 0.2, 0.0, 0.5, 0.0)
+    x = 0.0
+    for k in range(6):
+        # always 6 mm behind whatever it follows
+        out = rp.command(1.0 + 0.05 * k, 0.02, (x - 0.006, 0.0, 0.0, 0.0), ref, (0.04, 0.0))
+        x = out[0]
+    assert rp.scale == 0.25 and rp.replans == 2
+
+
+def test_the_80_mm_step_keeps_the_ball_on_a_rig_with_60_ms_more_dead_time():
+    from balancer_daemon.sizing import size_scenario
+
+    cfg = load_config()
+    sc, _ = size_scenario("step", cfg, amplitude_m=0.080)
+    plant = cfg.replace(**{"servo.dead_time_s": cfg.servo.dead_time_s + 0.06})
+    m = score(cfg, sc, run_lockstep(cfg, sc, plant_cfg=plant))
+    assert not m["ball_lost"]
+    # and on the rig it was planned for, the re-planner never fires: the figure of the
+    # planned move (0.572 s lock-step) stays
+    nominal = score(cfg, sc, run_lockstep(cfg, sc))
+    assert nominal["settling_time_s"] < 0.65
