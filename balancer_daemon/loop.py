@@ -35,6 +35,7 @@ from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
 from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_axis,
                     sensor_to_plate)
+from .deadband import DeadbandCompensator
 from .recovery import KickRecovery, Replanner
 from .supervisor import State, Supervisor
 from .trajectories import Hold, Move, Step, planning_limits
@@ -110,6 +111,8 @@ class TelemetryRecord:
 #: 2-3 s) and the kicks' (benchmarks/bench_robustness.py).  Candidate config key
 #: ``estimator.integral_as_level``.
 INTEGRAL_AS_LEVEL = False
+DEADBAND_COMPENSATION = True
+FF_EXTRA_LEAD_S = 0.0
 _LEVEL_CMD = Level()
 _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
@@ -179,7 +182,7 @@ class ControlLoop:
         self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
         self.t0 = float(t0)
         self.preview_s = self.estimator.actuator_delay_s
-        self.ff_lead_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0
+        self.ff_lead_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0 + FF_EXTRA_LEAD_S
         self.ticks = 0
         self.last_error = ""
         self._last_now: float | None = None
@@ -196,6 +199,7 @@ class ControlLoop:
         # a move the rig does not follow is re-planned, not chased
         self.replanner = Replanner(planning_limits(cfg))
         self._end = _move_end(self.trajectory)
+        self.deadband = DeadbandCompensator(cfg.servo.deadband_rad)
 
     # ------------------------------------------------------------------ link events
     def link_handshaking(self, now: float) -> None:
@@ -367,6 +371,7 @@ class ControlLoop:
                         rx, ry, rvx, rvy, ax, ay, jx, jy = over
                         ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
                                                    self.model)
+            moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
             rec = self.recovery
             if rec is not None:
                 if rec.active:
@@ -377,7 +382,12 @@ class ControlLoop:
                             ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
                                                        self.model)
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
+            if DEADBAND_COMPENSATION:
+                # what the servo takes: while the reference moves, its target centred on the
+                # wanted angle (deadband.py)
+                phx, phy = self.deadband.command(phx, phy, ctl.phi_max, moving)
         else:
+            self.deadband.reset()
             phx, phy = ctl.level(dt)
             if self.recovery is not None:
                 self.recovery.reset()
