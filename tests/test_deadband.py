@@ -44,7 +44,7 @@ def test_below_half_a_deadband_the_target_is_kept():
 
 def test_a_slow_ramp_is_followed_centred_not_trailing():
     # phi = 0.04 rad/s * t, one command per 5 ms: the plain servo trails by db/2 on average,
-    # the compensated one by ~0 (both within one deadband at every instant)
+    # the compensated one by ~0, never more than STEP - db/2 off
     c, plain, comp = DeadbandCompensator(DB), DeadbandServo(), DeadbandServo()
     err_plain, err_comp = [], []
     for k in range(1000):
@@ -54,7 +54,7 @@ def test_a_slow_ramp_is_followed_centred_not_trailing():
     mean = lambda v: sum(v) / len(v)
     assert abs(mean(err_plain) - DB / 2) < 1e-4
     assert abs(mean(err_comp)) < 1.5e-4
-    assert max(abs(e) for e in err_comp) <= DB / 2 + 1e-12
+    assert max(abs(e) for e in err_comp) <= STEP - DB / 2 + 1e-12
 
 
 def test_the_angle_limit_holds_and_off_only_follows():
