@@ -317,9 +317,9 @@ class KickRecovery:
 #: m: above what a planned move leaves on a rig its config describes (about 4 mm at most).
 REPLAN_LAG_M = 0.005
 #: Each re-plan scales the acceleration and jerk limits by this...
-REPLAN_SHRINK = 0.5
+REPLAN_SHRINK = 0.3
 #: ... down to this scale at most (a move re-planned that slow is followed as it is).
-REPLAN_FLOOR = 0.3
+REPLAN_FLOOR = 0.1
 
 
 class Replanner:

@@ -159,16 +159,16 @@ def test_a_move_the_ball_follows_is_never_replanned():
     assert rp.replans == 0 and not rp.active
 
 
-def test_a_lagging_ball_gets_the_rest_of_the_move_from_where_it_is_at_half_the_limits():
+def test_a_lagging_ball_gets_the_rest_of_the_move_from_where_it_is_slower():
     rp = R.Replanner(LIM)
     ref = (0.010, 0.0, 0.2, 0.0, 0.5, 0.0)
     pred = (0.004, 0.05, 0.001, 0.0)            # 6 mm behind
     out = rp.command(1.0, 0.02, pred, ref, (0.04, 0.0))
-    px = plan_axis(0.004, 0.05, 0.0, 0.04, LIM.scaled(0.5))
-    py = plan_axis(0.001, 0.0, 0.0, 0.0, LIM.scaled(0.5))
+    px = plan_axis(0.004, 0.05, 0.0, 0.04, LIM.scaled(R.REPLAN_SHRINK))
+    py = plan_axis(0.001, 0.0, 0.0, 0.0, LIM.scaled(R.REPLAN_SHRINK))
     assert out == (px.x0, py.x0, px.v0, py.v0, px.at(0.02)[2], py.at(0.02)[2],
                    px.jerk_at(0.02), py.jerk_at(0.02))
-    assert (rp.replans, rp.scale) == (1, 0.5)
+    assert (rp.replans, rp.scale) == (1, R.REPLAN_SHRINK)
     # followed from then on (the original reference no longer matters)
     later = rp.command(1.1, 0.02, (px.at(0.1)[0], px.at(0.1)[1], 0.0, 0.0), ref, (0.04, 0.0))
     assert later[0] == px.at(1.1 - 1.0)[0]
@@ -187,7 +187,8 @@ def test_replans_stop_at_the_floor():
         # always 6 mm behind whatever it follows
         out = rp.command(1.0 + 0.05 * k, 0.02, (x - 0.006, 0.0, 0.0, 0.0), ref, (0.04, 0.0))
         x = out[0]
-    assert rp.scale == 0.25 and rp.replans == 2
+    # 1 -> 0.3 -> 0.09: below the floor 0.1, no third
+    assert rp.scale == pytest.approx(0.09) and rp.replans == 2
 
 
 def test_the_80_mm_step_keeps_the_ball_on_a_rig_with_60_ms_more_dead_time():
