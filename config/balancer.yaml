@@ -75,6 +75,8 @@ controller:
   integral_limit_m_s2: 0.3  # m/s^2  clamp on the integral term (default 0.3)
   integral_zone_m: 0.005    # m      integrate only this close to the target (default 0.005)
   feedforward: true         #        inverse-model feedforward on/off (default true)
+  kick_recovery: true       #        meet a kick by its beam-crossing times, plan its return (default true)
+  kick_brace_m_s2: 0.0      # m/s^2  brake on a crossing from rest before it is known a kick (default 0)
 
 serial:
   url: /dev/balancer        #        device path (the udev rule's name) or pyserial URL (default /dev/balancer)

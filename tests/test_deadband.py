@@ -51,9 +51,8 @@ def test_a_slow_ramp_is_followed_centred_not_trailing():
         phi = 0.04 * k * 0.005
         err_plain.append(phi - plain.take(phi))
         err_comp.append(phi - comp.take(c.command(phi, 0.0, 0.25)[0]))
-    mean = lambda v: sum(v) / len(v)
-    assert abs(mean(err_plain) - DB / 2) < 1e-4
-    assert abs(mean(err_comp)) < 1.5e-4
+    assert abs(sum(err_plain) / len(err_plain) - DB / 2) < 1e-4
+    assert abs(sum(err_comp) / len(err_comp)) < 1.5e-4
     assert max(abs(e) for e in err_comp) <= STEP - DB / 2 + 1e-12
 
 

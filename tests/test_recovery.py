@@ -142,10 +142,10 @@ def test_on_the_reference_rig_both_kicks_are_met_and_the_ball_comes_back_sooner(
     off, _ = _peak_and_kicks(cfg.replace(**{"controller.kick_recovery": False}))
     assert (kicks, returns) == (2, 2)
     assert not on["ball_lost"]
-    # lock-step figures (recovery on / off): peak 12.49 / 14.71 mm, worst resettle
-    # 0.427 / 0.647 s; bounds ~15 % above the measured figures
-    assert on["max_deviation_mm"] < 14.4 < off["max_deviation_mm"]
-    assert max(on["kick_resettle_s"]) < 0.49 < max(off["kick_resettle_s"])
+    # lock-step figures (recovery on / off): peak 12.10 / 14.52 mm, worst resettle
+    # 0.407 / 0.63 s; bounds ~15 % above the figures with it
+    assert on["max_deviation_mm"] < 13.9 and off["max_deviation_mm"] > 14.0
+    assert max(on["kick_resettle_s"]) < 0.47 < 0.55 < max(off["kick_resettle_s"])
     assert math.isfinite(on["max_deviation_mm"])
 
 

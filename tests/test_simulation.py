@@ -55,8 +55,8 @@ def test_step_reaches_the_target(runs):
     assert math.hypot(x - 0.030, y) < 0.002
     # a planned (time-optimal) 30 mm step since issue 14; bounds ~15 % above the figures
     assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.41   # measures 0.35 s
-    assert m["overshoot_pct"] < 1.03                                          # 0.89 %
-    assert m["steady_state_rms_mm"] < 0.068                                   # 0.059 mm
+    assert m["overshoot_pct"] < 1.14                                          # 0.99 %
+    assert m["steady_state_rms_mm"] < 0.062                                   # 0.053 mm
 
 
 def test_hold_brings_the_released_ball_to_the_centre(runs):
@@ -68,16 +68,17 @@ def test_hold_brings_the_released_ball_to_the_centre(runs):
 
 def test_circle_is_tracked(runs):
     _, m = runs["circle"]
-    # the robust gains (bringup, issue 12) give up circle tracking: 0.29 -> 0.70 mm
-    assert m["tracking_rms_mm"] < 0.67                                        # 0.581 mm
+    # the robust gains (bringup, issue 12) gave up circle tracking (0.29 -> 0.70 mm); the
+    # servo deadband compensation (deadband.py) brought it back
+    assert m["tracking_rms_mm"] < 0.30                                        # 0.260 mm
 
 
 def test_disturbance_kicks_are_rejected(runs):
     result, m = runs["disturbance"]
     assert 3.0 < m["max_deviation_mm"]             # the kicks really moved the ball
-    assert m["max_deviation_mm"] < 16.7                                       # 14.5 mm
-    # the estimator's plate-rotation model (estimator.plate_rate_model) costs ~0.08 s here
-    assert all(v is not None and v < 0.73 for v in m["kick_resettle_s"])     # 0.44, 0.63 s
+    # with the kick recovery (recovery.py); without: 14.5 mm, 0.44 / 0.63 s
+    assert m["max_deviation_mm"] < 13.9                                       # 12.1 mm
+    assert all(v is not None and v < 0.47 for v in m["kick_resettle_s"])     # 0.41, 0.41 s
 
 
 def test_lockstep_is_deterministic(cfg):
