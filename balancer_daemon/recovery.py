@@ -66,6 +66,8 @@ BRACE_ACCEL_M_S2 = 0.0
 #: A kicked ball turns back (the return move starts) when its speed along the kick has
 #: fallen below this fraction of the kick's.
 RETURN_SPEED_FRACTION = 0.1
+#: A return move the ball lags by more than this along its motion is abandoned, m.
+RETURN_LAG_M = 0.005
 #: The return move plans with this fraction of the rig's acceleration and followable jerk:
 #: a faster return lands the ball off target (the estimator lags a fast move by about a
 #: cell) and resettles later.
@@ -306,6 +308,11 @@ class KickRecovery:
                 ax.state, ax.profile = _IDLE, None
                 continue
             px, pv, _pa = p.at(tau)
+            if (px - pred[2 * i]) * pv > RETURN_LAG_M * abs(pv):
+                # the ball lags its return (a rig slower than its config): the linear loop
+                # alone brings it back, rather than a reference running away from it
+                ax.state, ax.profile = _IDLE, None
+                continue
             pa = p.at(tau + lead_s)[2]
             out[i], out[2 + i], out[4 + i], out[6 + i] = px, pv, pa, p.jerk_at(tau + lead_s)
             changed = True

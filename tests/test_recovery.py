@@ -203,3 +203,18 @@ def test_the_80_mm_step_keeps_the_ball_on_a_rig_with_60_ms_more_dead_time():
     # planned move (0.572 s lock-step) stays
     nominal = score(cfg, sc, run_lockstep(cfg, sc))
     assert nominal["settling_time_s"] < 0.65
+
+
+def test_a_return_the_ball_lags_is_abandoned_to_the_linear_loop():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
+    ref = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    rec.command(1.0, 0.02, (0.009, 0.0, 0.0, 0.0), ref)           # the return starts
+    prof = plan_axis(0.009, 0.0, 0.0, 0.0, LIM)
+    x, v, _a = prof.at(1.1 - 1.0)
+    assert v < 0.0
+    # 4 mm behind along the motion (ball further from the target): still followed
+    assert rec.command(1.1, 0.02, (x + 0.004, v, 0.0, 0.0), ref) is not None
+    # 6 mm behind: abandoned
+    assert rec.command(1.1, 0.02, (x + 0.006, v, 0.0, 0.0), ref) is None
+    assert not rec.active
