@@ -209,6 +209,10 @@ class KickRecovery:
     def observe(self, est, t_s: float, zx: float, zy: float) -> None:
         """An accepted reading ``(zx, zy)`` (m) scanned at sensor time ``t_s``; ``est`` is
         the estimator (its velocity is corrected on a kick)."""
+        a, b = self.axes
+        if (zx == a.cross.z and zy == b.cross.z and a.state != _BRACE and a.state != _KICK
+                and b.state != _BRACE and b.state != _KICK):
+            return              # nothing crossed and nothing waits on time: most frames
         s = est.state
         self._axis(est, 0, t_s, zx, s[1])
         self._axis(est, 1, t_s, zy, s[3])
