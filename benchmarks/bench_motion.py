@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import math
+import statistics
 import sys
 from pathlib import Path
 
@@ -100,6 +102,50 @@ def dead_time_lines(cfg) -> None:
         line(f"  {name} ball_lost", m["ball_lost"], "false", not m["ball_lost"], f"{what} {fig:.3g}")
 
 
+def kick_sweep_lines(cfg) -> None:
+    """The disturbance scenario off the beams: hold targets 0, 0.7 and 1.3 mm, kicks of
+    0.1 m/s along +x, -x, +y and the diagonal, two each (the registry's sits on a beam)."""
+    from balancer_daemon.sim.scenarios import Scenario, TrajectorySpec, World
+
+    peaks, resettles = [], []
+    for tx in (0.0, 0.0007, 0.0013):
+        for dvx, dvy in ((0.1, 0.0), (-0.1, 0.0), (0.0, 0.1), (0.07, 0.07)):
+            sc = Scenario(World("disturbance", 6.0, kicks=((2.0, dvx, dvy), (4.0, dvx, dvy))),
+                          TrajectorySpec("Hold", {"x": tx, "y": 0.0}), "kicks")
+            m = score(cfg, sc, run_lockstep(cfg, sc))
+            peaks.append(m["max_deviation_mm"])
+            resettles += [math.inf if v is None else v for v in m["kick_resettle_s"]]
+    met = sum(v <= 0.45 for v in resettles)
+    line("12 kick runs: peak mean / max, mm", statistics.mean(peaks), "<= 11.8",
+         max(peaks) <= 11.8, f"max {max(peaks):.2f}")
+    line("24 kicks: resettle median, s", statistics.median(resettles), "<= 0.45",
+         met == len(resettles), f"{met} of {len(resettles)} within 0.45 s")
+
+
+#: Planned moves of the +60 ms sweep: (start, end), m.
+DEAD_TIME_MOVES = (((-0.04, 0.0), (0.04, 0.0)), ((0.04, 0.0), (-0.04, 0.0)),
+                   ((0.0, -0.04), (0.0, 0.04)), ((0.0, 0.04), (0.0, -0.04)),
+                   ((-0.035, 0.0), (0.035, 0.0)), ((-0.03, -0.03), (0.03, 0.03)),
+                   ((0.0, 0.0), (0.03, 0.0)), ((0.0, 0.0), (-0.03, 0.0)))
+
+
+def dead_time_sweep_line(cfg) -> None:
+    """How many of :data:`DEAD_TIME_MOVES` keep the ball with ``EXTRA_DEAD_S`` of unmodelled
+    servo dead time."""
+    from balancer_daemon.sim.scenarios import Scenario, TrajectorySpec, World
+
+    plant = cfg.replace(**{"servo.dead_time_s": cfg.servo.dead_time_s + EXTRA_DEAD_S})
+    kept = 0
+    for (x0, y0), (x1, y1) in DEAD_TIME_MOVES:
+        sc = Scenario(World("step", 5.0, initial=(x0, y0, 0.0, 0.0)),
+                      TrajectorySpec("Step", dict(t_step_s=1.0, x0=x0, y0=y0, x1=x1, y1=y1,
+                                                  limits="rig")), "step")
+        kept += not score(cfg, sc, run_lockstep(cfg, sc, plant_cfg=plant))["ball_lost"]
+    n = len(DEAD_TIME_MOVES)
+    line(f"  {n} planned moves, servo +{EXTRA_DEAD_S * 1e3:.0f} ms: ball kept", kept, f"{n}",
+         kept == n)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="reference rig only")
@@ -119,7 +165,9 @@ def main() -> int:
     line("hold steady_state_rms_mm", h["steady_state_rms_mm"], "<= 0.30", h["steady_state_rms_mm"] <= 0.30)
     c = score(cfg, "circle", run_lockstep(cfg, "circle"))
     line("circle tracking_rms_mm", c["tracking_rms_mm"], "<= 0.31", c["tracking_rms_mm"] <= 0.31)
+    kick_sweep_lines(cfg)
     dead_time_lines(cfg)
+    dead_time_sweep_line(cfg)
     if args.quick:
         return 0
     from balancer_daemon.design import propose_gains
