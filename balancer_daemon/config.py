@@ -214,6 +214,10 @@ class ControllerConfig:
                                   default=0.005, above=0)
     feedforward: bool = _key("", "use the inverse model's friction and trajectory feedforward",
                              default=True)
+    kick_recovery: bool = _key("", "meet a kicked ball by its beam-crossing times and plan its "
+                               "return (recovery.py, docs/MOTION.md)", default=True)
+    kick_brace_m_s2: float = _key("m/s^2", "brake acceleration on a crossing from rest, until "
+                                  "the next crossing says kick or drift (0: none)", default=0.0, min=0)
 
 
 @dataclass(frozen=True)
@@ -244,6 +248,22 @@ class SimConfig:
                                 "(its latency timer), both directions", default=0.0, min=0, max=1.0)
 
 
+def parse_cpus(text: str) -> set[int]:
+    """``"1"``, ``"0,2"`` -> the CPU numbers (empty text: none).  Raises ValueError."""
+    cpus = {int(part) for part in text.split(",") if part.strip()}
+    if any(c < 0 for c in cpus):
+        raise ValueError("a CPU number is >= 0")
+    return cpus
+
+
+def _cpus_problem(text: str) -> str | None:
+    try:
+        parse_cpus(text)
+    except ValueError:
+        return f"{text!r} is not a comma list of CPU numbers (e.g. \"1\" or \"2,3\")"
+    return None
+
+
 @dataclass(frozen=True)
 class DaemonConfig:
     """Service behaviour."""
@@ -256,6 +276,26 @@ class DaemonConfig:
                                default="/run/balancer/control.sock")
     control_group: str = _key("", "group given the control socket (mode 0660); empty: the "
                               "daemon's own group", default="")
+    spin_before_frame_s: float = _key("s", "under SCHED_FIFO/RR, wait for the next BALL frame "
+                                      "without sleeping from this long before it is due (the "
+                                      "sensor's period is known): the process is running when "
+                                      "it comes instead of being woken from an idle CPU; CPU "
+                                      "for latency; 0 (and always under SCHED_OTHER, where "
+                                      "spinning makes it worse): block in select",
+                                      default=0.0003, min=0, max=0.002)
+    spin_after_frame_s: float = _key("s", "... and on until this long after it is due (a frame "
+                                     "sent late); the wait ends when the frame comes",
+                                     default=0.0015, min=0, max=0.004)
+    gc_in_idle: bool = _key("", "freeze what start-up built out of the garbage collector's "
+                            "sight and run its collections right after a command went out "
+                            "(the same thresholds: memory stays bounded) instead of wherever "
+                            "an allocation crosses them", default=True)
+    realtime_priority: int = _key("", "SCHED_FIFO priority the daemon sets itself at start "
+                                  "(1-99; needs CAP_SYS_NICE or an RLIMIT_RTPRIO); 0: keep the "
+                                  "scheduling it was started with (the systemd unit's "
+                                  "CPUSchedulingPolicy=fifo)", default=0, min=0, max=99)
+    cpu_affinity: str = _key("", "CPUs the daemon pins itself to at start, e.g. \"1\" or "
+                             "\"2,3\"; empty: any", default="", check=_cpus_problem)
 
 
 @dataclass(frozen=True)
