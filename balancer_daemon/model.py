@@ -716,6 +716,8 @@ def feedforward_accel(x: float, y: float, ax: float, ay: float, jx: float, jy: f
 def _exact_linear(a: float, p: RigParams, alpha: float) -> float:
     """``d tan(asin(7/5 a / g)) / (r_p alpha)``: the exact still-plate angle, in m/s^2."""
     s = ROLLING_FACTOR * a / p.g
-    s = max(-0.999, min(0.999, s))
+    # max(-0.999, min(0.999, s)) without the builtins' calls (per-tick path; NaN -> 0.999 alike)
+    s = s if s < 0.999 else 0.999
+    s = s if s > -0.999 else -0.999
     # theta = asin(7/5 a / g); phi = d tan(theta) / r_p
     return p.d * s / math.sqrt(1.0 - s * s) / (p.r_p * alpha)

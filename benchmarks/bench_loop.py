@@ -31,7 +31,7 @@ from balancer_daemon.config import ConfigError, load_config  # noqa: E402
 from balancer_daemon.loop import ControlLoop  # noqa: E402
 from balancer_daemon.model import RigParams, forward_model_exact  # noqa: E402
 from balancer_daemon.trajectories import Circle, Hold  # noqa: E402
-from firmware_protocol import Ball, Servo  # noqa: E402
+from firmware_protocol import Ball, Servo, servo_command  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "balancer.yaml"
 
@@ -97,7 +97,7 @@ def parts(loop, n: int = 20000) -> dict[str, float]:
     return {"predict_ahead": us(lambda: est.predict_ahead(now)),
             "controller.update": us(lambda: ctl.update(0.005, ref, pred, ref)),
             "telemetry record": us(lambda: loop._record(now, True, 0.0, 0.0, pred)),
-            "Servo message": us(lambda: Servo(0.01, -0.01))}
+            "Servo message": us(lambda: servo_command(0.01, -0.01))}
 
 
 def main() -> int:
