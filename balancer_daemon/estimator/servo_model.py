@@ -115,28 +115,26 @@ class ServoCommandModel:
                 tb = t1
             h = tb - t
             if h > 0.0:
-                if second:
-                    # int_0^h (h - s) phi over this segment, plus what came before held over h
-                    hh = 0.5 * h * h
-                    i2x += i1x * h
-                    i2y += i1y * h
                 if tau > 0.0:
                     # int_0^h phi = c h + (p - c) tau (1 - e^{-h/tau})
                     one_e = -expm1(-h / tau)
-                    keep = 1.0 - one_e
                     dx, dy = px - cx, py - cy
                     if second:
-                        # int_0^h (h - s) phi = c h^2/2 + (p - c) tau (h - tau (1 - e^{-h/tau}))
+                        # int_0^h (h - s) phi over this segment, plus what came before held
+                        # over h:  c h^2/2 + (p - c) tau (h - tau (1 - e^{-h/tau}))
+                        hh = 0.5 * h * h
                         k2 = tau * (h - tau * one_e)
-                        i2x += cx * hh + dx * k2
-                        i2y += cy * hh + dy * k2
+                        i2x = i2x + i1x * h + (cx * hh + dx * k2)
+                        i2y = i2y + i1y * h + (cy * hh + dy * k2)
                     i1x += cx * h + dx * tau * one_e
                     i1y += cy * h + dy * tau * one_e
+                    keep = 1.0 - one_e
                     px, py = cx + dx * keep, cy + dy * keep
                 else:
                     if second:
-                        i2x += cx * hh
-                        i2y += cy * hh
+                        hh = 0.5 * h * h
+                        i2x = i2x + i1x * h + cx * hh
+                        i2y = i2y + i1y * h + cy * hh
                     i1x += cx * h
                     i1y += cy * h
                     px, py = cx, cy
