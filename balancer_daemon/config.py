@@ -195,6 +195,12 @@ class EstimatorConfig:
                                     default=8, min=1)
     plate_rate_model: bool = _key("", "model the plate's rotation flinging the ball from its "
                                   "hinge (5/7 u theta'^2, model.plate_rate_accel)", default=True)
+    bias_time_constant_s: float = _key("s", "time constant of the slow acceleration-bias "
+                                       "observer (a plate off level, more rolling resistance; "
+                                       "cancelled by the controller); 0: off", default=0.0,
+                                       min=0, max=60)
+    bias_limit_m_s2: float = _key("m/s^2", "clamp on the acceleration bias per axis",
+                                  default=0.5, min=0)
 
 
 @dataclass(frozen=True)
@@ -212,6 +218,10 @@ class ControllerConfig:
                                       default=0.3, min=0)
     integral_zone_m: float = _key("m", "the integral only integrates this close to the target",
                                   default=0.005, above=0)
+    integral_settled_speed_m_s: float = _key("m/s", "... or, with the reference at rest, while "
+                                             "the ball is slower than this (held off target by "
+                                             "something the model misses); 0: zone only",
+                                             default=0.0, min=0)
     feedforward: bool = _key("", "use the inverse model's friction and trajectory feedforward",
                              default=True)
 

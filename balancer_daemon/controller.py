@@ -86,7 +86,11 @@ class AxisPID:
     integral_limit : float
         Clamp on the integral term, m/s^2.
     integral_zone : float
-        The integral integrates only while ``|r_w - x|`` is within this, m.
+        The integral integrates while ``|r_w - x|`` is within this, m.
+    settled_speed : float
+        ... and, beyond the zone, while the reference is at rest (``r' = 0``) and the ball
+        slower than this (m/s): a ball held off target by something the model misses (a
+        plate off level) is still, far from a kick or a move.  0: only in the zone.
 
     Attributes
     ----------
@@ -98,15 +102,18 @@ class AxisPID:
         +1 / -1 when the last output was cut by the upper / lower limit, else 0.
     """
 
-    __slots__ = ("kp", "ki", "kd", "b", "integral_limit", "integral_zone", "p", "i", "d", "ff",
+    __slots__ = ("kp", "ki", "kd", "b", "integral_limit", "integral_zone", "settled_speed",
+                 "p", "i", "d", "ff",
                  "saturated", "r_w", "_r_lp", "_fresh", "_r", "_rd", "_x", "_v")
 
     def __init__(self, kp: float, ki: float, kd: float, setpoint_weight: float = 1.0,
-                 integral_limit: float = math.inf, integral_zone: float = math.inf):
+                 integral_limit: float = math.inf, integral_zone: float = math.inf,
+                 settled_speed: float = 0.0):
         self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
         self.b = float(setpoint_weight)
         self.integral_limit = float(integral_limit)
         self.integral_zone = float(integral_zone)
+        self.settled_speed = float(settled_speed)
         self.reset()
 
     def reset(self) -> None:
@@ -162,8 +169,13 @@ class AxisPID:
         p = self.kp * e
         d = self.kd * (rd - v)
         i_old = self.i
-        # integrate only near the target: a kick or a step must not wind it up
-        i_new = i_old + self.ki * e * dt if -self.integral_zone <= e <= self.integral_zone else i_old
+        # integrate near the target, or when the ball sits still off it with the reference
+        # at rest: a kick or a move must not wind it up
+        z, vs = self.integral_zone, self.settled_speed
+        if -z <= e <= z or (rd == 0.0 and -vs < v < vs):
+            i_new = i_old + self.ki * e * dt
+        else:
+            i_new = i_old
         lim = self.integral_limit
         # clamp; an integral already beyond the clamp (bumpless transfer) may only shrink
         if i_new > lim:
@@ -258,8 +270,9 @@ class Controller:
         self.max_dt = 2.0 / c.rate_hz
         self.feedforward = bool(c.feedforward)
         zone = float(getattr(c, "integral_zone_m", INTEGRAL_ZONE_M))
-        self.pid_x = AxisPID(c.kp, c.ki, c.kd, c.setpoint_weight, c.integral_limit_m_s2, zone)
-        self.pid_y = AxisPID(c.kp, c.ki, c.kd, c.setpoint_weight, c.integral_limit_m_s2, zone)
+        vs = float(getattr(c, "integral_settled_speed_m_s", 0.0))
+        self.pid_x = AxisPID(c.kp, c.ki, c.kd, c.setpoint_weight, c.integral_limit_m_s2, zone, vs)
+        self.pid_y = AxisPID(c.kp, c.ki, c.kd, c.setpoint_weight, c.integral_limit_m_s2, zone, vs)
         self.nonfinite = 0
         self.phi_x = self.phi_y = 0.0
         self._ff_pot = (0.0, 0.0)          # the FF of the last inputs (even while it is off)

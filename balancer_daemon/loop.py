@@ -337,7 +337,9 @@ class ControlLoop:
                     # away, through the exact (large-angle) inverse (model.feedforward_accel)
                     jx, jy = self._jerk(t_ff)
                     ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
-            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
+            # the controller cancels the acceleration the model misses (estimator.bias)
+            b = est.bias
+            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax - b.x, ay - b.y, pred)
         else:
             phx, phy = ctl.level(dt)
         if state is _S_BAL and INTEGRAL_AS_LEVEL:

@@ -56,6 +56,7 @@ from operator import attrgetter
 
 from ..model import InverseModel, RigParams, friction_phi_2d
 from . import maneuver as _mv
+from .bias import AccelBias
 from .kalman import AxisKalman, both_finite, measurement_variance
 from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
@@ -162,6 +163,8 @@ class BallEstimator:
         # model's recent angles (t, phi_x, phi_y) give its rate; None when not modelled
         self._plate = PlateRateModel(p) if bool(getattr(est, "plate_rate_model", True)) else None
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
+        # a slow acceleration the model misses (plate off level, more rolling resistance)
+        self.bias = AccelBias.from_config(cfg)
         self.kx = AxisKalman(self.R)
         self.ky = AxisKalman(self.R)
         self.trace: list | None = None
@@ -325,6 +328,7 @@ class BallEstimator:
         if dx2 > k2 or dy2 > k2:
             _mv.widen(kx, ky, yx, sx, yy, sy, dx2 > k2, dy2 > k2, self.trace)
             self.maneuvers += 1
+        vx0, vy0 = kx.vel, ky.vel
         mx, my = self.measurement.update(kx, ky, zx + ox, zy + oy)
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
@@ -334,6 +338,8 @@ class BallEstimator:
             self._start(now, t, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
             self.status = _INITIALIZED
             return self.status
+        if track.consistent_frames >= ACQUIRE_FRAMES:
+            self.bias.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
         track.accept()
         self.status = _ACCEPTED
         return _ACCEPTED
@@ -355,8 +361,9 @@ class BallEstimator:
         # u = forward_model(mean angle, x') + plate_rate_accel: the acceleration of xi the
         # model expects (m/s^2)
         ainv = self._ainv
-        ux = (mx - fx) * ainv + cx
-        uy = (my - fy) * ainv + cy
+        b = self.bias
+        ux = (mx - fx) * ainv + cx + b.x
+        uy = (my - fy) * ainv + cy + b.y
         kx.predict(dt, ux, self.accel_var)
         ky.predict(dt, uy, self.accel_var)
         self.t_filter = t1
@@ -420,8 +427,9 @@ class BallEstimator:
             self._advance_servo(t)
         kx, ky = self.kx, self.ky
         pr = self.predictor
+        b = self.bias
         ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                          kx.vel - self._oxd, ky.vel - self._oyd)
+                          kx.vel - self._oxd, ky.vel - self._oyd, b.x, b.y)
         self.predicted_xi = pr.xi
         return ball
 

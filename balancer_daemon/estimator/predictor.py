@@ -9,7 +9,7 @@ part of the modelled plant.  From the last filtered state ``xi`` (the rolling ce
     xi(t1)  = xi + xi' T + (int (t1 - s) phi ds) / alpha - f T^2 / 2
     xi'(t1) = xi' + (int phi ds) / alpha - f T
 
-``f`` is friction as an acceleration, evaluated once at the start of the horizon (the
+``f`` is friction as an acceleration less any bias (:mod:`.bias`), evaluated once at the start of the horizon (the
 velocity cannot change enough over a dead time to matter).  The result is converted back to
 the ball relative to the plate, ``x = xi - r_ball theta(phi)``, ``x' = xi' - r_ball theta'``.
 """
@@ -53,7 +53,8 @@ class DeadTimePredictor:
         self.max_horizon_s = float(max_horizon_s)
         self.xi = (math.nan, math.nan, math.nan, math.nan)
 
-    def predict(self, t0: float, t1: float, kx, ky, rel_vx: float, rel_vy: float) -> tuple:
+    def predict(self, t0: float, t1: float, kx, ky, rel_vx: float, rel_vy: float,
+                bias_x: float = 0.0, bias_y: float = 0.0) -> tuple:
         """Predict the filters' state from sensor time ``t0`` to ``t1`` (s).
 
         Parameters
@@ -62,6 +63,8 @@ class DeadTimePredictor:
             The filters, at ``t0``: their state is the rolling centre ``xi`` (m, m/s).
         rel_vx, rel_vy : float
             Ball velocity relative to the plate at ``t0`` (m/s), for friction.
+        bias_x, bias_y : float
+            An acceleration the model misses (m/s^2, :mod:`.bias`), added to the model's.
 
         Returns
         -------
@@ -76,8 +79,9 @@ class DeadTimePredictor:
         servo = self.servo
         # friction on the velocity relative to the plate, as an acceleration (m/s^2)
         fx, fy = friction_phi_2d(rel_vx, rel_vy, self.model)
-        fx *= ainv
-        fy *= ainv
+        # f = friction / alpha - bias: everything but the servo angle, as a deceleration
+        fx = fx * ainv - bias_x
+        fy = fy * ainv - bias_y
         T = t1 - t0
         if T > 0.0:
             i1x, i1y, i2x, i2y, px, py, cx, cy = servo.integrate(t0, t1)
