@@ -65,6 +65,8 @@ estimator:
   lost_after_missing: 10       # frames missing (NaN, gap) frames before "ball lost"; no ball seen: at once (default 10)
   lost_after_rejected: 8       # frames gated-out frames before "ball lost" (default 8)
   plate_rate_model: true       #        the turning plate flings the ball from its hinge (default true)
+  bias_time_constant_s: 0.7    # s      slow acceleration-bias observer (plate off level, rolling resistance); 0 = off (default 0)
+  bias_limit_m_s2: 0.5         # m/s^2  clamp on that bias per axis (default 0.5)
 
 controller:
   rate_hz: 200.0            # Hz     control rate (default 200)
@@ -74,6 +76,7 @@ controller:
   setpoint_weight: 1.0      # 1      reference weight in the P term (default 1)
   integral_limit_m_s2: 0.3  # m/s^2  clamp on the integral term (default 0.3)
   integral_zone_m: 0.005    # m      integrate only this close to the target (default 0.005)
+  integral_settled_speed_m_s: 0.0  # m/s  ... or while the ball is this slow, reference at rest; 0 = zone only (default 0)
   feedforward: true         #        inverse-model feedforward on/off (default true)
 
 serial:

@@ -62,6 +62,25 @@ def test_integral_only_near_the_target(plain):
     assert c.pid_x.i == pytest.approx(20.0 * zone * 0.99 * DT, rel=1e-12)
 
 
+@pytest.mark.parametrize("rd,v,integrates", [
+    (0.0, 0.004, True),         # reference at rest, ball slower than settled_speed
+    (0.0, -0.004, True),
+    (0.0, 0.006, False),        # ball moving
+    (0.01, 0.0, False),         # a move is running
+])
+def test_the_integral_also_integrates_a_still_ball_outside_the_zone(alpha, rd, v, integrates):
+    pid = AxisPID(25.0, 5.0, 10.0, 1.0, 0.3, integral_zone=0.005, settled_speed=0.005)
+    e = 0.012                                       # beyond the zone
+    pid.step(DT, e, rd, 0.0, 0.0, v, alpha, -10.0, 10.0)
+    assert pid.i == (pytest.approx(5.0 * e * DT, rel=1e-12) if integrates else 0.0)
+
+
+def test_settled_speed_zero_is_the_zone_alone(alpha):
+    pid = AxisPID(25.0, 5.0, 10.0, 1.0, 0.3, integral_zone=0.005)
+    pid.step(DT, 0.012, 0.0, 0.0, 0.0, 0.0, alpha, -10.0, 10.0)
+    assert pid.i == 0.0
+
+
 # --- anti-windup: (last output, error, bounds) -> does the integral integrate?
 @pytest.mark.parametrize("name,e,lo,hi,integrates,sat", [
     ("free", 0.002, -0.25, 0.25, True, 0),

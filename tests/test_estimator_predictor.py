@@ -89,3 +89,18 @@ def test_timing_from_the_config(cfg):
     assert uneven.servo_tau_s == pytest.approx(0.03)
     short = EstimatorTiming.from_config(cfg.replace(**{"estimator.dead_time_s": 0.0}))
     assert short.actuator_delay_s == 0.0
+
+
+def test_a_bias_adds_its_acceleration_over_the_horizon(p, model):
+    """bias b: xi(T) gains b T^2/2, xi'(T) gains b T (exactly, on top of the servo's)."""
+    servo = ServoCommandModel(0.02)
+    servo.assume(0.03, 0.0)
+    roll = RollingGeometry(p.r_ball, p.r_p, p.d, 0.02)
+    pr = DeadTimePredictor(servo, model, roll, max_horizon_s=0.25)
+    T = 0.02
+    plain = pr.predict(0.0, T, *filters(0.01, 0.0, 0.0, 0.0), 0.0, 0.0)
+    biased = pr.predict(0.0, T, *filters(0.01, 0.0, 0.0, 0.0), 0.0, 0.0, 0.2, -0.1)
+    assert biased[0] - plain[0] == pytest.approx(0.5 * 0.2 * T * T, rel=1e-9)
+    assert biased[1] - plain[1] == pytest.approx(0.2 * T, rel=1e-9)
+    assert biased[2] - plain[2] == pytest.approx(-0.5 * 0.1 * T * T, rel=1e-9)
+    assert biased[3] - plain[3] == pytest.approx(-0.1 * T, rel=1e-9)

@@ -6,8 +6,8 @@ import pytest
 
 from balancer_daemon import cli
 from balancer_daemon.robustness import (FINER_SENSORS, VARIANTS, _keeps_ball, format_table,
-                                        parse_range, robustness_row, robustness_table,
-                                        simulated_delay_margin_s)
+                                        level_offset_removal_s, parse_range, robustness_row,
+                                        robustness_table, simulated_delay_margin_s)
 
 
 
@@ -24,7 +24,8 @@ def test_the_delay_margin_is_where_the_simulation_loses_the_ball(cfg):
 
 
 @pytest.mark.parametrize("row", ["+60 ms dead time", "servo lag 2x", "plate 0.02 rad off level",
-                                 "0.5 mm sensor noise", "0.015 rad backlash"])
+                                 "0.5 mm sensor noise", "0.015 rad backlash",
+                                 "rolling resistance 3x", "all of these at once"])
 def test_the_shipped_gains_never_lose_the_ball_on_a_rig_unlike_the_config(cfg, row):
     """The lead's choice for the defaults (issue 12): robust first -- the ball stays on the
     plate on each rig difference the config does not know about."""
@@ -38,8 +39,21 @@ def test_the_nominal_targets_hold_and_a_declared_finer_grid_is_as_good(cfg):
     assert nominal["settling_time_s"] <= 0.6 and nominal["overshoot_pct"] <= 3.0
     assert nominal["hold_rms_mm"] <= 0.4
     fine = robustness_row(cfg, v["0.1 mm grid (declared)"])
-    # the issue asks hold <= 0.15 mm here: the robust gains give 0.20 mm (README)
-    assert not fine["ball_lost"] and fine["settling_time_s"] <= 0.45 and fine["hold_rms_mm"] <= 0.23
+    # the issue asks hold <= 0.15 mm here: 0.16 mm measured (README)
+    assert not fine["ball_lost"] and fine["settling_time_s"] <= 0.45 and fine["hold_rms_mm"] <= 0.19
+
+
+def test_a_plate_off_level_the_config_does_not_know_is_trimmed_by_the_bias_observer(cfg):
+    """estimator.bias_time_constant_s (shipped on): the step on a plate 0.02 rad off level
+    settles (1.42 s measured; never without the observer), and a 0.03 rad offset is gone
+    within seconds (5.3 s measured; never in 20 s without it)."""
+    v = {x.name: x for x in VARIANTS}
+    row = robustness_row(cfg, v["plate 0.02 rad off level"])
+    assert not row["ball_lost"] and row["settling_time_s"] is not None
+    assert row["settling_time_s"] <= 1.65 and row["hold_rms_mm"] <= 1.5
+    assert level_offset_removal_s(cfg, 0.03) <= 6.1
+    off = cfg.replace(**{"estimator.bias_time_constant_s": 0.0})
+    assert level_offset_removal_s(off, 0.03) == float("inf")
 
 
 def test_far_more_dead_time_than_the_margin_loses_the_ball(cfg):
