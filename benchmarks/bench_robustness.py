@@ -36,10 +36,8 @@ def main() -> int:
     t = level_offset_removal_s(cfg)
     print(f"\nundeclared 0.03 rad level offset: ball within 1 mm of the centre for good after "
           f"{'never (20 s)' if t == float('inf') else f'{t:.1f} s'}")
-    print("the shipped gains (kp 25.6, ki 2.56, kd 9.6, estimator.measurement_std_m 0.3 mm) were "
-          "chosen robust first (issue 12): on the reference rig they give up, of issue 14's "
-          "figures, the kick resettle (0.44/0.65 s vs <= 0.45), the kick peak (14.7 mm vs 11.8) "
-          "and circle tracking (0.70 mm vs 0.31): see README")
+    print(f"estimator.bias_time_constant_s {cfg.estimator.bias_time_constant_s:g} s (0: no "
+          "bias observer); the trade-offs of the gains and of the observer are in README")
     print(f"({time.perf_counter() - wall:.1f} s wall)")
     return 0
 

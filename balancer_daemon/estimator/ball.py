@@ -11,6 +11,7 @@ exactly, so between two instants
     xi_k+1 = F xi_k + B u_k + w_k,   F = [[1, dt], [0, 1]],  B = [[dt^2/2], [dt]]
     u_k    = forward_model(mean servo angle over the step, x'_k)            (m/s^2)
              + plate_rate_accel(x_k, servo angle, its rate)        (plate_rate_model)
+             + b_k, a slow acceleration bias (:mod:`.bias`, the controller cancels it)
     w_k ~ N(0, Q),  Q = Q_discrete_white_noise(2, dt, process_accel_std^2)
     z_k + r_ball theta_k = H xi_k + v_k,   H = [1, 0],  R = pitch^2/12 + measurement_std^2
 
