@@ -65,7 +65,8 @@ def module_imports(name: str) -> set[str]:
 
 #: The estimator package's modules (one concern each, see its ``__init__``).
 ESTIMATOR_MODULES = {"ball", "sensor_clock", "servo_model", "kalman", "measurement", "track",
-                     "predictor", "rolling", "timing", "plate_rate", "maneuver"}
+                     "predictor", "rolling", "timing", "plate_rate", "maneuver",
+                     "bias"}
 
 
 def test_the_estimator_package_holds_its_modules():

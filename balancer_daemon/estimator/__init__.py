@@ -13,6 +13,7 @@ module                 concern
 :mod:`.timing`         the loop timing derived from the config
 :mod:`.plate_rate`     the turning plate's fling on the ball, in the process model
 :mod:`.maneuver`       optional covariance widening when the model missed a kick
+:mod:`.bias`           a slow acceleration bias the model misses (plate off level)
 =====================  ==================================================================
 """
 

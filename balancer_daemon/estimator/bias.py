@@ -14,22 +14,60 @@ With ``dv = (a - b) dt`` on average, ``b`` follows ``a`` with the time constant 
 (``b' = (a - b) / tau``).  The estimator adds ``b`` to its process model (``u``) and to the
 dead-time prediction; the controller cancels it in its feedforward, so the ball goes back on
 target without stiffer gains.  ``tau`` must stay slow against the loop: a bias that follows
-fast corrections (a kick, quantisation steps) turns the hold into a limit cycle.
+fast corrections (quantisation steps, an oscillation) turns the hold into a limit cycle.
 
-An axis learns only while its ball has been still for a while (:data:`STILL_SPEED_M_S`,
-:data:`STILL_FOR_S`), and the estimator calls :meth:`learn` only once the ball is acquired
-(the first velocity corrections are the ball's unknown speed, not a bias).  The bias is a property of the rig, not of the ball: it survives a ball loss.
+Only the corrections of a *still* ball count: an axis learns once its speed has stayed
+below :data:`STILL_SPEED_M_S` for :data:`STILL_FOR_S` (the corrections of a ball that
+oscillates -- a dead time the config does not know -- are not a bias), and each correction
+waits :data:`CONFIRM_S` before it counts, dropped if the ball starts moving meanwhile: the
+first correction after a kick comes while the ball still looks still, and a kick is an
+impulse, not a bias.  The estimator calls :meth:`AccelBias.learn` only once the ball is
+acquired.  The bias is a property of the rig, not of the ball: it survives a ball loss.
 """
 
 from __future__ import annotations
 
-__all__ = ["AccelBias", "STILL_SPEED_M_S", "STILL_FOR_S"]
+__all__ = ["AccelBias", "STILL_SPEED_M_S", "STILL_FOR_S", "CONFIRM_S"]
 
 #: An axis learns only while its ball has been slower than this (m/s) ...
 STILL_SPEED_M_S = 0.02
-#: ... for this long (s): the corrections of a ball that oscillates (a dead time the config
-#: does not know, a kick) are not a bias, and integrating them feeds the oscillation.
+#: ... for this long (s) ...
 STILL_FOR_S = 0.25
+#: ... and a correction counts only if the ball is still this long after it (s).
+CONFIRM_S = 0.1
+
+
+class _AxisLearner:
+    """One axis: stillness count, the corrections waiting for confirmation, the bias."""
+
+    __slots__ = ("b", "still", "wait", "n_wait", "i")
+
+    def __init__(self, n_confirm: int):
+        self.b = 0.0
+        self.still = 0
+        self.wait = [0.0] * n_confirm
+        self.n_wait = 0
+        self.i = 0
+
+    def forget_pending(self) -> None:
+        self.still = 0
+        if self.n_wait:
+            self.wait = [0.0] * len(self.wait)
+            self.n_wait = self.i = 0
+
+    def confirmed(self, dv: float) -> float:
+        """Queue ``dv``; return the correction that has now waited long enough (or 0)."""
+        w = self.wait
+        m = len(w)
+        if m == 0:
+            return dv
+        i = self.i
+        old = w[i] if self.n_wait >= m else 0.0
+        w[i] = dv
+        self.i = i + 1 if i + 1 < m else 0
+        if self.n_wait < m:
+            self.n_wait += 1
+        return old
 
 
 class AccelBias:
@@ -43,28 +81,32 @@ class AccelBias:
         Clamp on each axis' bias, m/s^2.
     period_s : float
         Time between two updates (the scan period), s.
-    still_speed_m_s, still_for_s : float
+    still_speed_m_s, still_for_s, confirm_s : float
         An axis learns only while its speed has stayed below ``still_speed_m_s`` for
-        ``still_for_s``.
+        ``still_for_s``; a correction counts ``confirm_s`` later if the ball stayed still.
 
     Attributes
     ----------
     x, y : float
         The bias per axis, m/s^2 (added to the model's acceleration of the ball).
+    still_updates, confirm_updates : int
+        ``still_for_s`` and ``confirm_s`` in updates.
     """
 
-    __slots__ = ("tau_s", "limit", "_gain", "still_speed", "still_updates", "x", "y", "_nx",
-                 "_ny")
+    __slots__ = ("tau_s", "limit", "_gain", "still_speed", "still_updates", "confirm_updates",
+                 "_ax", "_ay")
 
     def __init__(self, time_constant_s: float, limit_m_s2: float, period_s: float = 0.005,
-                 still_speed_m_s: float = STILL_SPEED_M_S, still_for_s: float = STILL_FOR_S):
+                 still_speed_m_s: float = STILL_SPEED_M_S, still_for_s: float = STILL_FOR_S,
+                 confirm_s: float = CONFIRM_S):
         self.tau_s = float(time_constant_s)
         self.limit = float(limit_m_s2)
         self._gain = 1.0 / self.tau_s if self.tau_s > 0.0 else 0.0
         self.still_speed = float(still_speed_m_s)
-        self.still_updates = int(round(still_for_s / period_s)) if period_s > 0.0 else 0
-        self.x = self.y = 0.0
-        self._nx = self._ny = 0
+        per = float(period_s)
+        self.still_updates = int(round(still_for_s / per)) if per > 0.0 else 0
+        self.confirm_updates = int(round(confirm_s / per)) if per > 0.0 else 0
+        self.reset()
 
     @classmethod
     def from_config(cls, cfg) -> "AccelBias":
@@ -79,30 +121,36 @@ class AccelBias:
         """The observer learns at all (``tau > 0``)."""
         return self._gain > 0.0
 
+    @property
+    def x(self) -> float:
+        return self._ax.b
+
+    @property
+    def y(self) -> float:
+        return self._ay.b
+
     def reset(self) -> None:
-        """Forget the bias (a new rig) and how long the ball has been still."""
-        self.x = self.y = 0.0
-        self._nx = self._ny = 0
+        """Forget the bias (a new rig), how long the ball has been still, what is pending."""
+        self._ax = _AxisLearner(self.confirm_updates)
+        self._ay = _AxisLearner(self.confirm_updates)
 
     def learn(self, dvx: float, dvy: float, vx: float, vy: float) -> None:
         """One update: the velocity corrections ``x'_post - x'_prior`` and the velocities
         after it (m/s) per axis."""
-        g, lim = self._gain, self.limit
-        if g == 0.0:
+        if self._gain == 0.0:
             return
+        self._learn_axis(self._ax, dvx, vx)
+        self._learn_axis(self._ay, dvy, vy)
+
+    def _learn_axis(self, a: _AxisLearner, dv: float, v: float) -> None:
         sp = self.still_speed
-        # count the updates each axis has been still; learn only after still_updates
-        self._nx = self._nx + 1 if -sp < vx < sp else 0
-        self._ny = self._ny + 1 if -sp < vy < sp else 0
-        n = self.still_updates
-        if self._nx < n:
-            dvx = 0.0
-        if self._ny < n:
-            dvy = 0.0
-        # b += dv / tau, clipped to +-limit
-        bx = self.x + dvx * g
-        by = self.y + dvy * g
-        if not (bx - bx == 0.0 and by - by == 0.0):      # a non-finite correction: ignored
+        if not (-sp < v < sp and dv - dv == 0.0):     # moving (or non-finite): start again
+            a.forget_pending()
             return
-        self.x = lim if bx > lim else (-lim if bx < -lim else bx)
-        self.y = lim if by > lim else (-lim if by < -lim else by)
+        a.still += 1
+        if a.still <= self.still_updates:
+            return
+        # b += dv / tau (the correction made confirm_updates ago), clipped to +-limit
+        b = a.b + a.confirmed(dv) * self._gain
+        lim = self.limit
+        a.b = lim if b > lim else (-lim if b < -lim else b)
