@@ -11,14 +11,17 @@ A composition on top of :mod:`.simulation`; nothing here is on the daemon's path
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 from .model import per_axis
+from .sim.scenarios import get_scenario
 from .simulation import run_lockstep, score
 
 __all__ = ["Variant", "VARIANTS", "FINER_SENSORS", "robustness_row", "robustness_table",
-           "level_offset_removal_s", "format_table", "simulated_delay_margin_s", "check_range",
+           "level_offset_removal_s", "format_table", "simulated_delay_margin_s",
+           "small_signal_delay_margin_s", "nudge_grows", "check_range",
            "tradeoff", "format_tradeoff", "design_check", "parse_range"]
 
 
@@ -129,6 +132,65 @@ def _keeps_ball(cfg, extra_dead_s: float, lag_ratio: float = 1.0) -> bool:
     return True
 
 
+def _first_failure(fails, hi_s: float, resolution_s: float) -> float:
+    """The least dead time (s) at which ``fails(d)`` (0 if at 0; ``hi_s`` if never up to
+    there): a scan upward in 10 ms steps finds the first failure (failure is not monotonic
+    in the dead time), then bisection between the last pass and it, to ``resolution_s``."""
+    if fails(0.0):
+        return 0.0
+    lo, hi, d = 0.0, None, 0.01
+    while d <= hi_s + 1e-12:
+        if fails(d):
+            hi = d
+            break
+        lo = d
+        d += 0.01
+    if hi is None:
+        return hi_s
+    while hi - lo > resolution_s:
+        mid = 0.5 * (lo + hi)
+        if fails(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+#: The small-signal test: the ball starts this far from the centre, at rest (m) ...
+NUDGE_M = 0.002
+#: ... and is held this long (s); the loop fails when, over the last 2 s, the ball goes
+#: farther than GROWN_M from the centre (or is lost): the oscillation grew.
+NUDGE_RUN_S = 8.0
+GROWN_M = 0.010
+
+
+def nudge_grows(cfg, extra_dead_s: float) -> bool:
+    """Does a ball nudged :data:`NUDGE_M` off the centre, held on a rig with
+    ``extra_dead_s`` more servo dead time than the daemon (``cfg``) believes, end in a
+    growing oscillation (beyond :data:`GROWN_M`, or lost)?"""
+    hold = get_scenario("hold")
+    sc = dataclasses.replace(hold, world=dataclasses.replace(
+        hold.world, initial=(NUDGE_M, 0.0, 0.0, 0.0), duration_s=NUDGE_RUN_S))
+    plant = cfg.replace(**{"servo.dead_time_s": cfg.servo.dead_time_s + extra_dead_s})
+    r = run_lockstep(cfg, sc, plant_cfg=plant)
+    if r.fell_off_at is not None:
+        return True
+    late = [math.hypot(x, y) for t, x, y in r.truth if t >= NUDGE_RUN_S - 2.0]
+    return not late or max(late) > GROWN_M
+
+
+def small_signal_delay_margin_s(cfg, hi_s: float = 0.30, resolution_s: float = 0.0025) -> float:
+    """The least unmodelled dead time (s) at which a ball held near the centre (lock-step,
+    :func:`nudge_grows`) starts a growing oscillation: what the linear model's delay margin
+    (phase margin / crossover) predicts.  Large moves (:func:`simulated_delay_margin_s`)
+    lose the ball at far less: the angle and slew limits cut the loop gain of a loop that
+    is only conditionally stable (an integral on a double integrator).  Near its limit a
+    quantised loop may be thrown into a large oscillation at one dead time and settle at
+    the next: the first failure is reported.
+    """
+    return _first_failure(lambda d: nudge_grows(cfg, d), hi_s, resolution_s)
+
+
 def simulated_delay_margin_s(cfg, lag_ratio: float = 1.0, hi_s: float = 0.30,
                              resolution_s: float = 0.0025) -> float:
     """The least unmodelled dead time (s) at which the lock-step simulation of the daemon's
@@ -139,36 +201,18 @@ def simulated_delay_margin_s(cfg, lag_ratio: float = 1.0, hi_s: float = 0.30,
     dead time: a rig may lose the ball at 60 ms and keep it at 75), then bisection between
     the last dead time kept and that one, to ``resolution_s``.
     """
-    step = 0.01
-    lo = 0.0
-    if not _keeps_ball(cfg, 0.0, lag_ratio):
-        return 0.0
-    hi = None
-    d = step
-    while d <= hi_s + 1e-12:
-        if not _keeps_ball(cfg, d, lag_ratio):
-            hi = d
-            break
-        lo = d
-        d += step
-    if hi is None:
-        return hi_s
-    while hi - lo > resolution_s:
-        mid = 0.5 * (lo + hi)
-        if _keeps_ball(cfg, mid, lag_ratio):
-            lo = mid
-        else:
-            hi = mid
-    return hi
+    return _first_failure(lambda d: not _keeps_ball(cfg, d, lag_ratio), hi_s, resolution_s)
 
 
 def check_range(cfg, dead_range_s=(0.0, 0.06), lag_range=(1.0, 2.0), n: int = 3) -> list[dict]:
     """Step/hold figures over a grid of unmodelled dead time and lag ratio (lock-step)."""
+    def grid(lo, hi):
+        # a degenerate range is one point, not n copies of it
+        return [lo] if hi <= lo else [lo + (hi - lo) * i / max(1, n - 1) for i in range(n)]
+
     rows = []
-    for i in range(n):
-        dead = dead_range_s[0] + (dead_range_s[1] - dead_range_s[0]) * i / max(1, n - 1)
-        for j in range(n):
-            lag = lag_range[0] + (lag_range[1] - lag_range[0]) * j / max(1, n - 1)
+    for dead in grid(*dead_range_s):
+        for lag in grid(*lag_range):
             v = Variant(f"+{dead * 1e3:.0f} ms dead time, lag x{lag:.2f}",
                         {"servo.dead_time_s": _plus("servo.dead_time_s", dead),
                          "servo.time_constant_s": _lag(lag)})
@@ -233,16 +277,20 @@ def design_check(cfg, kp: float, ki: float, kd: float, linear_delay_margin_s: fl
     lag = lag_range or (1.0, 1.0)
     worst_lag = lag[1]
     margin = simulated_delay_margin_s(g, lag_ratio=worst_lag)
+    small = small_signal_delay_margin_s(g)
     n = 3 if (dead[1] > dead[0] or lag[1] > lag[0]) else 1
     rows = check_range(g, dead, lag, n)
     lost = [r["rig"] for r in rows if r["ball_lost"]]
     lines = [f"checked on the lock-step simulation of this daemon (cell update included), "
              f"unmodelled dead time {dead[0] * 1e3:.0f}-{dead[1] * 1e3:.0f} ms, lag x{lag[0]:g}-"
              f"x{lag[1]:g}:",
-             f"  delay margin: simulated +{margin * 1e3:.0f} ms (ball lost beyond, lag x{worst_lag:g})"
-             f"; the linear model says {linear_delay_margin_s * 1e3:.0f} ms",
+             f"  delay margin: the linear model says {linear_delay_margin_s * 1e3:.0f} ms; simulated "
+             f"+{small * 1e3:.0f} ms for a ball held near the centre (small signal, what the "
+             f"linear model predicts), +{margin * 1e3:.0f} ms for the planned 30 mm step and the "
+             f"released ball (ball lost beyond, lag x{worst_lag:g}: the limits cut the gain)",
              format_table(rows)]
     lines.append("  ball kept across the whole range" if not lost else
                  "  BALL LOST at: " + "; ".join(lost))
-    return "\n".join(lines), {"simulated_delay_margin_s": margin, "range_rows": rows,
+    return "\n".join(lines), {"simulated_delay_margin_s": margin,
+                              "small_signal_delay_margin_s": small, "range_rows": rows,
                               "ball_lost_anywhere": bool(lost)}

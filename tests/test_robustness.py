@@ -6,8 +6,9 @@ import pytest
 
 from balancer_daemon import cli
 from balancer_daemon.robustness import (FINER_SENSORS, VARIANTS, _keeps_ball, format_table,
-                                        level_offset_removal_s, parse_range, robustness_row,
-                                        robustness_table, simulated_delay_margin_s)
+                                        level_offset_removal_s, nudge_grows, parse_range,
+                                        robustness_row, robustness_table,
+                                        simulated_delay_margin_s, small_signal_delay_margin_s)
 
 
 
@@ -91,3 +92,19 @@ def test_the_whole_table_runs(cfg):
     rows = robustness_table(cfg)
     assert len(rows) == len(VARIANTS) + len(FINER_SENSORS)
     assert not rows[0]["ball_lost"] and rows[0]["settling_time_s"] < 0.6
+
+
+def test_the_linear_delay_margin_is_the_small_signal_one(cfg):
+    """What design's linear model reports (phase margin / crossover) is where a ball held
+    near the centre starts a growing oscillation in the lock-step simulation (155 vs 140 ms
+    measured with the shipped gains, within 20 %); the planned step and the released ball
+    are lost at about half of it (the limits cut the gain of a conditionally stable loop),
+    which is what ``design --dead-time-range`` checks by simulation."""
+    from balancer_daemon.design import analyse_gains
+    c = cfg.controller
+    linear = analyse_gains(cfg, c.kp, c.ki, c.kd).delay_margin_s
+    small = small_signal_delay_margin_s(cfg, resolution_s=0.005)
+    assert small == pytest.approx(linear, rel=0.2)
+    assert nudge_grows(cfg, small) and not nudge_grows(cfg, 0.06)
+    large = simulated_delay_margin_s(cfg, resolution_s=0.005)
+    assert large < 0.6 * linear
