@@ -738,7 +738,8 @@ def format_design(d: GainDesign) -> str:
         f"  hard step: settling {f(d.settling_time_s)} s, overshoot {f(d.overshoot_pct, '{:.2f}')} %",
         f"  gain margin {f(d.gain_margin_db, '{:.1f}')} dB at {f(d.phase_crossover_rad_s, '{:.1f}')} rad/s, "
         f"phase margin {f(d.phase_margin_deg, '{:.1f}')} deg at {f(d.crossover_rad_s, '{:.1f}')} rad/s",
-        f"  delay margin {f(d.delay_margin_s * 1e3 if math.isfinite(d.delay_margin_s) else math.inf, '{:.1f}')} ms, "
+        f"  delay margin {f(d.delay_margin_s * 1e3 if math.isfinite(d.delay_margin_s) else math.inf, '{:.1f}')} ms "
+        "(small signal: large moves are lost at about half, see --dead-time-range), "
         f"bandwidth {f(d.bandwidth_rad_s, '{:.1f}')} rad/s, stable: {'yes' if d.stable else 'NO'}",
         f"  0.1 m/s kick: max deviation {f(d.kick_max_deviation_m * 1e3, '{:.1f}')} mm",
         f"  quantisation limit cycle at a beam boundary: +-{f(d.limit_cycle_amplitude_m * 1e3, '{:.2f}')} mm "
