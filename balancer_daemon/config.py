@@ -224,6 +224,10 @@ class ControllerConfig:
                                              default=0.0, min=0)
     feedforward: bool = _key("", "use the inverse model's friction and trajectory feedforward",
                              default=True)
+    backlash_compensation: float = _key("1", "share of servo.backlash_rad taken out of every "
+                                        "command reversal (backlash inverse); 0: off (a gap "
+                                        "believed larger than it is costs more than none)",
+                                        default=0.0, min=0, max=1.5)
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 from firmware_protocol import Ball, Level, Servo
 
+from .backlash import BacklashInverse
 from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
 from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_axis,
@@ -180,6 +181,8 @@ class ControlLoop:
         self.sensor_axes = parse_axes(cfg.sensor.axes)
         self._remap = self.sensor_axes != ((0, 1.0), (1, 1.0))
         self.zero_offset = per_axis(cfg.servo.zero_offset_rad)
+        # ... and the believed gear play is taken out of every command reversal
+        self.backlash = BacklashInverse.from_config(cfg)
         self._jerk = getattr(self.trajectory, "jerk", None)
 
     # ------------------------------------------------------------------ link events
@@ -351,7 +354,8 @@ class ControlLoop:
         else:
             est.command(now, phx, phy)
         zx, zy = self.zero_offset
-        return Servo(phx + zx, phy + zy), self._record(now, present, phx, phy, pred)
+        sx, sy = self.backlash.command(phx, phy, self.controller.phi_max)
+        return Servo(sx + zx, sy + zy), self._record(now, present, phx, phy, pred)
 
     def _to_plate(self, frame):
         """A BALL frame in the plate's axes (``sensor.axes`` undone)."""

@@ -76,6 +76,8 @@ VARIANTS: tuple[Variant, ...] = (
 FINER_SENSORS: tuple[Variant, ...] = (
     Variant("0.5 mm grid (declared)", {"sensor.pitch_m": 0.0005}, declared=True),
     Variant("0.1 mm grid (declared)", {"sensor.pitch_m": 0.0001}, declared=True),
+    Variant("0.015 rad backlash (declared, compensated)",
+            {"servo.backlash_rad": 0.015, "controller.backlash_compensation": 1.0}, declared=True),
 )
 
 

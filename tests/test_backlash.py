@@ -1,0 +1,44 @@
+"""BacklashInverse: servo commands that push the plate from the side it must move to."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from balancer_daemon.backlash import BacklashInverse
+from balancer_daemon.sim.servo import Backlash
+
+
+def test_reversals_jump_across_the_gap_and_holding_keeps_the_side():
+    inv = BacklashInverse(0.010, 1.0)              # h = 5 mrad
+    assert inv.command(0.002, -0.001, 0.25) == pytest.approx((0.007, -0.006), abs=1e-15)
+    assert inv.command(0.003, -0.001, 0.25) == pytest.approx((0.008, -0.006), abs=1e-15)
+    assert inv.command(0.001, 0.0, 0.25) == pytest.approx((-0.004, 0.005), abs=1e-15)
+
+
+def test_it_inverts_the_simulated_play():
+    """Through the simulator's play (sim/servo.Backlash), the plate ends where it was asked."""
+    inv = BacklashInverse(0.015, 1.0)
+    play = Backlash(0.015)
+    for p in (0.01, 0.02, 0.015, -0.01, -0.012, 0.004, 0.004, 0.03):
+        sx, _ = inv.command(p, 0.0, 0.25)
+        assert play.follow(sx) == pytest.approx(p, abs=1e-15)
+
+
+def test_share_limit_off_and_nan():
+    half = BacklashInverse(0.010, 0.5)             # h = 2.5 mrad
+    assert half.command(0.001, 0.0, 0.25)[0] == pytest.approx(0.0035, abs=1e-15)
+    lim = BacklashInverse(0.010, 1.0)
+    assert lim.command(0.248, -0.248, 0.25) == (0.25, -0.25)   # never beyond the angle limit
+    off = BacklashInverse(0.010, 0.0)
+    assert not off.enabled and off.command(0.1, -0.1, 0.25) == (0.1, -0.1)
+    nan = BacklashInverse(0.010, 1.0)
+    assert math.isnan(nan.command(math.nan, 0.0, 0.25)[0])
+    assert nan.command(0.001, 0.0, 0.25)[0] == pytest.approx(0.006, abs=1e-15)   # not stuck
+
+
+def test_from_config_is_off_unless_asked(cfg):
+    assert not BacklashInverse.from_config(cfg.replace(**{"servo.backlash_rad": 0.015})).enabled
+    on = cfg.replace(**{"servo.backlash_rad": 0.015, "controller.backlash_compensation": 1.0})
+    assert BacklashInverse.from_config(on).command(0.001, 0.0, 0.25)[0] == pytest.approx(0.0085)
