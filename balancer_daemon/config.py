@@ -228,6 +228,11 @@ class ControllerConfig:
                                         "command reversal (backlash inverse); 0: off (a gap "
                                         "believed larger than it is costs more than none)",
                                         default=0.0, min=0, max=1.5)
+    deadband_dither: str = _key("", "alternate the servo command by +-servo.deadband_rad/2 "
+                                "every PWM frame, so the servo takes small corrections: 'on', "
+                                "'off', or 'auto' (on when sensor.pitch_m is finer than the "
+                                "dead zone 2 deadband / (alpha kp))", default="auto",
+                                choices=("auto", "on", "off"))
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 from firmware_protocol import Ball, Level, Servo
 
-from .backlash import BacklashInverse
+from .actuator import BacklashInverse, DeadbandDither
 from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
 from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_axis,
@@ -183,6 +183,7 @@ class ControlLoop:
         self.zero_offset = per_axis(cfg.servo.zero_offset_rad)
         # ... and the believed gear play is taken out of every command reversal
         self.backlash = BacklashInverse.from_config(cfg)
+        self.dither = DeadbandDither.from_config(cfg, self.model.alpha)
         self._jerk = getattr(self.trajectory, "jerk", None)
 
     # ------------------------------------------------------------------ link events
@@ -354,7 +355,12 @@ class ControlLoop:
         else:
             est.command(now, phx, phy)
         zx, zy = self.zero_offset
+        # the servo train's play and deadband (actuator.py); the estimator has the plate's
         sx, sy = self.backlash.command(phx, phy, self.controller.phi_max)
+        if state is _S_BAL:
+            dz = self.dither.offset(now)
+            sx += dz
+            sy += dz
         return Servo(sx + zx, sy + zy), self._record(now, present, phx, phy, pred)
 
     def _to_plate(self, frame):

@@ -1,4 +1,4 @@
-"""BacklashInverse: servo commands that push the plate from the side it must move to."""
+"""actuator: the backlash inverse and the deadband dither on the way to the servo."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from balancer_daemon.backlash import BacklashInverse
+from balancer_daemon.actuator import BacklashInverse, DeadbandDither
 from balancer_daemon.sim.servo import Backlash
 
 
@@ -42,3 +42,29 @@ def test_from_config_is_off_unless_asked(cfg):
     assert not BacklashInverse.from_config(cfg.replace(**{"servo.backlash_rad": 0.015})).enabled
     on = cfg.replace(**{"servo.backlash_rad": 0.015, "controller.backlash_compensation": 1.0})
     assert BacklashInverse.from_config(on).command(0.001, 0.0, 0.25)[0] == pytest.approx(0.0085)
+
+
+def test_dither_alternates_half_the_deadband_every_pwm_frame():
+    d = DeadbandDither(0.002, 50.0, True)
+    assert d.amplitude_rad == 0.001
+    # frames [0, 20 ms), [20, 40 ms), ...: -a, +a, -a
+    assert [d.offset(t) for t in (0.0, 0.019, 0.020, 0.039, 0.040)] == \
+        [-0.001, -0.001, 0.001, 0.001, -0.001]
+    assert d.offset(math.nan) == 0.0
+    assert DeadbandDither(0.002, 50.0, False).offset(0.03) == 0.0
+    assert DeadbandDither(0.0, 50.0, True).offset(0.03) == 0.0
+
+
+def test_auto_dithers_only_a_sensor_that_resolves_the_dead_zone(cfg):
+    """Dead zone width 2 deadband / (alpha kp): about 0.97 mm on the reference rig, so the
+    2.5 mm cells are left alone and a 0.5 mm grid is dithered."""
+    from balancer_daemon.model import InverseModel, RigParams
+    alpha = InverseModel.from_params(RigParams.from_config(cfg)).alpha
+    zone = 2.0 * cfg.servo.deadband_rad / (alpha * cfg.controller.kp)
+    assert 0.0009 < zone < 0.0011
+    assert not DeadbandDither.wanted(cfg, alpha)
+    assert DeadbandDither.wanted(cfg.replace(**{"sensor.pitch_m": 0.0005}), alpha)
+    assert DeadbandDither.wanted(cfg.replace(**{"controller.deadband_dither": "on"}), alpha)
+    fine_off = cfg.replace(**{"sensor.pitch_m": 0.0001, "controller.deadband_dither": "off"})
+    assert not DeadbandDither.wanted(fine_off, alpha)
+    assert DeadbandDither.from_config(fine_off, alpha).amplitude_rad == 0.0
