@@ -43,8 +43,9 @@ import math
 
 __all__ = ["BacklashInverse", "DeadbandDither", "DITHER_CHOICES"]
 
-#: ``controller.deadband_dither``: on, off, or on when the sensor resolves the dead zone.
-DITHER_CHOICES = ("auto", "on", "off")
+#: ``controller.deadband_dither``: always, never, or when the sensor resolves the dead zone
+#: (not on/off: YAML reads those as booleans).
+DITHER_CHOICES = ("auto", "always", "never")
 
 
 class _Axis:
@@ -138,9 +139,9 @@ class DeadbandDither:
     def wanted(cfg, alpha: float) -> bool:
         """``controller.deadband_dither``: ``auto`` means the sensor's pitch is finer than
         the dead zone's width ``2 deadband / (alpha kp)`` (alpha in rad per m/s^2)."""
-        mode = getattr(cfg.controller, "deadband_dither", "off")
+        mode = getattr(cfg.controller, "deadband_dither", "never")
         if mode != "auto":
-            return mode == "on"
+            return mode == "always"
         kp = cfg.controller.kp
         if not kp > 0.0:
             return False

@@ -229,10 +229,10 @@ class ControllerConfig:
                                         "believed larger than it is costs more than none)",
                                         default=0.0, min=0, max=1.5)
     deadband_dither: str = _key("", "alternate the servo command by +-servo.deadband_rad/2 "
-                                "every PWM frame, so the servo takes small corrections: 'on', "
-                                "'off', or 'auto' (on when sensor.pitch_m is finer than the "
-                                "dead zone 2 deadband / (alpha kp))", default="auto",
-                                choices=("auto", "on", "off"))
+                                "every PWM frame, so the servo takes small corrections: "
+                                "'always', 'never', or 'auto' (when sensor.pitch_m is finer "
+                                "than the dead zone 2 deadband / (alpha kp))", default="auto",
+                                choices=("auto", "always", "never"))
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,7 @@ controller:
   integral_settled_speed_m_s: 0.0  # m/s  ... or while the ball is this slow, reference at rest; 0 = zone only (default 0)
   feedforward: true         #        inverse-model feedforward on/off (default true)
   backlash_compensation: 0.0  # 1    share of servo.backlash_rad taken out of command reversals; 0 = off (default 0)
-  deadband_dither: auto     #        +-deadband/2 every PWM frame: on | off | auto = when the sensor resolves the dead zone (default auto)
+  deadband_dither: auto     #        +-deadband/2 every PWM frame: always | never | auto = when the sensor resolves the dead zone (default auto)
 
 serial:
   url: /dev/balancer        #        device path (the udev rule's name) or pyserial URL (default /dev/balancer)

@@ -64,7 +64,7 @@ def test_auto_dithers_only_a_sensor_that_resolves_the_dead_zone(cfg):
     assert 0.0009 < zone < 0.0011
     assert not DeadbandDither.wanted(cfg, alpha)
     assert DeadbandDither.wanted(cfg.replace(**{"sensor.pitch_m": 0.0005}), alpha)
-    assert DeadbandDither.wanted(cfg.replace(**{"controller.deadband_dither": "on"}), alpha)
-    fine_off = cfg.replace(**{"sensor.pitch_m": 0.0001, "controller.deadband_dither": "off"})
+    assert DeadbandDither.wanted(cfg.replace(**{"controller.deadband_dither": "always"}), alpha)
+    fine_off = cfg.replace(**{"sensor.pitch_m": 0.0001, "controller.deadband_dither": "never"})
     assert not DeadbandDither.wanted(fine_off, alpha)
     assert DeadbandDither.from_config(fine_off, alpha).amplitude_rad == 0.0
