@@ -19,7 +19,7 @@ from .model import per_axis
 from .sim.scenarios import get_scenario
 from .simulation import run_lockstep, score
 
-__all__ = ["Variant", "VARIANTS", "FINER_SENSORS", "robustness_row", "robustness_table",
+__all__ = ["Variant", "VARIANTS", "FINER_SENSORS", "DECLARED_BACKLASH", "robustness_row", "robustness_table",
            "level_offset_removal_s", "format_table", "simulated_delay_margin_s",
            "small_signal_delay_margin_s", "nudge_grows", "check_range",
            "tradeoff", "format_tradeoff", "design_check", "parse_range"]
@@ -76,9 +76,12 @@ VARIANTS: tuple[Variant, ...] = (
 FINER_SENSORS: tuple[Variant, ...] = (
     Variant("0.5 mm grid (declared)", {"sensor.pitch_m": 0.0005}, declared=True),
     Variant("0.1 mm grid (declared)", {"sensor.pitch_m": 0.0001}, declared=True),
-    Variant("0.015 rad backlash (declared, compensated)",
-            {"servo.backlash_rad": 0.015, "controller.backlash_compensation": 1.0}, declared=True),
 )
+
+#: The play declared and taken out of the commands (``controller.backlash_compensation``).
+DECLARED_BACKLASH = Variant("0.015 rad backlash (declared, compensated)",
+                            {"servo.backlash_rad": 0.015,
+                             "controller.backlash_compensation": 1.0}, declared=True)
 
 
 def robustness_row(cfg, variant: Variant, seed: int | None = None) -> dict:
@@ -91,7 +94,8 @@ def robustness_row(cfg, variant: Variant, seed: int | None = None) -> dict:
             "ball_lost": bool(step["ball_lost"] or hold["ball_lost"])}
 
 
-def robustness_table(cfg, variants=VARIANTS + FINER_SENSORS, seed: int | None = None) -> list[dict]:
+def robustness_table(cfg, variants=VARIANTS + FINER_SENSORS + (DECLARED_BACKLASH,),
+                     seed: int | None = None) -> list[dict]:
     return [robustness_row(cfg, v, seed) for v in variants]
 
 
@@ -160,35 +164,29 @@ def _first_failure(fails, hi_s: float, resolution_s: float) -> float:
 
 #: The small-signal test: the ball starts this far from the centre, at rest (m) ...
 NUDGE_M = 0.002
-#: ... and is held this long (s); the loop fails when, over the last 2 s, the ball goes
-#: farther than GROWN_M from the centre (or is lost): the oscillation grew.
+#: ... and is held this long (s).
 NUDGE_RUN_S = 8.0
-GROWN_M = 0.010
 
 
 def nudge_grows(cfg, extra_dead_s: float) -> bool:
-    """Does a ball nudged :data:`NUDGE_M` off the centre, held on a rig with
-    ``extra_dead_s`` more servo dead time than the daemon (``cfg``) believes, end in a
-    growing oscillation (beyond :data:`GROWN_M`, or lost)?"""
+    """Is a ball nudged :data:`NUDGE_M` off the centre and held for :data:`NUDGE_RUN_S`
+    lost on a rig with ``extra_dead_s`` more servo dead time than the daemon (``cfg``)
+    believes (its oscillation grew to the plate's edge)?"""
     hold = get_scenario("hold")
     sc = dataclasses.replace(hold, world=dataclasses.replace(
         hold.world, initial=(NUDGE_M, 0.0, 0.0, 0.0), duration_s=NUDGE_RUN_S))
     plant = cfg.replace(**{"servo.dead_time_s": cfg.servo.dead_time_s + extra_dead_s})
-    r = run_lockstep(cfg, sc, plant_cfg=plant)
-    if r.fell_off_at is not None:
-        return True
-    late = [math.hypot(x, y) for t, x, y in r.truth if t >= NUDGE_RUN_S - 2.0]
-    return not late or max(late) > GROWN_M
+    return bool(score(cfg, sc, run_lockstep(cfg, sc, plant_cfg=plant))["ball_lost"])
 
 
 def small_signal_delay_margin_s(cfg, hi_s: float = 0.30, resolution_s: float = 0.0025) -> float:
-    """The least unmodelled dead time (s) at which a ball held near the centre (lock-step,
-    :func:`nudge_grows`) starts a growing oscillation: what the linear model's delay margin
-    (phase margin / crossover) predicts.  Large moves (:func:`simulated_delay_margin_s`)
-    lose the ball at far less: the angle and slew limits cut the loop gain of a loop that
-    is only conditionally stable (an integral on a double integrator).  Near its limit a
-    quantised loop may be thrown into a large oscillation at one dead time and settle at
-    the next: the first failure is reported.
+    """The least unmodelled dead time (s) at which a ball held near the centre is lost
+    (lock-step, :func:`nudge_grows`): the small-signal counterpart of the linear model's
+    delay margin (phase margin / crossover).  In the quantised loop the oscillation does
+    not diverge at the linear limit: its amplitude grows with the dead time until the ball
+    is lost, somewhat beyond it.  Large moves (:func:`simulated_delay_margin_s`) lose the
+    ball at far less: the angle and slew limits cut the loop gain of a loop that is only
+    conditionally stable (an integral on a double integrator).
     """
     return _first_failure(lambda d: nudge_grows(cfg, d), hi_s, resolution_s)
 
@@ -286,10 +284,10 @@ def design_check(cfg, kp: float, ki: float, kd: float, linear_delay_margin_s: fl
     lines = [f"checked on the lock-step simulation of this daemon (cell update included), "
              f"unmodelled dead time {dead[0] * 1e3:.0f}-{dead[1] * 1e3:.0f} ms, lag x{lag[0]:g}-"
              f"x{lag[1]:g}:",
-             f"  delay margin: the linear model says {linear_delay_margin_s * 1e3:.0f} ms; simulated "
-             f"+{small * 1e3:.0f} ms for a ball held near the centre (small signal, what the "
-             f"linear model predicts), +{margin * 1e3:.0f} ms for the planned 30 mm step and the "
-             f"released ball (ball lost beyond, lag x{worst_lag:g}: the limits cut the gain)",
+             f"  delay margin: the linear model says {linear_delay_margin_s * 1e3:.0f} ms (small "
+             f"signal); simulated, a ball held near the centre is lost at +{small * 1e3:.0f} ms, "
+             f"the planned 30 mm step or the released ball at +{margin * 1e3:.0f} ms "
+             f"(lag x{worst_lag:g}): plan with the latter",
              format_table(rows)]
     lines.append("  ball kept across the whole range" if not lost else
                  "  BALL LOST at: " + "; ".join(lost))

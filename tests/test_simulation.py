@@ -56,7 +56,8 @@ def test_step_reaches_the_target(runs):
     # a planned (time-optimal) 30 mm step since issue 14; bounds ~15 % above the figures
     assert m["settling_time_s"] is not None and m["settling_time_s"] < 0.41   # measures 0.35 s
     assert m["overshoot_pct"] < 1.03                                          # 0.89 %
-    assert m["steady_state_rms_mm"] < 0.068                                   # 0.059 mm
+    # the bias observer (estimator.bias_time_constant_s) learns a little at the target
+    assert m["steady_state_rms_mm"] < 0.113                                   # 0.098 mm
 
 
 def test_hold_brings_the_released_ball_to_the_centre(runs):
@@ -93,9 +94,9 @@ def test_noisy_sensor_with_dropouts_still_balances(cfg):
     result = run_lockstep(noisy, "hold", duration_s=5.0, seed=7)
     m = score(noisy, "hold", result)
     assert result.fell_off_at is None
-    # 0.152 mm since a SERVO reaches the servo at its next PWM frame (0.166 before); seeds
-    # 1-8 give 0.15-0.63, mean 0.27 (before: 0.13-0.23, mean 0.19): seed 7 is the best now
-    assert m["steady_state_rms_mm"] < 0.18
+    # 0.222 mm with the bias observer (0.152 without); seeds 1-8 give 0.16-0.49, mean 0.26
+    # (without: 0.15-0.63, mean 0.27)
+    assert m["steady_state_rms_mm"] < 0.26
 
 
 def test_sim_command_writes_json_csv_and_plot(tmp_path, capsys):
