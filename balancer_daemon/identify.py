@@ -58,11 +58,14 @@ __all__ = ["IdentifySettings", "IdentifyLoop", "IdentifyResult", "RandomMoves",
 #: Gains of the closed-loop phases (kp 1/s^2, ki 1/s^3, kd 1/s): a slow loop that keeps the
 #: ball with far more dead time and lag than the config believes; a wide integral zone so the
 #: level pose the tilt test only roughly found is corrected within the balance phase; the
-#: estimator's exact cell model (the experiment's accuracy was measured with it).
+#: estimator's exact cell model (the experiment's accuracy was measured with it); commands
+#: as the fit assumes them (no learnt bias cancelled in them, no dither, no backlash inverse).
 DRIFT_TRUST = 1.0
 IDENTIFY_GAINS = {"controller.kp": 12.0, "controller.ki": 4.0, "controller.kd": 5.0,
                   "controller.setpoint_weight": 1.0, "controller.integral_zone_m": 0.03,
-                  "estimator.measurement_std_m": 0.0}
+                  "estimator.measurement_std_m": 0.0, "estimator.bias_time_constant_s": 0.0,
+                  "controller.deadband_dither": "never",
+                  "controller.backlash_compensation": 0.0}
 
 
 @dataclass(frozen=True)
