@@ -36,8 +36,10 @@ from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
 from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_axis,
                     sensor_to_plate)
+from .deadband import DeadbandCompensator
+from .recovery import KickRecovery, Replanner
 from .supervisor import State, Supervisor
-from .trajectories import Hold
+from .trajectories import Hold, Move, Step, planning_limits
 
 __all__ = ["ControlLoop", "TelemetryRecord"]
 
@@ -110,11 +112,16 @@ class TelemetryRecord:
 #: 2-3 s) and the kicks' (benchmarks/bench_robustness.py).  Candidate config key
 #: ``estimator.integral_as_level``.
 INTEGRAL_AS_LEVEL = False
+DEADBAND_COMPENSATION = True
+FF_EXTRA_LEAD_S = 0.0
+#: The largest velocity error the feedback acts on during a re-planned move, m/s.
+REPLAN_VELOCITY_ERROR_M_S = 0.05
 _LEVEL_CMD = Level()
 _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
 #: Frame outcomes in which the sensor saw a ball (telemetry's ``present``).  A tuple, not a
 #: set: membership by identity, without calling the Enum's Python-level ``__hash__``.
+_ACCEPTED = FrameStatus.ACCEPTED
 _BALL_SEEN = (FrameStatus.ACCEPTED, FrameStatus.INITIALIZED, FrameStatus.REJECTED,
               FrameStatus.REACQUIRED)
 
@@ -129,6 +136,14 @@ def _sampler(trajectory):
         r = trajectory.at(t)
         return (r.x, r.y, r.vx, r.vy, r.ax, r.ay)
     return sample
+
+
+def _move_end(trajectory):
+    """``(x1, y1)`` where a planned single move (:class:`~.trajectories.Step` planned,
+    :class:`~.trajectories.Move`) comes to rest, else None."""
+    if isinstance(trajectory, Move) or (isinstance(trajectory, Step) and trajectory.planned):
+        return (trajectory.x1, trajectory.y1)
+    return None
 
 
 class ControlLoop:
@@ -170,7 +185,7 @@ class ControlLoop:
         self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
         self.t0 = float(t0)
         self.preview_s = self.estimator.actuator_delay_s
-        self.ff_lead_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0
+        self.ff_lead_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0 + FF_EXTRA_LEAD_S
         self.ticks = 0
         self.last_error = ""
         self._last_now: float | None = None
@@ -185,6 +200,12 @@ class ControlLoop:
         self.backlash = BacklashInverse.from_config(cfg)
         self.dither = DeadbandDither.from_config(cfg, self.model.alpha)
         self._jerk = getattr(self.trajectory, "jerk", None)
+        # a kicked ball: met by its crossing times, brought back by a planned move
+        self.recovery = KickRecovery.from_config(cfg) if cfg.controller.kick_recovery else None
+        # a move the rig does not follow is re-planned, not chased
+        self.replanner = Replanner(planning_limits(cfg))
+        self._end = _move_end(self.trajectory)
+        self.deadband = DeadbandCompensator(cfg.servo.deadband_rad)
 
     # ------------------------------------------------------------------ link events
     def link_handshaking(self, now: float) -> None:
@@ -243,6 +264,10 @@ class ControlLoop:
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
         self._jerk = getattr(self.trajectory, "jerk", None)
+        if self.recovery is not None:
+            self.recovery.reset()
+        self.replanner.reset()
+        self._end = _move_end(self.trajectory)
 
     def set_gains(self, kp=None, ki=None, kd=None, setpoint_weight=None) -> None:
         """Change PID gains (physical units), bumplessly."""
@@ -328,7 +353,11 @@ class ControlLoop:
                 state = _S_LEVEL
 
         pred = None
+        moving = False
         if state is _S_BAL:
+            if status is _ACCEPTED and self.recovery is not None:
+                # a kick corrects the estimator's velocity before the prediction
+                self.recovery.observe(est, est.t_filter, est.z_x, est.z_y)
             pred = est.predict_ahead(now)
             sample = self._sample
             t_ref = now - self.t0 + self.preview_s
@@ -341,11 +370,41 @@ class ControlLoop:
                     # away, through the exact (large-angle) inverse (model.feedforward_accel)
                     jx, jy = self._jerk(t_ff)
                     ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
+                if self._end is not None:
+                    # a move the ball does not follow is re-planned from the ball, slower
+                    over = self.replanner.command(t_ref, self.ff_lead_s, pred,
+                                                  (rx, ry, rvx, rvy, ax, ay), self._end)
+                    if over is not None:
+                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                        ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                   self.model)
+                        # on a rig that does not follow, the estimated velocity is the least
+                        # trustworthy part: the velocity feedback acts on a bounded error
+                        vmax = REPLAN_VELOCITY_ERROR_M_S
+                        rvx = pred[1] + max(-vmax, min(vmax, rvx - pred[1]))
+                        rvy = pred[3] + max(-vmax, min(vmax, rvy - pred[3]))
+            moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
+            rec = self.recovery
+            if rec is not None:
+                if rec.active:
+                    over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay))
+                    if over is not None:
+                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                        if jx != 0.0 or jy != 0.0:
+                            ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                       self.model)
             # the controller cancels the acceleration the model misses (estimator.bias)
             b = est.bias
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax - b.x, ay - b.y, pred)
+            if DEADBAND_COMPENSATION:
+                # what the servo takes: while the reference moves, its target centred on the
+                # wanted angle (deadband.py)
+                phx, phy = self.deadband.command(phx, phy, ctl.phi_max, moving)
         else:
+            self.deadband.reset()
             phx, phy = ctl.level(dt)
+            if self.recovery is not None:
+                self.recovery.reset()
         if state is _S_BAL and INTEGRAL_AS_LEVEL:
             # the integral trims what the believed level pose misses: the plate's true level
             # is (about) where the integral has put it, so the estimator's servo model is told
@@ -355,9 +414,10 @@ class ControlLoop:
         else:
             est.command(now, phx, phy)
         zx, zy = self.zero_offset
-        # the servo train's play and deadband (actuator.py); the estimator has the plate's
+        # the servo train's play and, at rest, its deadband (actuator.py; while the reference
+        # moves the deadband compensator has it); the estimator has the plate's angle
         sx, sy = self.backlash.command(phx, phy, self.controller.phi_max)
-        if state is _S_BAL:
+        if state is _S_BAL and not moving:
             dz = self.dither.offset(now)
             sx += dz
             sy += dz
