@@ -113,8 +113,6 @@ class TelemetryRecord:
 INTEGRAL_AS_LEVEL = False
 DEADBAND_COMPENSATION = True
 FF_EXTRA_LEAD_S = 0.0
-#: The largest velocity error the feedback acts on during a re-planned move, m/s.
-REPLAN_VELOCITY_ERROR_M_S = 0.05
 _LEVEL_CMD = Level()
 _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
@@ -373,11 +371,6 @@ class ControlLoop:
                         rx, ry, rvx, rvy, ax, ay, jx, jy = over
                         ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
                                                    self.model)
-                        # on a rig that does not follow, the estimated velocity is the least
-                        # trustworthy part: the velocity feedback acts on a bounded error
-                        vmax = REPLAN_VELOCITY_ERROR_M_S
-                        rvx = pred[1] + max(-vmax, min(vmax, rvx - pred[1]))
-                        rvy = pred[3] + max(-vmax, min(vmax, rvy - pred[3]))
             moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
             rec = self.recovery
             if rec is not None:

@@ -329,6 +329,8 @@ class KickRecovery:
 REPLAN_LAG_M = 0.005
 #: Each re-plan scales the acceleration and jerk limits by this...
 REPLAN_SHRINK = 0.3
+#: On a re-planned move the velocity feedback acts on at most this error, m/s.
+REPLAN_VELOCITY_ERROR_M_S = 0.05
 #: ... down to this scale at most (a move re-planned that slow is followed as it is).
 REPLAN_FLOOR = 0.1
 
@@ -401,8 +403,14 @@ class Replanner:
                         plan_axis(pred[2], pred[3], 0.0, end[1], lim))
                 self.profiles, self.t0, self.end = prof, t_ref, end
                 self.replans += 1
-                return self._sample(prof, 0.0, lead_s)
-        return out if self.profiles is not None else None
+                out = self._sample(prof, 0.0, lead_s)
+        if self.profiles is None:
+            return None
+        # on a rig that does not follow, the estimated velocity is the least trustworthy
+        # part: the velocity feedback acts on at most REPLAN_VELOCITY_ERROR_M_S of error
+        vm = REPLAN_VELOCITY_ERROR_M_S
+        return (out[0], out[1], pred[1] + max(-vm, min(vm, out[2] - pred[1])),
+                pred[3] + max(-vm, min(vm, out[3] - pred[3])), out[4], out[5], out[6], out[7])
 
     @staticmethod
     def _sample(prof, tau: float, lead_s: float) -> tuple:

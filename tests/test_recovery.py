@@ -172,6 +172,9 @@ def test_a_lagging_ball_gets_the_rest_of_the_move_from_where_it_is_slower():
     # followed from then on (the original reference no longer matters)
     later = rp.command(1.1, 0.02, (px.at(0.1)[0], px.at(0.1)[1], 0.0, 0.0), ref, (0.04, 0.0))
     assert later[0] == px.at(1.1 - 1.0)[0]
+    # the velocity error it leaves the feedback is bounded (the estimate is suspect here)
+    fast = rp.command(1.1, 0.02, (px.at(0.1)[0], 0.3, 0.0, 0.0), ref, (0.04, 0.0))
+    assert fast[2] == pytest.approx(0.3 - R.REPLAN_VELOCITY_ERROR_M_S)
     # ends with its move
     T = max(px.duration_s, py.duration_s)
     assert rp.command(1.0 + T, 0.02, (0.04, 0.0, 0.0, 0.0), (0.04, 0.0, 0.0, 0.0, 0.0, 0.0),
