@@ -111,7 +111,11 @@ class TelemetryRecord:
 #: 2-3 s) and the kicks' (benchmarks/bench_robustness.py).  Candidate config key
 #: ``estimator.integral_as_level``.
 INTEGRAL_AS_LEVEL = False
+#: While the reference moves, choose the commands so that the servo's target is centred on the
+#: wanted angle instead of trailing it by half its deadband (deadband.py, docs/MOTION.md §7).
 DEADBAND_COMPENSATION = True
+#: Feedforward lead beyond the servo lag, s: a longer one takes the overshoot away from moves
+#: away from the hinge but slows the registry's steps (docs/MOTION.md §7).
 FF_EXTRA_LEAD_S = 0.0
 _LEVEL_CMD = Level()
 _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
@@ -373,14 +377,14 @@ class ControlLoop:
                                                    self.model)
             moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
             rec = self.recovery
-            if rec is not None:
-                if rec.active:
-                    over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay))
-                    if over is not None:
-                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
-                        if jx != 0.0 or jy != 0.0:
-                            ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
-                                                       self.model)
+            if rec is not None and rec.active:
+                # a kicked ball's brace or return move (recovery.py)
+                over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay))
+                if over is not None:
+                    rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                    if jx != 0.0 or jy != 0.0:
+                        ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                   self.model)
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
             if DEADBAND_COMPENSATION:
                 # what the servo takes: while the reference moves, its target centred on the
