@@ -48,6 +48,10 @@ BRACE_S = 0.03
 #: Slowest kick, m/s: two crossings closer in speed than this (a fine grid, a slow drift)
 #: are the linear loop's.
 KICK_SPEED_M_S = 0.05
+#: A second crossing at least this many standard deviations of the estimator's predicted
+#: reading from its prediction: kicks measure 2.4-3.2, crossings of a noisy reading (sensor
+#: noise beyond the grid's) 0-1.
+KICK_SURPRISE_SIGMA = 2.0
 #: Fewest scans between the two crossings of a kick: on a grid fine enough to be crossed
 #: sooner, the crossing times tell the speed no better than the estimator already knows it.
 MIN_SPAN_SCANS = 3
@@ -131,6 +135,17 @@ class CrossingTracker:
         # the crossing happened between the two scans: the middle of the last scan period
         self.t_c, self.x_c, self.direction = t_s - 0.5 * scan_s, x, d
         return d
+
+
+def _surprise(est, i: int, x_c: float) -> float:
+    """How far (in standard deviations of the estimator's predicted reading,
+    ``sqrt(P00_prior + R)``) the boundary just crossed lies from where the estimator expected
+    the ball on axis ``i``: a kick is a surprise, a drift the estimator follows is not."""
+    kf = est.kx if i == 0 else est.ky
+    # the filter runs on the rolling centre: its offset from the ball is pos - x
+    off = kf.pos - est.state[2 * i]
+    prior, (p00, _p01) = kf.x_prior[0] - off, kf.P_prior[0]
+    return abs(x_c - prior) / math.sqrt(p00 + est.R)
 
 
 class _Axis:
@@ -235,7 +250,8 @@ class KickRecovery:
             span = c.t_c - ax.t1
             # v = (x_c2 - x_c1) / (t_c2 - t_c1)
             v = (c.x_c - ax.x1) / span if span > 0.0 else 0.0
-            if d == ax.d and abs(v) >= KICK_SPEED_M_S and span >= MIN_SPAN_SCANS * self.scan_s:
+            if (d == ax.d and abs(v) >= KICK_SPEED_M_S and span >= MIN_SPAN_SCANS * self.scan_s
+                    and _surprise(est, i, c.x_c) >= KICK_SURPRISE_SIGMA):
                 self._kick(est, i, v, crossing_speed_var(self.pitch, span, self.scan_s))
                 ax.v = abs(v)
                 ax.state, ax.accel, ax.t1 = _KICK, 0.0, c.t_c

@@ -18,9 +18,11 @@ LIM = MoveLimits(0.6, 8.0)
 class Est:
     """The two filters and the ``state`` view the recovery reads (a ball at rest at 0)."""
 
-    def __init__(self, vx=0.0, vy=0.0):
-        self.kx, self.ky = AxisKalman(1e-7), AxisKalman(1e-7)
-        self.kx.initialize(0.0, vx, 1e-7, 1e-6)
+    R = 6.1e-7          # the reference rig's: pitch^2/12 + (0.3 mm)^2, m^2
+
+    def __init__(self, vx=0.0, vy=0.0, x=0.0):
+        self.kx, self.ky = AxisKalman(self.R), AxisKalman(self.R)
+        self.kx.initialize(x, vx, 1e-7, 1e-6)
         self.ky.initialize(0.0, vy, 1e-7, 1e-6)
 
     @property
@@ -221,3 +223,16 @@ def test_a_return_the_ball_lags_is_abandoned_to_the_linear_loop():
     # 6 mm behind: abandoned
     assert rec.command(1.1, 0.02, (x + 0.006, v, 0.0, 0.0), ref) is None
     assert not rec.active
+
+
+def test_a_second_crossing_the_estimator_expected_is_no_kick():
+    # the filter already has the ball at 4.6 mm (a noisy reading that crossed, say): the
+    # 5 mm boundary is 0.5 standard deviations from its prediction, below KICK_SURPRISE_SIGMA
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est(x=0.0046)
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
+    assert rec.kicks == 0 and est.kx.vel == 0.0
+    # the same crossings from a filter that had the ball at rest at 0: 5 mm is 6 sigma away
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
+    assert rec.kicks == 1
+    assert R._surprise(est, 0, 0.005) >= R.KICK_SURPRISE_SIGMA
