@@ -112,10 +112,12 @@ class TelemetryRecord:
 #: 2-3 s) and the kicks' (benchmarks/bench_robustness.py).  Candidate config key
 #: ``estimator.integral_as_level``.
 INTEGRAL_AS_LEVEL = False
+#: While the reference moves, choose the commands so that the servo's target is centred on the
+#: wanted angle instead of trailing it by half its deadband (deadband.py, docs/MOTION.md §7).
 DEADBAND_COMPENSATION = True
+#: Feedforward lead beyond the servo lag, s: a longer one takes the overshoot away from moves
+#: away from the hinge but slows the registry's steps (docs/MOTION.md §7).
 FF_EXTRA_LEAD_S = 0.0
-#: The largest velocity error the feedback acts on during a re-planned move, m/s.
-REPLAN_VELOCITY_ERROR_M_S = 0.05
 _LEVEL_CMD = Level()
 _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
@@ -378,21 +380,16 @@ class ControlLoop:
                         rx, ry, rvx, rvy, ax, ay, jx, jy = over
                         ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
                                                    self.model)
-                        # on a rig that does not follow, the estimated velocity is the least
-                        # trustworthy part: the velocity feedback acts on a bounded error
-                        vmax = REPLAN_VELOCITY_ERROR_M_S
-                        rvx = pred[1] + max(-vmax, min(vmax, rvx - pred[1]))
-                        rvy = pred[3] + max(-vmax, min(vmax, rvy - pred[3]))
             moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
             rec = self.recovery
-            if rec is not None:
-                if rec.active:
-                    over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay))
-                    if over is not None:
-                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
-                        if jx != 0.0 or jy != 0.0:
-                            ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
-                                                       self.model)
+            if rec is not None and rec.active:
+                # a kicked ball's brace or return move (recovery.py)
+                over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay))
+                if over is not None:
+                    rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                    if jx != 0.0 or jy != 0.0:
+                        ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                   self.model)
             # the controller cancels the acceleration the model misses (estimator.bias)
             b = est.bias
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax - b.x, ay - b.y, pred)

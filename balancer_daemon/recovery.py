@@ -48,6 +48,10 @@ BRACE_S = 0.03
 #: Slowest kick, m/s: two crossings closer in speed than this (a fine grid, a slow drift)
 #: are the linear loop's.
 KICK_SPEED_M_S = 0.05
+#: A second crossing at least this many standard deviations of the estimator's predicted
+#: reading from its prediction: kicks measure 2.4-3.2, crossings of a noisy reading (sensor
+#: noise beyond the grid's) 0-1.
+KICK_SURPRISE_SIGMA = 2.0
 #: Fewest scans between the two crossings of a kick: on a grid fine enough to be crossed
 #: sooner, the crossing times tell the speed no better than the estimator already knows it.
 MIN_SPAN_SCANS = 3
@@ -131,6 +135,17 @@ class CrossingTracker:
         # the crossing happened between the two scans: the middle of the last scan period
         self.t_c, self.x_c, self.direction = t_s - 0.5 * scan_s, x, d
         return d
+
+
+def _surprise(est, i: int, x_c: float) -> float:
+    """How far (in standard deviations of the estimator's predicted reading,
+    ``sqrt(P00_prior + R)``) the boundary just crossed lies from where the estimator expected
+    the ball on axis ``i``: a kick is a surprise, a drift the estimator follows is not."""
+    kf = est.kx if i == 0 else est.ky
+    # the filter runs on the rolling centre: its offset from the ball is pos - x
+    off = kf.pos - est.state[2 * i]
+    prior, (p00, _p01) = kf.x_prior[0] - off, kf.P_prior[0]
+    return abs(x_c - prior) / math.sqrt(p00 + est.R)
 
 
 class _Axis:
@@ -235,7 +250,8 @@ class KickRecovery:
             span = c.t_c - ax.t1
             # v = (x_c2 - x_c1) / (t_c2 - t_c1)
             v = (c.x_c - ax.x1) / span if span > 0.0 else 0.0
-            if d == ax.d and abs(v) >= KICK_SPEED_M_S and span >= MIN_SPAN_SCANS * self.scan_s:
+            if (d == ax.d and abs(v) >= KICK_SPEED_M_S and span >= MIN_SPAN_SCANS * self.scan_s
+                    and _surprise(est, i, c.x_c) >= KICK_SURPRISE_SIGMA):
                 self._kick(est, i, v, crossing_speed_var(self.pitch, span, self.scan_s))
                 ax.v = abs(v)
                 ax.state, ax.accel, ax.t1 = _KICK, 0.0, c.t_c
@@ -329,6 +345,8 @@ class KickRecovery:
 REPLAN_LAG_M = 0.005
 #: Each re-plan scales the acceleration and jerk limits by this...
 REPLAN_SHRINK = 0.3
+#: On a re-planned move the velocity feedback acts on at most this error, m/s.
+REPLAN_VELOCITY_ERROR_M_S = 0.05
 #: ... down to this scale at most (a move re-planned that slow is followed as it is).
 REPLAN_FLOOR = 0.1
 
@@ -401,8 +419,14 @@ class Replanner:
                         plan_axis(pred[2], pred[3], 0.0, end[1], lim))
                 self.profiles, self.t0, self.end = prof, t_ref, end
                 self.replans += 1
-                return self._sample(prof, 0.0, lead_s)
-        return out if self.profiles is not None else None
+                out = self._sample(prof, 0.0, lead_s)
+        if self.profiles is None:
+            return None
+        # on a rig that does not follow, the estimated velocity is the least trustworthy
+        # part: the velocity feedback acts on at most REPLAN_VELOCITY_ERROR_M_S of error
+        vm = REPLAN_VELOCITY_ERROR_M_S
+        return (out[0], out[1], pred[1] + max(-vm, min(vm, out[2] - pred[1])),
+                pred[3] + max(-vm, min(vm, out[3] - pred[3])), out[4], out[5], out[6], out[7])
 
     @staticmethod
     def _sample(prof, tau: float, lead_s: float) -> tuple:
