@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 from firmware_protocol import Ball, Level, servo_command
 
+from .actuator import BacklashInverse, DeadbandDither
 from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
 from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_axis,
@@ -111,10 +112,12 @@ class TelemetryRecord:
 #: 2-3 s) and the kicks' (benchmarks/bench_robustness.py).  Candidate config key
 #: ``estimator.integral_as_level``.
 INTEGRAL_AS_LEVEL = False
+#: While the reference moves, choose the commands so that the servo's target is centred on the
+#: wanted angle instead of trailing it by half its deadband (deadband.py, docs/MOTION.md §7).
 DEADBAND_COMPENSATION = True
+#: Feedforward lead beyond the servo lag, s: a longer one takes the overshoot away from moves
+#: away from the hinge but slows the registry's steps (docs/MOTION.md §7).
 FF_EXTRA_LEAD_S = 0.0
-#: The largest velocity error the feedback acts on during a re-planned move, m/s.
-REPLAN_VELOCITY_ERROR_M_S = 0.05
 _LEVEL_CMD = Level()
 _S_DISC, _S_HAND, _S_LEVEL = State.DISCONNECTED, State.HANDSHAKE, State.LEVEL
 _S_BAL, _S_LOST, _S_FAULT = State.BALANCING, State.BALL_LOST, State.FAULT
@@ -195,6 +198,9 @@ class ControlLoop:
         self.sensor_axes = parse_axes(cfg.sensor.axes)
         self._remap = self.sensor_axes != ((0, 1.0), (1, 1.0))
         self.zero_offset = per_axis(cfg.servo.zero_offset_rad)
+        # ... and the believed gear play is taken out of every command reversal
+        self.backlash = BacklashInverse.from_config(cfg)
+        self.dither = DeadbandDither.from_config(cfg, self.model.alpha)
         self._jerk = getattr(self.trajectory, "jerk", None)
         # a kicked ball: met by its crossing times, brought back by a planned move
         self.recovery = KickRecovery.from_config(cfg) if cfg.controller.kick_recovery else None
@@ -349,6 +355,7 @@ class ControlLoop:
                 state = _S_LEVEL
 
         pred = None
+        moving = False
         if state is _S_BAL:
             if status is _ACCEPTED and self.recovery is not None:
                 # a kick corrects the estimator's velocity before the prediction
@@ -373,22 +380,19 @@ class ControlLoop:
                         rx, ry, rvx, rvy, ax, ay, jx, jy = over
                         ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
                                                    self.model)
-                        # on a rig that does not follow, the estimated velocity is the least
-                        # trustworthy part: the velocity feedback acts on a bounded error
-                        vmax = REPLAN_VELOCITY_ERROR_M_S
-                        rvx = pred[1] + max(-vmax, min(vmax, rvx - pred[1]))
-                        rvy = pred[3] + max(-vmax, min(vmax, rvy - pred[3]))
             moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
             rec = self.recovery
-            if rec is not None:
-                if rec.active:
-                    over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay))
-                    if over is not None:
-                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
-                        if jx != 0.0 or jy != 0.0:
-                            ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
-                                                       self.model)
-            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
+            if rec is not None and rec.active:
+                # a kicked ball's brace or return move (recovery.py)
+                over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay))
+                if over is not None:
+                    rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                    if jx != 0.0 or jy != 0.0:
+                        ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                   self.model)
+            # the controller cancels the acceleration the model misses (estimator.bias)
+            b = est.bias
+            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax - b.x, ay - b.y, pred)
             if DEADBAND_COMPENSATION:
                 # what the servo takes: while the reference moves, its target centred on the
                 # wanted angle (deadband.py)
@@ -407,7 +411,14 @@ class ControlLoop:
         else:
             est.command(now, phx, phy)
         zx, zy = self.zero_offset
-        return servo_command(phx + zx, phy + zy), self._record(now, present, phx, phy, pred)
+        # the servo train's play and, at rest, its deadband (actuator.py; while the reference
+        # moves the deadband compensator has it); the estimator has the plate's angle
+        sx, sy = self.backlash.command(phx, phy, self.controller.phi_max)
+        if state is _S_BAL and not moving:
+            dz = self.dither.offset(now)
+            sx += dz
+            sy += dz
+        return servo_command(sx + zx, sy + zy), self._record(now, present, phx, phy, pred)
 
     def _to_plate(self, frame):
         """A BALL frame in the plate's axes (``sensor.axes`` undone)."""

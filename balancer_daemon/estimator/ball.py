@@ -11,6 +11,7 @@ exactly, so between two instants
     xi_k+1 = F xi_k + B u_k + w_k,   F = [[1, dt], [0, 1]],  B = [[dt^2/2], [dt]]
     u_k    = forward_model(mean servo angle over the step, x'_k)            (m/s^2)
              + plate_rate_accel(x_k, servo angle, its rate)        (plate_rate_model)
+             + b_k, a slow acceleration bias (:mod:`.bias`, the controller cancels it)
     w_k ~ N(0, Q),  Q = Q_discrete_white_noise(2, dt, process_accel_std^2)
     z_k + r_ball theta_k = H xi_k + v_k,   H = [1, 0],  R = pitch^2/12 + measurement_std^2
 
@@ -57,6 +58,7 @@ from operator import attrgetter
 
 from ..model import InverseModel, RigParams
 from . import maneuver as _mv
+from .bias import AccelBias
 from .kalman import AxisKalman, both_finite, measurement_variance
 from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
@@ -160,6 +162,8 @@ class BallEstimator:
                                  self.scan_period_s)
         self.clock = SensorClock(tm.latency_s)
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
+        # a slow acceleration the model misses (plate off level, more rolling resistance)
+        self.bias = AccelBias.from_config(cfg)
         self.kx = AxisKalman(self.R)
         self.ky = AxisKalman(self.R)
         self.trace: list | None = None
@@ -297,6 +301,7 @@ class BallEstimator:
         if dx2 > k2 or dy2 > k2:
             _mv.widen(kx, ky, yx, sx, yy, sy, dx2 > k2, dy2 > k2, self.trace)
             self.maneuvers += 1
+        vx0, vy0 = kx.vel, ky.vel
         mx, my = self.measurement.update(kx, ky, zx + ox, zy + oy)
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
@@ -306,6 +311,8 @@ class BallEstimator:
             self._start(now, t, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
             self.status = _INITIALIZED
             return self.status
+        if track.consistent_frames >= ACQUIRE_FRAMES:
+            self.bias.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
         track.accept()
         self.status = _ACCEPTED
         return _ACCEPTED
@@ -316,6 +323,10 @@ class BallEstimator:
         dt = t1 - t0
         kx, ky = self.kx, self.ky
         ux, uy = self.process_model.accel(t0, t1, kx.pos, kx.vel, ky.pos, ky.vel)
+        # plus the slow acceleration the model misses (bias.py)
+        b = self.bias
+        ux += b.x
+        uy += b.y
         kx.predict(dt, ux, self.accel_var)
         ky.predict(dt, uy, self.accel_var)
         self.t_filter = t1
@@ -379,8 +390,9 @@ class BallEstimator:
         pm.catch_up(t)
         kx, ky = self.kx, self.ky
         pr = self.predictor
+        b = self.bias
         ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                          kx.vel - pm.oxd, ky.vel - pm.oyd)
+                          kx.vel - pm.oxd, ky.vel - pm.oyd, b.x, b.y)
         self.predicted_xi = pr.xi
         return ball
 
