@@ -27,6 +27,8 @@ acquired.  The bias is a property of the rig, not of the ball: it survives a bal
 
 from __future__ import annotations
 
+from operator import attrgetter
+
 __all__ = ["AccelBias", "STILL_SPEED_M_S", "STILL_FOR_S", "CONFIRM_S"]
 
 #: An axis learns only while its ball has been slower than this (m/s) ...
@@ -121,13 +123,9 @@ class AccelBias:
         """The observer learns at all (``tau > 0``)."""
         return self._gain > 0.0
 
-    @property
-    def x(self) -> float:
-        return self._ax.b
-
-    @property
-    def y(self) -> float:
-        return self._ay.b
+    # the bias per axis, m/s^2 (C-level getters: read six times per tick)
+    x = property(attrgetter("_ax.b"))
+    y = property(attrgetter("_ay.b"))
 
     def reset(self) -> None:
         """Forget the bias (a new rig), how long the ball has been still, what is pending."""
