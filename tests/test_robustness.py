@@ -109,7 +109,7 @@ def test_the_linear_delay_margin_sits_between_the_held_and_the_moved_ball(cfg):
     """design's linear delay margin (phase margin / crossover; 155 ms with the shipped
     gains) against the lock-step simulation: a ball held near the centre is lost somewhat
     beyond it (195 ms: the quantised loop's oscillation grows with the dead time instead of
-    diverging), the planned step and the released ball at about half (72 ms: what
+    diverging), the planned step and the released ball at about half (75 ms: what
     ``design --dead-time-range`` simulates)."""
     from balancer_daemon.design import analyse_gains
     c = cfg.controller
