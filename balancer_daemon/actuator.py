@@ -34,6 +34,7 @@ frame a change the servo takes: its lag averages the square wave (``tau`` agains
 zone, and the ripple left on the ball is of the order of micrometres.
 
 The estimator is told the plate angle the controller asked for, never these commands.
+:class:`ServoOutput` composes the two with the believed level pose into the SERVO sent.
 Plain floats (per-tick path).
 """
 
@@ -41,7 +42,9 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["BacklashInverse", "DeadbandDither", "DITHER_CHOICES"]
+from firmware_protocol import servo_command
+
+__all__ = ["BacklashInverse", "DeadbandDither", "ServoOutput", "DITHER_CHOICES"]
 
 #: ``controller.deadband_dither``: always, never, or when the sensor resolves the dead zone
 #: (not on/off: YAML reads those as booleans).
@@ -159,3 +162,44 @@ class DeadbandDither:
         if a == 0.0 or not now - now == 0.0:
             return 0.0
         return a if math.floor(now * self.pwm_rate_hz) % 2 else -a
+
+
+class ServoOutput:
+    """The plate angle the loop wants -> the SERVO it sends.
+
+    The believed gear play is taken out (:class:`BacklashInverse`), the deadband dithered
+    while the ball is held at rest (:class:`DeadbandDither`), and the believed level pose
+    (``servo.zero_offset_rad``) added: the controller and the estimator work from level.
+
+    Parameters
+    ----------
+    backlash : BacklashInverse
+    dither : DeadbandDither
+    zero_offset_rad : (float, float)
+        Servo angles (x, y) at which the plate is level, rad.
+    """
+
+    __slots__ = ("backlash", "dither", "zero_x", "zero_y")
+
+    def __init__(self, backlash: BacklashInverse, dither: DeadbandDither,
+                 zero_offset_rad: tuple[float, float]):
+        self.backlash = backlash
+        self.dither = dither
+        self.zero_x, self.zero_y = (float(v) for v in zero_offset_rad)
+
+    @classmethod
+    def from_config(cls, cfg, alpha: float, zero_offset_rad: tuple[float, float]) -> "ServoOutput":
+        """From the config's servo and controller sections (``alpha`` in rad per m/s^2)."""
+        return cls(BacklashInverse.from_config(cfg), DeadbandDither.from_config(cfg, alpha),
+                   zero_offset_rad)
+
+    def command(self, now: float, phi_x: float, phi_y: float, limit: float, at_rest: bool):
+        """The :class:`~firmware_protocol.Servo` that puts the plate at ``(phi_x, phi_y)``
+        (rad from level; servo angles within ``+-limit`` before the level pose) at host
+        time ``now`` (s); ``at_rest``: the ball is balanced on a reference at rest (dither)."""
+        sx, sy = self.backlash.command(phi_x, phi_y, limit)
+        if at_rest:
+            dz = self.dither.offset(now)
+            sx += dz
+            sy += dz
+        return servo_command(sx + self.zero_x, sy + self.zero_y)

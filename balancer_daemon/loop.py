@@ -29,9 +29,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from firmware_protocol import Ball, Level, servo_command
+from firmware_protocol import Ball, Level
 
-from .actuator import BacklashInverse, DeadbandDither
+from .actuator import ServoOutput
 from .controller import Controller
 from .estimator import ACQUIRE_FRAMES, BallEstimator, FrameStatus
 from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_axis,
@@ -148,6 +148,15 @@ def _move_end(trajectory):
     return None
 
 
+def _in_plate_axes(axes, frame):
+    """A BALL frame in the plate's axes (``sensor.axes``, parsed, undone)."""
+    try:
+        x, y = sensor_to_plate(axes, float(frame.x_m), float(frame.y_m))
+    except (TypeError, ValueError, AttributeError):
+        return frame             # unreadable: the estimator counts it as missing
+    return Ball(frame.sensor_time_us, x, y, frame.ball_present, frame.beam_count, frame.seq)
+
+
 class ControlLoop:
     """The daemon's control loop: estimator + controller + supervisor, time injected.
 
@@ -197,10 +206,9 @@ class ControlLoop:
         # is added to every command (the controller and the estimator work from level)
         self.sensor_axes = parse_axes(cfg.sensor.axes)
         self._remap = self.sensor_axes != ((0, 1.0), (1, 1.0))
-        self.zero_offset = per_axis(cfg.servo.zero_offset_rad)
-        # ... and the believed gear play is taken out of every command reversal
-        self.backlash = BacklashInverse.from_config(cfg)
-        self.dither = DeadbandDither.from_config(cfg, self.model.alpha)
+        # ... and the believed gear play is taken out of every command reversal (actuator.py)
+        self.output = ServoOutput.from_config(cfg, self.model.alpha,
+                                              per_axis(cfg.servo.zero_offset_rad))
         self._jerk = getattr(self.trajectory, "jerk", None)
         # a kicked ball: met by its crossing times, brought back by a planned move
         self.recovery = KickRecovery.from_config(cfg) if cfg.controller.kick_recovery else None
@@ -328,7 +336,7 @@ class ControlLoop:
 
         est = self.estimator
         if self._remap and frame is not None:
-            frame = self._to_plate(frame)
+            frame = _in_plate_axes(self.sensor_axes, frame)
         status = est.process(now, frame)
         present = status in _BALL_SEEN
         ctl = self.controller
@@ -410,23 +418,10 @@ class ControlLoop:
             est.command(now, phx - a * ctl.pid_x.i, phy - a * ctl.pid_y.i)
         else:
             est.command(now, phx, phy)
-        zx, zy = self.zero_offset
         # the servo train's play and, at rest, its deadband (actuator.py; while the reference
         # moves the deadband compensator has it); the estimator has the plate's angle
-        sx, sy = self.backlash.command(phx, phy, self.controller.phi_max)
-        if state is _S_BAL and not moving:
-            dz = self.dither.offset(now)
-            sx += dz
-            sy += dz
-        return servo_command(sx + zx, sy + zy), self._record(now, present, phx, phy, pred)
-
-    def _to_plate(self, frame):
-        """A BALL frame in the plate's axes (``sensor.axes`` undone)."""
-        try:
-            x, y = sensor_to_plate(self.sensor_axes, float(frame.x_m), float(frame.y_m))
-        except (TypeError, ValueError, AttributeError):
-            return frame             # unreadable: the estimator counts it as missing
-        return Ball(frame.sensor_time_us, x, y, frame.ball_present, frame.beam_count, frame.seq)
+        servo = self.output.command(now, phx, phy, ctl.phi_max, state is _S_BAL and not moving)
+        return servo, self._record(now, present, phx, phy, pred)
 
     def _record(self, now: float, present: bool, phx: float, phy: float, pred) -> TelemetryRecord:
         est = self.estimator

@@ -1,4 +1,4 @@
-"""actuator: the backlash inverse and the deadband dither on the way to the servo."""
+"""actuator: the backlash inverse, the deadband dither and the SERVO they make."""
 
 from __future__ import annotations
 
@@ -6,7 +6,10 @@ import math
 
 import pytest
 
-from balancer_daemon.actuator import BacklashInverse, DeadbandDither
+from firmware_protocol import Servo
+
+from balancer_daemon.actuator import BacklashInverse, DeadbandDither, ServoOutput
+from balancer_daemon.model import InverseModel, RigParams
 from balancer_daemon.sim.servo import Backlash
 
 
@@ -68,3 +71,23 @@ def test_auto_dithers_only_a_sensor_that_resolves_the_dead_zone(cfg):
     fine_off = cfg.replace(**{"sensor.pitch_m": 0.0001, "controller.deadband_dither": "never"})
     assert not DeadbandDither.wanted(fine_off, alpha)
     assert DeadbandDither.from_config(fine_off, alpha).amplitude_rad == 0.0
+
+
+def test_servo_output_adds_play_dither_and_level_pose_in_that_order():
+    out = ServoOutput(BacklashInverse(0.010, 1.0), DeadbandDither(0.002, 50.0, True),
+                      (0.01, -0.02))
+    # rising from 0: +5 mrad of play; frame 1 of 50 Hz (odd): +1 mrad of dither; the pose
+    s = out.command(0.025, 0.002, -0.001, 0.25, at_rest=True)
+    assert isinstance(s, Servo)
+    assert (s.phi_x_rad, s.phi_y_rad) == pytest.approx((0.018, -0.025), abs=1e-15)
+    # moving: no dither; y held at the play's far side (-6 mrad)
+    s = out.command(0.045, 0.003, -0.001, 0.25, at_rest=False)
+    assert (s.phi_x_rad, s.phi_y_rad) == pytest.approx((0.018, -0.026), abs=1e-15)
+
+
+def test_servo_output_from_config_is_the_level_pose_alone_by_default(cfg):
+    """The reference rig: no play believed, its 2.5 mm cells do not resolve the dead zone."""
+    alpha = InverseModel.from_params(RigParams.from_config(cfg)).alpha
+    out = ServoOutput.from_config(cfg, alpha, (0.003, -0.004))
+    s = out.command(1.0, 0.1, -0.2, 0.25, at_rest=True)
+    assert (s.phi_x_rad, s.phi_y_rad) == (0.1 + 0.003, -0.2 - 0.004)
