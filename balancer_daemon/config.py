@@ -315,6 +315,11 @@ class DaemonConfig:
                                   "CPUSchedulingPolicy=fifo)", default=0, min=0, max=99)
     cpu_affinity: str = _key("", "CPUs the daemon pins itself to at start, e.g. \"1\" or "
                              "\"2,3\"; empty: any", default="", check=_cpus_problem)
+    cpu_latency_us: int = _key("us", "CPU latency QoS the daemon holds while it runs "
+                               "(/dev/cpu_dma_latency): 0 keeps idle CPUs polling instead of "
+                               "sleeping, so a frame never waits for a CPU to wake (a busy "
+                               "CPU when idle: power for latency); -1: ask nothing",
+                               default=-1, min=-1, max=1000000)
 
 
 @dataclass(frozen=True)

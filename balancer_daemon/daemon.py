@@ -411,15 +411,20 @@ def run_daemon_command(cfg, args) -> int:
 def _run_service(service: Service, cfg, url: str, args) -> int:
     from .outputs import write_csv_output
 
+    from . import cpu_latency
+
     for problem in apply_scheduling(cfg.daemon.realtime_priority, cfg.daemon.cpu_affinity):
         log.warning("%s", problem)
     sched, memory = realtime_report()
-    log.info("config %s (%s)", cfg.source, cfg.origin or "given")
-    log.info("controlling the rig at %s at %g Hz; %s; %s", url, cfg.controller.rate_hz, sched,
-             memory)
-    if sys.stderr.isatty():
-        print("balancer: Ctrl-C to stop", file=sys.stderr, flush=True)
-    code = service.run(args.duration)
+    with cpu_latency.held(cfg.daemon.cpu_latency_us) as (qos, problem):
+        if problem:
+            log.warning("%s", problem)
+        log.info("config %s (%s)", cfg.source, cfg.origin or "given")
+        log.info("controlling the rig at %s at %g Hz; %s; %s; %s", url, cfg.controller.rate_hz,
+                 sched, memory, cpu_latency.describe(qos, problem))
+        if sys.stderr.isatty():
+            print("balancer: Ctrl-C to stop", file=sys.stderr, flush=True)
+        code = service.run(args.duration)
     if args.csv and service.buffer is not None:
         write_csv_output(args.csv, service.buffer.records(), log.error)
     return code

@@ -29,6 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_latency import fifo_scheduling  # noqa: E402
+
+from balancer_daemon import cpu_latency  # noqa: E402
 from bench_loop import run as run_loop  # noqa: E402
 
 from balancer_daemon.config import load_config  # noqa: E402
@@ -131,10 +133,11 @@ def closed_loop(cfg, mode: str, realtime_s: float) -> None:
 
 def latency(cfg, seconds: float, fifo: int = LATENCY_FIFO_PRIORITY) -> None:
     off = cfg.replace(**{"sim.emulate_wire": False})
-    with fifo_scheduling(fifo) as sched:
+    # scheduled and with the CPU latency QoS (daemon.cpu_latency_us) as the unit runs the daemon
+    with fifo_scheduling(fifo) as sched, cpu_latency.held(off.daemon.cpu_latency_us) as qos:
         result = run_realtime(off, "circle", duration_s=seconds)
     m = score(off, "circle", result)
-    row("latency runs scheduled as", sched)
+    row("latency runs scheduled as", f"{sched}, {cpu_latency.describe(*qos)}")
     p99, mx, un = m.get("latency_ms_p99"), m.get("latency_ms_max"), m.get("frames_unanswered_pct")
     row("frame-to-command p50, ms (pty, wire off)", m.get("latency_ms_p50"))
     row("frame-to-command p99, ms (pty, wire off)", p99, "<= 0.5", p99 is not None and p99 <= 0.5)

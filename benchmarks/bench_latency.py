@@ -27,6 +27,7 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from balancer_daemon import cpu_latency  # noqa: E402
 from balancer_daemon.config import load_config  # noqa: E402
 from balancer_daemon.simulation import run_realtime, score  # noqa: E402
 
@@ -72,7 +73,7 @@ def fifo_scheduling(priority: int):
 def one_run(cfg, overrides: dict, fifo: int, seconds: float) -> dict:
     run_cfg = cfg.replace(**{"sim.emulate_wire": False, **overrides})
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
-    with fifo_scheduling(fifo):
+    with fifo_scheduling(fifo), cpu_latency.held(run_cfg.daemon.cpu_latency_us):
         result = run_realtime(run_cfg, "circle", duration_s=seconds)
     cpu1 = resource.getrusage(resource.RUSAGE_SELF)
     m = score(run_cfg, "circle", result)

@@ -102,3 +102,5 @@ daemon:
   telemetry_buffer_s: 30.0  # s      telemetry kept in memory (default 30)
   control_socket: /run/balancer/control.sock  # live-tuning socket, docs/CONTROL.md ("" = none)
   control_group: ""         #        group of the socket, mode 0660 ("" = the daemon's own)
+  cpu_latency_us: 0         # us     CPU latency QoS held while running: 0 = idle CPUs poll, a
+                            #        frame never waits for one to wake (busy CPUs; -1 = off, default)

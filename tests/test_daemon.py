@@ -449,6 +449,10 @@ def test_run_waits_on_permission_denied_and_says_so_once(capsys):
     err = capsys.readouterr().err
     assert code == 1                                        # waited, never reached the rig
     warn = [ln for ln in err.splitlines() if "WARNING" in ln]
+    # as nobody the CPU latency QoS device is refused too: said once, and the run goes on
+    qos = [ln for ln in warn if "daemon.cpu_latency_us" in ln]
+    assert len(qos) == 1 and "cannot open /dev/cpu_dma_latency" in qos[0]
+    warn = [ln for ln in warn if ln not in qos]
     assert len(warn) == 1 and f"permission denied on {path}" in warn[0]
     assert "group 'tty'" in warn[0] and "/etc/udev/rules.d/70-balancer.rules" in warn[0]
 
