@@ -78,13 +78,13 @@ RETURN_LAG_M = 0.005
 RETURN_ACCEL_FRACTION = 0.4
 #: From the kick's confirmation the ball is braked along a move planned with this fraction
 #: of the rig's acceleration and followable jerk (0: the linear loop brakes it alone).
-BRAKE_ACCEL_FRACTION = 0.0
-BRAKE_MODE = 0
-BRAKE_A0 = 1.0
+BRAKE_ACCEL_FRACTION = 0.9
+BRAKE_MODE = 2
+BRAKE_A0 = 0.2
 BRAKE_OVER = 1.0
 RETURN_FROM_ACCEL = False
 BRAKE_UNTIL = 0.1
-BRAKE_JERK_FRACTION = 1.0
+BRAKE_JERK_FRACTION = 0.9
 
 _IDLE, _BRACE, _KICK, _RETURN = 0, 1, 2, 3
 
