@@ -401,8 +401,6 @@ class ControlLoop:
             # the controller cancels the acceleration the model misses (estimator.bias)
             b = est.bias
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax - b.x, ay - b.y, pred)
-            if rec is not None:
-                rec.phi_last = (phx, phy)
             if DEADBAND_COMPENSATION:
                 # what the servo takes: while the reference moves, its target centred on the
                 # wanted angle (deadband.py)

@@ -76,15 +76,6 @@ RETURN_LAG_M = 0.005
 #: a faster return lands the ball off target (the estimator lags a fast move by about a
 #: cell) and resettles later.
 RETURN_ACCEL_FRACTION = 0.4
-#: From the kick's confirmation the ball is braked along a move planned with this fraction
-#: of the rig's acceleration and followable jerk (0: the linear loop brakes it alone).
-BRAKE_ACCEL_FRACTION = 0.9
-BRAKE_MODE = 2
-BRAKE_A0 = 0.2
-BRAKE_OVER = 1.0
-RETURN_FROM_ACCEL = False
-BRAKE_UNTIL = 0.1
-BRAKE_JERK_FRACTION = 0.9
 
 _IDLE, _BRACE, _KICK, _RETURN = 0, 1, 2, 3
 
@@ -97,19 +88,6 @@ def crossing_speed_var(pitch_m: float, span_s: float, scan_s: float) -> float:
     """
     # var(v) = (pitch / T^2)^2 * 2 scan^2 / 12
     return (pitch_m / (span_s * span_s)) ** 2 * scan_s * scan_s / 6.0
-
-
-def _stop_distance(v: float, lim: MoveLimits) -> float:
-    """Signed distance a ball at ``v`` (m/s) from zero acceleration needs to stop within
-    ``lim`` (m): jerk-limited, trapezoidal when ``|v| > A^2 / J``."""
-    s, A, J = abs(v), lim.accel_m_s2, lim.jerk_m_s3
-    if s * J <= A * A:
-        # d = v sqrt(v / J)        (triangular acceleration, peak sqrt(v J))
-        d = s * math.sqrt(s / J)
-    else:
-        # d = v^2 / (2 A) + v A / (2 J)
-        d = s * s / (2.0 * A) + s * A / (2.0 * J)
-    return math.copysign(d, v)
 
 
 class CrossingTracker:
@@ -212,17 +190,13 @@ class KickRecovery:
     """
 
     def __init__(self, pitch_m: float, scan_s: float, limits: MoveLimits,
-                 brace_accel_m_s2: float = BRACE_ACCEL_M_S2,
-                 brake_limits: MoveLimits | None = None):
+                 brace_accel_m_s2: float = BRACE_ACCEL_M_S2):
         self.pitch = float(pitch_m)
         self.scan_s = float(scan_s)
         self.limits = limits
-        self.brake_limits = brake_limits
         self.brace_accel = float(brace_accel_m_s2)
         self.axes = (_Axis(pitch_m), _Axis(pitch_m))
         self.kicks = self.braces = self.returns = 0
-        self.phi_last = (0.0, 0.0)
-        self.alpha = 0.0
 
     @classmethod
     def from_config(cls, cfg) -> "KickRecovery":
@@ -233,13 +207,8 @@ class KickRecovery:
         rl = RigLimits.from_config(cfg)
         f = RETURN_ACCEL_FRACTION
         lim = MoveLimits(f * rl.accel_max_m_s2, f * rl.jerk_follow_m_s3)
-        fb = BRAKE_ACCEL_FRACTION
-        brake = (MoveLimits(fb * rl.accel_max_m_s2, BRAKE_JERK_FRACTION * rl.jerk_max_m_s3)
-                 if fb > 0 else None)
-        out = cls(cfg.sensor.pitch_m, 1.0 / cfg.sensor.scan_rate_hz, lim,
-                  cfg.controller.kick_brace_m_s2, brake)
-        out.alpha = rl.alpha
-        return out
+        return cls(cfg.sensor.pitch_m, 1.0 / cfg.sensor.scan_rate_hz, lim,
+                   cfg.controller.kick_brace_m_s2)
 
     def reset(self) -> None:
         """Forget both axes (ball lost, new ball, a new trajectory)."""
@@ -273,7 +242,7 @@ class KickRecovery:
             ax.state, ax.accel = _IDLE, 0.0             # no second crossing: a drift
             st = _IDLE
         elif st == _KICK and t - ax.t1 > KICK_S:
-            ax.state, ax.profile = _IDLE, None                          # never turned: the loop's again
+            ax.state = _IDLE                            # never turned: the loop's again
             st = _IDLE
         if d == 0 or st == _RETURN:
             return                  # (a returning ball's crossings are its move's feedback)
@@ -345,56 +314,12 @@ class KickRecovery:
             if not at_rest:
                 ax.state, ax.profile = _IDLE, None       # the reference moves: its loop's job
                 continue
-            if st == _KICK and BRAKE_MODE == 2 and self.brake_limits is not None:
-                x, v = pred[2 * i], pred[2 * i + 1]
-                if ax.profile is None:
-                    bl = self.brake_limits
-                    from .planner import _velocity_change, _displacement
-                    a0 = -ax.d * bl.accel_m_s2 * BRAKE_A0
-                    segs = _velocity_change(v, a0, 0.0, bl.accel_m_s2, bl.jerk_m_s3)
-                    ds = _displacement(segs, v, a0)[0]
-                    ax.profile = plan_axis(x, v, a0, x + ds * BRAKE_OVER, bl)
-                    ax.t0 = t_ref
-                p = ax.profile
-                tau = t_ref - ax.t0
-                if tau < p.duration_s:
-                    px, pv, _pa = p.at(tau)
-                    out[i], out[2 + i] = px, pv
-                    out[4 + i], out[6 + i] = p.at(tau + lead_s)[2], p.jerk_at(tau + lead_s)
-                    changed = True
-                    continue
-                ax.profile = None
             if st == _KICK:
                 x, v = pred[2 * i], pred[2 * i + 1]
-                if BRAKE_MODE == 2 and self.brake_limits is not None:
-                    pass
-                elif v * ax.d > RETURN_SPEED_FRACTION * ax.v:
-                    if self.brake_limits is None:
-                        continue                 # still braking on the true speed
-                    if BRAKE_MODE == 1:
-                        if v * ax.d <= BRAKE_UNTIL * ax.v:
-                            continue
-                        out[4 + i] -= ax.d * self.brake_limits.accel_m_s2
-                        changed = True
-                        continue
-                    if ax.profile is None:
-                        # brake now, at the rig's limits: a move from the predicted state
-                        ax.profile = plan_axis(x, v, 0.0, ref[i], self.brake_limits)
-                        ax.t0 = t_ref
-                    p = ax.profile
-                    tau = t_ref - ax.t0
-                    if p.x1 != ref[i]:
-                        ax.state, ax.profile = _IDLE, None
-                        continue
-                    px, pv, _pa = p.at(tau)
-                    pa = p.at(tau + lead_s)[2]
-                    out[i], out[2 + i], out[4 + i], out[6 + i] = (px, pv, pa,
-                                                                  p.jerk_at(tau + lead_s))
-                    changed = True
-                    continue
+                if v * ax.d > RETURN_SPEED_FRACTION * ax.v:
+                    continue                     # still braking on the true speed
                 # the ball has turned: the fastest way back to the resting reference
-                a0 = self.phi_last[i] / self.alpha if (RETURN_FROM_ACCEL and self.alpha) else 0.0
-                ax.profile = plan_axis(x, v, a0, ref[i], self.limits)
+                ax.profile = plan_axis(x, v, 0.0, ref[i], self.limits)
                 ax.t0, ax.state = t_ref, _RETURN
                 self.returns += 1
             p = ax.profile
