@@ -38,6 +38,7 @@ from firmware_protocol import (
     encode,
 )
 from cobs import cobs
+from link_frames import identify  # tests/link_frames.py
 
 
 class FakeClock:
@@ -53,15 +54,6 @@ class FakeClock:
 
     def sleep_until(self, t: float) -> None:  # for wait_ready: virtual time, no sleeping
         self.t = max(self.t, t)
-
-
-def identify(**changes) -> Identify:
-    fields = dict(protocol_version=PROTOCOL_VERSION, schema_hash=SCHEMA_HASH,
-                  firmware_build=0x00010203, grid_pitch_m=0.0025, grid_beams_x=40,
-                  grid_beams_y=40, servo_angle_max_rad=0.6, servo_slew_max_rad_s=6.0,
-                  watchdog_s=0.1, scan_rate_hz=200.0)
-    fields.update(changes)
-    return Identify(**fields)
 
 
 class FakePort:

@@ -8,8 +8,9 @@ from balancer_daemon.link_events import EventLog
 from balancer_daemon.link_session import LinkState, Session
 from balancer_daemon.link_tx import Transmitter
 from balancer_daemon.reconnect import ReconnectPolicy
-from firmware_protocol import (PROTOCOL_VERSION, SCHEMA_HASH, Ball, Boot, FrameDecoder, Heartbeat,
+from firmware_protocol import (PROTOCOL_VERSION, Ball, Boot, FrameDecoder, Heartbeat,
                                Hello, Identify, Servo)
+from link_frames import identify  # tests/link_frames.py
 
 
 class Port:
@@ -27,15 +28,6 @@ class Port:
 
     def close(self):
         pass
-
-
-def identify(**changes) -> Identify:
-    fields = dict(protocol_version=PROTOCOL_VERSION, schema_hash=SCHEMA_HASH,
-                  firmware_build=0x00010203, grid_pitch_m=0.0025, grid_beams_x=40,
-                  grid_beams_y=40, servo_angle_max_rad=0.6, servo_slew_max_rad_s=6.0,
-                  watchdog_s=0.1, scan_rate_hz=200.0)
-    fields.update(changes)
-    return Identify(**fields)
 
 
 def ball(seq: int) -> Ball:
