@@ -201,6 +201,11 @@ class EstimatorConfig:
                                        min=0, max=60)
     bias_limit_m_s2: float = _key("m/s^2", "clamp on the acceleration bias per axis",
                                   default=0.5, min=0)
+    dead_time_adapt: bool = _key("", "learn the dead time beyond the believed one online "
+                                 "(from the filter's innovations) and predict across it",
+                                 default=False)
+    dead_time_adapt_max_s: float = _key("s", "largest extra dead time the online observer "
+                                        "may learn", default=0.1, min=0, max=0.3)
 
 
 @dataclass(frozen=True)

@@ -195,7 +195,6 @@ class ControlLoop:
         self.supervisor = Supervisor(State.DISCONNECTED)
         self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
         self.t0 = float(t0)
-        self.preview_s = self.estimator.actuator_delay_s
         self.ff_lead_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0 + FF_EXTRA_LEAD_S
         self.ticks = 0
         self.last_error = ""
@@ -216,6 +215,11 @@ class ControlLoop:
         self.replanner = Replanner(planning_limits(cfg))
         self._end = _move_end(self.trajectory)
         self.deadband = DeadbandCompensator(cfg.servo.deadband_rad)
+
+    @property
+    def preview_s(self) -> float:
+        """How far ahead of ``now`` a command takes effect, s (the estimator's belief)."""
+        return self.estimator.actuator_delay_s
 
     # ------------------------------------------------------------------ link events
     def link_handshaking(self, now: float) -> None:
@@ -370,7 +374,8 @@ class ControlLoop:
                 self.recovery.observe(est, est.t_filter, est.z_x, est.z_y)
             pred = est.predict_ahead(now)
             sample = self._sample
-            t_ref = now - self.t0 + self.preview_s
+            # (the estimator's actuator delay: it moves if the dead time is learnt online)
+            t_ref = now - self.t0 + est.actuator_delay_s
             rx, ry, rvx, rvy, ax, ay = sample(t_ref)
             if not self._is_hold:
                 t_ff = t_ref + self.ff_lead_s

@@ -59,6 +59,7 @@ from operator import attrgetter
 from ..model import InverseModel, RigParams
 from . import maneuver as _mv
 from .bias import AccelBias
+from .delay import DeadTimeObserver
 from .kalman import AxisKalman, both_finite, measurement_variance
 from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
@@ -164,6 +165,10 @@ class BallEstimator:
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
         # a slow acceleration the model misses (plate off level, more rolling resistance)
         self.bias = AccelBias.from_config(cfg)
+        # the dead time beyond the believed one, learnt online (None: off); it moves
+        # actuator_delay_s (delay.py)
+        self.delay = DeadTimeObserver.from_config(cfg, self.model.alpha, tm.actuator_delay_s,
+                                                  self.R)
         self.kx = AxisKalman(self.R)
         self.ky = AxisKalman(self.R)
         self.trace: list | None = None
@@ -303,6 +308,7 @@ class BallEstimator:
             self.maneuvers += 1
         vx0, vy0 = kx.vel, ky.vel
         mx, my = self.measurement.update(kx, ky, zx + ox, zy + oy)
+        dl = self.delay
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
                                _snapshot(ky, my is not None)))
@@ -311,6 +317,11 @@ class BallEstimator:
             self._start(now, t, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
             self.status = _INITIALIZED
             return self.status
+        if dl is not None:
+            # learn from a tracked ball's innovations, not from a manoeuvre's
+            dl.updated(kx, ky, yx, yy, mx is not None, my is not None,
+                       track.consistent_frames >= ACQUIRE_FRAMES and dx2 <= k2 and dy2 <= k2)
+            self.actuator_delay_s = self.timing.actuator_delay_s + dl.d
         if track.consistent_frames >= ACQUIRE_FRAMES:
             self.bias.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
         track.accept()
@@ -330,6 +341,9 @@ class BallEstimator:
         kx.predict(dt, ux, self.accel_var)
         ky.predict(dt, uy, self.accel_var)
         self.t_filter = t1
+        if self.delay is not None:
+            s = self.servo
+            self.delay.predicted(dt, s.px, s.py)
         if self.trace is not None:
             self.trace.append(("predict", dt, ux, uy, self.accel_var,
                                (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
@@ -354,6 +368,8 @@ class BallEstimator:
         self.t_filter = t
         self.initialized = True
         self.track.started(now)
+        if self.delay is not None:
+            self.delay.restart()
         if self.trace is not None:
             self.trace.append(("init", self.kx.pos, self.ky.pos, self.kx.vel, self.ky.vel,
                                self.R, v_var))
