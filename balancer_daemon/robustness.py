@@ -19,7 +19,7 @@ from .model import per_axis
 from .sim.scenarios import get_scenario
 from .simulation import run_lockstep, score
 
-__all__ = ["Variant", "VARIANTS", "FINER_SENSORS", "DECLARED_BACKLASH", "robustness_row", "robustness_table",
+__all__ = ["Variant", "VARIANTS", "FINER_SENSORS", "DECLARED_BACKLASH", "DEAD_TIME_ADAPT", "robustness_row", "robustness_table",
            "level_offset_removal_s", "format_table", "simulated_delay_margin_s",
            "small_signal_delay_margin_s", "nudge_grows", "check_range",
            "tradeoff", "format_tradeoff", "design_check", "parse_range"]
@@ -37,16 +37,20 @@ class Variant:
         callables of the config, for "2x" differences).
     declared : bool
         The daemon is told too (a finer sensor is declared in its config).
+    daemon : dict
+        Dotted overrides of the daemon's own settings only (an observer switched on).
     """
 
     name: str
     plant: dict
     declared: bool = False
+    daemon: dict = dataclasses.field(default_factory=dict)
 
     def configs(self, cfg):
         over = {k: (v(cfg) if callable(v) else v) for k, v in self.plant.items()}
         plant = cfg.replace(**over)
-        return (plant if self.declared else cfg), plant
+        daemon = plant if self.declared else cfg
+        return (daemon.replace(**self.daemon) if self.daemon else daemon), plant
 
 
 def _lag(k: float):
@@ -78,6 +82,20 @@ FINER_SENSORS: tuple[Variant, ...] = (
     Variant("0.1 mm grid (declared)", {"sensor.pitch_m": 0.0001}, declared=True),
 )
 
+_PLUS_60 = {"servo.dead_time_s": _plus("servo.dead_time_s", 0.06)}
+_ADAPT = {"estimator.dead_time_adapt": True}
+
+#: The online dead-time observer (``estimator.dead_time_adapt``) on, on the rows it is for.
+DEAD_TIME_ADAPT: tuple[Variant, ...] = (
+    Variant("the reference rig, dead-time observer on", {}, daemon=_ADAPT),
+    Variant("+30 ms dead time, observer on",
+            {"servo.dead_time_s": _plus("servo.dead_time_s", 0.03)}, daemon=_ADAPT),
+    Variant("+60 ms dead time, observer on", _PLUS_60, daemon=_ADAPT),
+    Variant("servo lag 2x, observer on", {"servo.time_constant_s": _lag(2.0)}, daemon=_ADAPT),
+    Variant("plate 0.02 rad off level, observer on", {"servo.zero_offset_rad": [0.02, 0.02]},
+            daemon=_ADAPT),
+)
+
 #: The play declared and taken out of the commands (``controller.backlash_compensation``).
 DECLARED_BACKLASH = Variant("0.015 rad backlash (declared, compensated)",
                             {"servo.backlash_rad": 0.015,
@@ -94,7 +112,7 @@ def robustness_row(cfg, variant: Variant, seed: int | None = None) -> dict:
             "ball_lost": bool(step["ball_lost"] or hold["ball_lost"])}
 
 
-def robustness_table(cfg, variants=VARIANTS + FINER_SENSORS + (DECLARED_BACKLASH,),
+def robustness_table(cfg, variants=VARIANTS + FINER_SENSORS + (DECLARED_BACKLASH,) + DEAD_TIME_ADAPT,
                      seed: int | None = None) -> list[dict]:
     return [robustness_row(cfg, v, seed) for v in variants]
 

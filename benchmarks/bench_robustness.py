@@ -38,6 +38,9 @@ def main() -> int:
           f"{'never (20 s)' if t == float('inf') else f'{t:.1f} s'}")
     print(f"estimator.bias_time_constant_s {cfg.estimator.bias_time_constant_s:g} s (0: no "
           "bias observer); the trade-offs of the gains and of the observer are in README")
+    e = cfg.estimator
+    print(f"estimator.dead_time_adapt {str(e.dead_time_adapt).lower()} (max "
+          f"{e.dead_time_adapt_max_s:g} s); the rows 'observer on' switch it on in the daemon")
     print(f"({time.perf_counter() - wall:.1f} s wall)")
     return 0
 

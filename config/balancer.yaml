@@ -67,6 +67,8 @@ estimator:
   plate_rate_model: true       #        the turning plate flings the ball from its hinge (default true)
   bias_time_constant_s: 0.7    # s      slow acceleration-bias observer (plate off level, rolling resistance); 0 = off (default 0)
   bias_limit_m_s2: 0.5         # m/s^2  clamp on that bias per axis (default 0.5)
+  dead_time_adapt: false       #        learn the dead time beyond the believed one online and predict across it (default false)
+  dead_time_adapt_max_s: 0.1   # s      largest extra dead time it may learn (default 0.1)
 
 controller:
   rate_hz: 200.0            # Hz     control rate (default 200)

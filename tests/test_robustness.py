@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from balancer_daemon import cli
-from balancer_daemon.robustness import (DECLARED_BACKLASH, FINER_SENSORS, VARIANTS, _keeps_ball,
+from balancer_daemon.robustness import (DEAD_TIME_ADAPT, DECLARED_BACKLASH, FINER_SENSORS, VARIANTS,
+                                        _keeps_ball,
                                         format_table, level_offset_removal_s, nudge_grows,
                                         parse_range, robustness_row, robustness_table,
                                         simulated_delay_margin_s, small_signal_delay_margin_s)
@@ -98,10 +99,27 @@ def test_design_with_a_bad_range_is_one_line(capsys):
     assert "--dead-time-range must be LO,HI" in err and len(err.strip().splitlines()) == 1
 
 
+def test_an_observer_row_changes_the_daemon_only(cfg):
+    v = {x.name: x for x in DEAD_TIME_ADAPT}["+60 ms dead time, observer on"]
+    daemon, plant = v.configs(cfg)
+    assert daemon.estimator.dead_time_adapt and not plant.estimator.dead_time_adapt
+    assert daemon.servo.dead_time_s == cfg.servo.dead_time_s
+    assert plant.servo.dead_time_s == pytest.approx(cfg.servo.dead_time_s + 0.06)
+
+
+def test_the_dead_time_observer_calms_the_hold_at_plus_60_ms(cfg):
+    """The released ball on a rig with 60 ms the daemon does not know: without the observer
+    it oscillates (several mm RMS); with it, the learnt delay brings it to about 0.5 mm."""
+    off = robustness_row(cfg, VARIANTS[2])
+    on = robustness_row(cfg, {x.name: x for x in DEAD_TIME_ADAPT}["+60 ms dead time, observer on"])
+    assert not on["ball_lost"]
+    assert on["hold_rms_mm"] < 1.0 < 2.0 < off["hold_rms_mm"]
+
+
 @pytest.mark.slow
 def test_the_whole_table_runs(cfg):
     rows = robustness_table(cfg)
-    assert len(rows) == len(VARIANTS) + len(FINER_SENSORS) + 1
+    assert len(rows) == len(VARIANTS) + len(FINER_SENSORS) + 1 + len(DEAD_TIME_ADAPT)
     assert not rows[0]["ball_lost"] and rows[0]["settling_time_s"] < 0.6
 
 

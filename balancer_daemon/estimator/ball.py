@@ -321,7 +321,7 @@ class BallEstimator:
             # learn from a tracked ball's innovations, not from a manoeuvre's
             dl.updated(kx, ky, yx, yy, mx is not None, my is not None,
                        track.consistent_frames >= ACQUIRE_FRAMES and dx2 <= k2 and dy2 <= k2)
-            self.actuator_delay_s = self.timing.actuator_delay_s + dl.d
+            self.actuator_delay_s = self.timing.actuator_delay_s + dl.applied
         if track.consistent_frames >= ACQUIRE_FRAMES:
             self.bias.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
         track.accept()

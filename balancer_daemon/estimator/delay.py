@@ -36,19 +36,24 @@ from __future__ import annotations
 import math
 
 __all__ = ["DeadTimeObserver", "FORGET_S", "P_MAX_S2", "STEP_MAX_S", "CLIP_SIGMA",
-           "MOVING_M_S"]
+           "MOVING_M_S", "APPLY_ON_S", "APPLY_OFF_S"]
 
 #: Memory of the least squares: information older than this (s) is forgotten.
 FORGET_S = 2.0
 #: Cap on the variance of the estimate, s^2: how fast a fresh excitation may move it.
-P_MAX_S2 = 0.02 ** 2
+P_MAX_S2 = 0.08 ** 2
 #: Largest change of the belief in one update, s.
-STEP_MAX_S = 0.0005
+STEP_MAX_S = 0.002
 #: An innovation counts up to this many standard deviations.
 CLIP_SIGMA = 3.0
+#: The estimate is applied (the model runs on it) once it is beyond this (s) ...
+APPLY_ON_S = 0.02
+#: ... and no longer once it is back within this (s): a rig that matches its config keeps
+#: the config's delay exactly, the estimate's noise is not in the loop.
+APPLY_OFF_S = 0.01
 #: An axis learns only while its ball moves faster than this (m/s): the reading of a ball
 #: at rest is off its cell's centre by the same amount frame after frame, not noise.
-MOVING_M_S = 0.04
+MOVING_M_S = 0.02
 
 
 class DeadTimeObserver:
@@ -66,13 +71,15 @@ class DeadTimeObserver:
         The rig's ``alpha`` (rad per m/s^2): servo angle per ball acceleration.
     noise_var_m2 : float
         The variance of a reading about the ball's position (m^2): quantisation and noise.
-    forget_s, p_max_s2, step_max_s, clip_sigma, moving_m_s : float
+    forget_s, p_max_s2, step_max_s, clip_sigma, moving_m_s, apply_on_s, apply_off_s : float
         See the module constants.
 
     Attributes
     ----------
     d : float
         The estimate, s (0 at the start: the config is believed).
+    applied : float
+        The part of it the model runs on, s.
     P : float
         Its variance, s^2.
     updates : int
@@ -80,12 +87,13 @@ class DeadTimeObserver:
     """
 
     __slots__ = ("max_s", "min_s", "lam", "p_max", "step_max", "clip", "_ainv", "d", "P",
-                 "updates", "var", "moving", "_spx", "_svx", "_spy", "_svy", "_phx", "_phy")
+                 "updates", "var", "moving", "on_s", "off_s", "applied", "engaged", "_spx", "_svx", "_spy", "_svy", "_phx", "_phy")
 
     def __init__(self, max_s: float, min_s: float, period_s: float, alpha: float,
                  noise_var_m2: float, forget_s: float = FORGET_S, p_max_s2: float = P_MAX_S2,
                  step_max_s: float = STEP_MAX_S, clip_sigma: float = CLIP_SIGMA,
-                 moving_m_s: float = MOVING_M_S):
+                 moving_m_s: float = MOVING_M_S, apply_on_s: float = APPLY_ON_S,
+                 apply_off_s: float = APPLY_OFF_S):
         self.max_s = float(max_s)
         self.min_s = min(0.0, float(min_s))
         # lambda = 1 - period / memory
@@ -94,6 +102,10 @@ class DeadTimeObserver:
         self.step_max = float(step_max_s)
         self.clip = float(clip_sigma)
         self.moving = float(moving_m_s)
+        self.on_s = float(apply_on_s)
+        self.off_s = float(apply_off_s)
+        self.applied = 0.0
+        self.engaged = False
         self._ainv = 1.0 / float(alpha)
         self.var = float(noise_var_m2)
         self.d = 0.0
@@ -164,7 +176,9 @@ class DeadTimeObserver:
         P, lam = self.P, self.lam
         # k = P psi / (lambda S + psi^2 P)
         k = P * psi / (lam * S + psi * psi * P)
-        step = k * e
+        # the model runs on the applied belief A: e ~ psi (d - A), so the innovation the
+        # estimate expects is psi (d_hat - A)
+        step = k * (e - psi * (self.d - self.applied))
         sm = self.step_max
         step = sm if step > sm else (-sm if step < -sm else step)
         d = self.d + step
@@ -173,3 +187,18 @@ class DeadTimeObserver:
         P = (P - k * psi * P) / lam
         self.P = self.p_max if P > self.p_max else P
         self.updates += 1
+        self._apply()
+
+    def _apply(self) -> None:
+        """Move the applied belief: on once the estimate is beyond ``apply_on_s``, back to 0
+        below ``apply_off_s``, by at most ``step_max_s`` an update."""
+        d, a = self.d, self.applied
+        if a == 0.0 and not -self.on_s < d < self.on_s:
+            self.engaged = True
+        elif -self.off_s < d < self.off_s:
+            self.engaged = False
+        target = d if self.engaged else 0.0
+        sm = self.step_max
+        step = target - a
+        step = sm if step > sm else (-sm if step < -sm else step)
+        self.applied = a + step
