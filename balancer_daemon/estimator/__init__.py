@@ -15,6 +15,7 @@ module                 concern
 :mod:`.plate_rate`     the turning plate's fling on the ball, in the process model
 :mod:`.maneuver`       optional covariance widening when the model missed a kick
 :mod:`.bias`           a slow acceleration bias the model misses (plate off level)
+:mod:`.delay`          the dead time the config does not know, learnt online
 =====================  ==================================================================
 """
 
