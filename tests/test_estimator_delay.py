@@ -19,9 +19,10 @@ ACCEL_VAR = 0.1 ** 2
 
 
 def run_axis(true_delay_s: float, seconds: float, amp_rad: float = 0.02, freq_hz: float = 1.0,
-             noise_m: float = 0.0005, seed: int = 1) -> DeadTimeObserver:
+             noise_m: float = 0.0005, seed: int = 1, accel_m_s2: float = 0.0) -> DeadTimeObserver:
     """One axis: a ball driven by ``phi(t - true_delay)`` (truth) and a filter driven by
-    ``phi(t - applied)`` (the observer's belief), readings with white noise."""
+    ``phi(t - applied)`` (the observer's belief), readings with white noise; the truth may
+    have a constant acceleration ``accel_m_s2`` the model misses."""
     rng = random.Random(seed)
     obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R)
     kf, ky = AxisKalman(R), AxisKalman(R)
@@ -37,7 +38,7 @@ def run_axis(true_delay_s: float, seconds: float, amp_rad: float = 0.02, freq_hz
         # truth: x'' = phi(t - d) / alpha  (semi-implicit, fine steps)
         for j in range(10):
             s = t - DT + (j + 0.5) * DT / 10
-            v += phi(s - true_delay_s) / ALPHA * DT / 10
+            v += (phi(s - true_delay_s) / ALPHA + accel_m_s2) * DT / 10
             x += v * DT / 10
         a_model = phi(t - 0.5 * DT - obs.applied) / ALPHA
         kf.predict(DT, a_model, ACCEL_VAR)
@@ -62,6 +63,13 @@ def test_a_rig_that_matches_its_config_keeps_the_configured_delay():
     obs = run_axis(0.0, 6.0)
     assert abs(obs.d) < APPLY_OFF_S
     assert obs.applied == 0.0
+
+
+def test_an_acceleration_the_model_misses_is_not_taken_for_a_delay():
+    """A plate off level: the truth accelerates by 0.02 m/s^2 more than the model says."""
+    obs = run_axis(0.0, 6.0, accel_m_s2=0.02)
+    assert abs(obs.d) < APPLY_OFF_S and obs.applied == 0.0
+    assert obs.bx == pytest.approx(0.02, abs=0.005)
 
 
 def test_a_ball_at_rest_teaches_nothing():
