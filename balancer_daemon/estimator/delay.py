@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["DeadTimeObserver", "FORGET_S", "P_MAX_S2", "STEP_MAX_S", "CLIP_SIGMA",
-           "MOVING_M_S", "APPLY_ON_S", "APPLY_OFF_S", "BIAS_STD_M_S2"]
+           "MOVING_M_S", "APPLY_ON_S", "APPLY_OFF_S", "BIAS_STD_M_S2", "WARMUP_S"]
 
 #: Memory of the least squares: information older than this (s) is forgotten.
 FORGET_S = 2.0
@@ -58,6 +58,9 @@ APPLY_ON_S = 0.02
 APPLY_OFF_S = 0.01
 #: Prior (and largest) standard deviation of the nuisance acceleration per axis, m/s^2.
 BIAS_STD_M_S2 = 0.03
+#: Nothing is learnt for this long (s) after the filter (re)starts: its first velocity is a
+#: guess, and the innovations while it converges correlate with everything.
+WARMUP_S = 0.25
 #: An axis learns only while its ball moves faster than this (m/s): the reading of a ball
 #: at rest is off its cell's centre by the same amount frame after frame, not noise.
 MOVING_M_S = 0.02
@@ -78,7 +81,8 @@ class DeadTimeObserver:
         The rig's ``alpha`` (rad per m/s^2): servo angle per ball acceleration.
     noise_var_m2 : float
         The variance of a reading about the ball's position (m^2): quantisation and noise.
-    forget_s, p_max_s2, step_max_s, clip_sigma, moving_m_s, apply_on_s, apply_off_s, bias_std_m_s2
+    forget_s, p_max_s2, step_max_s, clip_sigma, moving_m_s, apply_on_s, apply_off_s, \
+    bias_std_m_s2, warmup_s : float
         See the module constants.
 
     Attributes
@@ -97,13 +101,14 @@ class DeadTimeObserver:
 
     __slots__ = ("max_s", "min_s", "lam", "p_max", "b_max", "step_max", "clip", "moving", "on_s",
                  "off_s", "applied", "engaged", "_ainv", "var", "d", "bx", "by", "_P", "updates",
-                 "_phx", "_phy", "_sx", "_sy")
+                 "_phx", "_phy", "_sx", "_sy", "warmup_updates", "_wait")
 
     def __init__(self, max_s: float, min_s: float, period_s: float, alpha: float,
                  noise_var_m2: float, forget_s: float = FORGET_S, p_max_s2: float = P_MAX_S2,
                  step_max_s: float = STEP_MAX_S, clip_sigma: float = CLIP_SIGMA,
                  moving_m_s: float = MOVING_M_S, apply_on_s: float = APPLY_ON_S,
-                 apply_off_s: float = APPLY_OFF_S, bias_std_m_s2: float = BIAS_STD_M_S2):
+                 apply_off_s: float = APPLY_OFF_S, bias_std_m_s2: float = BIAS_STD_M_S2,
+                 warmup_s: float = WARMUP_S):
         self.max_s = float(max_s)
         self.min_s = min(0.0, float(min_s))
         # lambda = 1 - period / memory
@@ -124,6 +129,7 @@ class DeadTimeObserver:
         self._P = [self.p_max, 0.0, 0.0, self.b_max, 0.0, self.b_max]
         self.updates = 0
         self._phx = self._phy = None
+        self.warmup_updates = int(round(float(warmup_s) / float(period_s))) if period_s > 0 else 0
         self.restart()
 
     @classmethod
@@ -147,6 +153,7 @@ class DeadTimeObserver:
         # per axis [s_p, s_v] for the delay, [f_p, f_v] for a constant acceleration
         self._sx = [0.0, 0.0, 0.0, 0.0]
         self._sy = [0.0, 0.0, 0.0, 0.0]
+        self._wait = self.warmup_updates
 
     def predicted(self, dt: float, phi_x: float, phi_y: float) -> None:
         """The filter predicted across ``dt`` (s); ``phi_x, phi_y``: the modelled servo angle
@@ -170,6 +177,9 @@ class DeadTimeObserver:
         """A frame's measurement update: ``ex, ey`` the readings less the predicted positions
         (m); an axis that was updated moves its sensitivities with the gain it used
         (``kx.K0``, ``kx.K1``).  With ``learn``, ``d`` learns from ``ex, ey`` first."""
+        if self._wait > 0:
+            self._wait -= 1
+            learn = False
         if learn:
             mv = self.moving
             if not -mv < kx.vel < mv:
