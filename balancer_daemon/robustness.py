@@ -94,6 +94,7 @@ DEAD_TIME_ADAPT: tuple[Variant, ...] = (
     Variant("servo lag 2x, observer on", {"servo.time_constant_s": _lag(2.0)}, daemon=_ADAPT),
     Variant("plate 0.02 rad off level, observer on", {"servo.zero_offset_rad": [0.02, 0.02]},
             daemon=_ADAPT),
+    Variant("all of these at once, observer on", VARIANTS[-1].plant, daemon=_ADAPT),
 )
 
 #: The play declared and taken out of the commands (``controller.backlash_compensation``).
