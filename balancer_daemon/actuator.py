@@ -179,13 +179,16 @@ class ServoOutput:
         Servo angles (x, y) at which the plate is level, rad.
     """
 
-    __slots__ = ("backlash", "dither", "zero_x", "zero_y")
+    __slots__ = ("backlash", "dither", "zero_x", "zero_y", "_backlash", "_dither")
 
     def __init__(self, backlash: BacklashInverse, dither: DeadbandDither,
                  zero_offset_rad: tuple[float, float]):
         self.backlash = backlash
         self.dither = dither
         self.zero_x, self.zero_y = (float(v) for v in zero_offset_rad)
+        # the parts that are off are skipped, not called (per tick)
+        self._backlash = backlash.command if backlash.enabled else None
+        self._dither = dither.offset if dither.amplitude_rad != 0.0 else None
 
     @classmethod
     def from_config(cls, cfg, alpha: float, zero_offset_rad: tuple[float, float]) -> "ServoOutput":
@@ -197,9 +200,10 @@ class ServoOutput:
         """The :class:`~firmware_protocol.Servo` that puts the plate at ``(phi_x, phi_y)``
         (rad from level; servo angles within ``+-limit`` before the level pose) at host
         time ``now`` (s); ``at_rest``: the ball is balanced on a reference at rest (dither)."""
-        sx, sy = self.backlash.command(phi_x, phi_y, limit)
-        if at_rest:
-            dz = self.dither.offset(now)
+        backlash = self._backlash
+        sx, sy = (phi_x, phi_y) if backlash is None else backlash(phi_x, phi_y, limit)
+        if at_rest and self._dither is not None:
+            dz = self._dither(now)
             sx += dz
             sy += dz
         return servo_command(sx + self.zero_x, sy + self.zero_y)

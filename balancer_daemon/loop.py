@@ -216,6 +216,8 @@ class ControlLoop:
         self.replanner = Replanner(planning_limits(cfg))
         self._end = _move_end(self.trajectory)
         self.deadband = DeadbandCompensator(cfg.servo.deadband_rad)
+        # (no servo deadband: nothing to compensate, the call is skipped)
+        self._deadband_on = DEADBAND_COMPENSATION and self.deadband.db > 0.0
 
     # ------------------------------------------------------------------ link events
     def link_handshaking(self, now: float) -> None:
@@ -401,7 +403,7 @@ class ControlLoop:
             # the controller cancels the acceleration the model misses (estimator.bias)
             b = est.bias
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax - b.x, ay - b.y, pred)
-            if DEADBAND_COMPENSATION:
+            if self._deadband_on:
                 # what the servo takes: while the reference moves, its target centred on the
                 # wanted angle (deadband.py)
                 phx, phy = self.deadband.command(phx, phy, ctl.phi_max, moving)

@@ -45,6 +45,7 @@ __all__ = [
     "servo_from_tilt",
     "tilt_rate",
     "linkage_tilt",
+    "linkage_tilts",
     "linkage_sin_cos",
     "friction_phi_2d",
     "tilt_accel",
@@ -176,13 +177,23 @@ def linkage_tilt(phi_rad: float, phidot_rad_s: float, r_p: float, d: float
                  ) -> tuple[float, float]:
     """Plate tilt and tilt rate ``(theta, theta')`` (rad, rad/s) for a servo angle and rate.
 
-    The one home of the linkage formula; it takes the lengths ``r_p`` and ``d`` (m) as plain
-    floats so the per-tick callers can pass cached values (see :func:`tilt_from_servo`,
-    :func:`tilt_rate` for the :class:`RigParams` forms).
+    One axis of :func:`linkage_tilts`, which is the linkage formula's one home; it takes the
+    lengths ``r_p`` and ``d`` (m) as plain floats so the per-tick callers can pass cached
+    values (see :func:`tilt_from_servo`, :func:`tilt_rate` for the :class:`RigParams` forms).
     """
+    return linkage_tilts(phi_rad, phidot_rad_s, 0.0, 0.0, r_p, d)[:2]
+
+
+def linkage_tilts(phi_x: float, phidot_x: float, phi_y: float, phidot_y: float, r_p: float,
+                  d: float) -> tuple[float, float, float, float]:
+    """``(theta_x, theta_x', theta_y, theta_y')`` (rad, rad/s) for both axes' servo angles
+    and rates: the one home of the linkage formula, both axes in one call because the
+    per-tick callers (the estimator's rolling geometry, the plant) need both."""
     # theta = atan(r_p phi / d),  theta' = r_p d phi' / (d^2 + r_p^2 phi^2)
-    return (math.atan(r_p * phi_rad / d),
-            r_p * d * phidot_rad_s / (d * d + r_p * r_p * phi_rad * phi_rad))
+    atan = math.atan
+    rpd, dd, rr = r_p * d, d * d, r_p * r_p
+    return (atan(r_p * phi_x / d), rpd * phidot_x / (dd + rr * phi_x * phi_x),
+            atan(r_p * phi_y / d), rpd * phidot_y / (dd + rr * phi_y * phi_y))
 
 
 def linkage_sin_cos(phi_rad: float, kl: float) -> tuple[float, float, float]:
@@ -396,8 +407,7 @@ def plate_orientation(phi_x: float, phi_y: float, phidot_x: float, phidot_y: flo
                       p: RigParams) -> tuple[float, float, float, float, float, float, float]:
     """Tilts and plate angular velocity: (theta_x, theta_y, Omega_x, Omega_y, Omega_z, tx', ty')."""
     d, rp = p.d, p.r_p
-    tx, txd = linkage_tilt(phi_x, phidot_x, rp, d)
-    ty, tyd = linkage_tilt(phi_y, phidot_y, rp, d)
+    tx, txd, ty, tyd = linkage_tilts(phi_x, phidot_x, phi_y, phidot_y, rp, d)
     return tx, ty, -tyd, txd * math.cos(ty), txd * math.sin(ty), txd, tyd
 
 
@@ -447,8 +457,7 @@ def plant_derivatives(t: float, state: Sequence[float], u: Sequence[float], p: R
     """
     x, y, px, py, s = state
     d, rp, r, g, m, half_L, b, mu_mg, eps, k_drag = p._plant_constants
-    tx, txd = linkage_tilt(u[0], u[2], rp, d)
-    ty, tyd = linkage_tilt(u[1], u[3], rp, d)
+    tx, txd, ty, tyd = linkage_tilts(u[0], u[2], u[1], u[3], rp, d)
     ctx, stx, cty, sty = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
     ox, oy, oz = -tyd, txd * cty, txd * sty
     uu = x - half_L

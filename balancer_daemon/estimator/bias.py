@@ -40,11 +40,16 @@ CONFIRM_S = 0.1
 
 
 class _AxisLearner:
-    """One axis: stillness count, the corrections waiting for confirmation, the bias."""
+    """One axis: stillness count, the corrections waiting for confirmation, the bias (the
+    settings of its :class:`AccelBias` copied in: :meth:`learn` is per update and axis)."""
 
-    __slots__ = ("b", "still", "wait", "n_wait", "i")
+    __slots__ = ("b", "still", "wait", "n_wait", "i", "still_speed", "still_updates", "gain",
+                 "limit")
 
-    def __init__(self, n_confirm: int):
+    def __init__(self, n_confirm: int, still_speed: float = STILL_SPEED_M_S,
+                 still_updates: int = 0, gain: float = 0.0, limit: float = 0.0):
+        self.still_speed, self.still_updates = still_speed, still_updates
+        self.gain, self.limit = gain, limit
         self.b = 0.0
         self.still = 0
         self.wait = [0.0] * n_confirm
@@ -57,19 +62,32 @@ class _AxisLearner:
             self.wait = [0.0] * len(self.wait)
             self.n_wait = self.i = 0
 
-    def confirmed(self, dv: float) -> float:
-        """Queue ``dv``; return the correction that has now waited long enough (or 0)."""
+    def learn(self, dv: float, v: float) -> None:
+        """One update: the velocity correction ``x'_post - x'_prior`` and the velocity after
+        it (m/s)."""
+        sp = self.still_speed
+        if not (-sp < v < sp and dv - dv == 0.0):     # moving (or non-finite): start again
+            self.forget_pending()
+            return
+        self.still += 1
+        if self.still <= self.still_updates:
+            return
+        # queue dv; the correction that has now waited long enough (or 0) counts
         w = self.wait
         m = len(w)
         if m == 0:
-            return dv
-        i = self.i
-        old = w[i] if self.n_wait >= m else 0.0
-        w[i] = dv
-        self.i = i + 1 if i + 1 < m else 0
-        if self.n_wait < m:
-            self.n_wait += 1
-        return old
+            old = dv
+        else:
+            i = self.i
+            old = w[i] if self.n_wait >= m else 0.0
+            w[i] = dv
+            self.i = i + 1 if i + 1 < m else 0
+            if self.n_wait < m:
+                self.n_wait += 1
+        # b += dv / tau (the correction made confirm_updates ago), clipped to +-limit
+        b = self.b + old * self.gain
+        lim = self.limit
+        self.b = lim if b > lim else (-lim if b < -lim else b)
 
 
 class AccelBias:
@@ -129,26 +147,15 @@ class AccelBias:
 
     def reset(self) -> None:
         """Forget the bias (a new rig), how long the ball has been still, what is pending."""
-        self._ax = _AxisLearner(self.confirm_updates)
-        self._ay = _AxisLearner(self.confirm_updates)
+        args = (self.confirm_updates, self.still_speed, self.still_updates, self._gain,
+                self.limit)
+        self._ax = _AxisLearner(*args)
+        self._ay = _AxisLearner(*args)
 
     def learn(self, dvx: float, dvy: float, vx: float, vy: float) -> None:
         """One update: the velocity corrections ``x'_post - x'_prior`` and the velocities
         after it (m/s) per axis."""
         if self._gain == 0.0:
             return
-        self._learn_axis(self._ax, dvx, vx)
-        self._learn_axis(self._ay, dvy, vy)
-
-    def _learn_axis(self, a: _AxisLearner, dv: float, v: float) -> None:
-        sp = self.still_speed
-        if not (-sp < v < sp and dv - dv == 0.0):     # moving (or non-finite): start again
-            a.forget_pending()
-            return
-        a.still += 1
-        if a.still <= self.still_updates:
-            return
-        # b += dv / tau (the correction made confirm_updates ago), clipped to +-limit
-        b = a.b + a.confirmed(dv) * self._gain
-        lim = self.limit
-        a.b = lim if b > lim else (-lim if b < -lim else b)
+        self._ax.learn(dvx, vx)
+        self._ay.learn(dvy, vy)

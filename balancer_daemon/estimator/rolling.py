@@ -7,12 +7,12 @@ Tilting the plate by ``theta`` rolls it under the ball, which moves the ball by
     x = xi - r_ball theta(phi),   x' = xi' - r_ball theta'(phi, phi')
 
 with the servo's rate ``phi' = (c - phi) / tau`` of its first-order lag towards the command
-``c``.  The linkage itself is :func:`balancer_daemon.model.linkage_tilt`.
+``c``.  The linkage itself is :func:`balancer_daemon.model.linkage_tilts`.
 """
 
 from __future__ import annotations
 
-from ..model import linkage_tilt
+from ..model import linkage_tilts
 
 __all__ = ["RollingGeometry"]
 
@@ -40,11 +40,10 @@ class RollingGeometry:
                 ) -> tuple[float, float, float, float]:
         """``(r theta_x, r theta_x', r theta_y, r theta_y')`` (m, m/s) for the servo angles
         ``px, py`` and commands ``cx, cy`` in effect (rad): ``xi - x`` and ``xi' - x'``."""
-        rb, rp, d, tau = self.r_ball, self.r_p, self.d, self.tau_s
+        rb, tau = self.r_ball, self.tau_s
         if tau > 0.0:
-            thx, thdx = linkage_tilt(px, (cx - px) / tau, rp, d)
-            thy, thdy = linkage_tilt(py, (cy - py) / tau, rp, d)
+            thx, thdx, thy, thdy = linkage_tilts(px, (cx - px) / tau, py, (cy - py) / tau,
+                                                 self.r_p, self.d)
         else:
-            thx, thdx = linkage_tilt(px, 0.0, rp, d)
-            thy, thdy = linkage_tilt(py, 0.0, rp, d)
+            thx, thdx, thy, thdy = linkage_tilts(px, 0.0, py, 0.0, self.r_p, self.d)
         return rb * thx, rb * thdx, rb * thy, rb * thdy
