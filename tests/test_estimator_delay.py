@@ -19,10 +19,13 @@ ACCEL_VAR = 0.1 ** 2
 
 
 def run_axis(true_delay_s: float, seconds: float, amp_rad: float = 0.02, freq_hz: float = 1.0,
-             noise_m: float = 0.0005, seed: int = 1, accel_m_s2: float = 0.0) -> DeadTimeObserver:
+             noise_m: float = 0.0005, seed: int = 1, accel_m_s2: float = 0.0,
+             friction_m_s2: float = 0.0, moves: bool = False) -> DeadTimeObserver:
     """One axis: a ball driven by ``phi(t - true_delay)`` (truth) and a filter driven by
     ``phi(t - applied)`` (the observer's belief), readings with white noise; the truth may
-    have a constant acceleration ``accel_m_s2`` the model misses."""
+    have a constant acceleration ``accel_m_s2`` and a rolling resistance ``friction_m_s2``
+    (against the motion) the model misses.  With ``moves`` the servo angle is a train of
+    planned moves (the ball accelerated, braked, moved back) instead of a sine."""
     rng = random.Random(seed)
     obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R)
     kf, ky = AxisKalman(R), AxisKalman(R)
@@ -30,7 +33,12 @@ def run_axis(true_delay_s: float, seconds: float, amp_rad: float = 0.02, freq_hz
     ky.initialize(0.0, 0.0, R, 0.01)
 
     def phi(t):
-        return amp_rad * math.sin(2.0 * math.pi * freq_hz * t) if t > 0.0 else 0.0
+        if t <= 0.0:
+            return 0.0
+        if moves:
+            # quarters of a period: +, -, -, + (out and back, at rest at each end)
+            return amp_rad * (1.0, -1.0, -1.0, 1.0)[int(4.0 * freq_hz * t) % 4]
+        return amp_rad * math.sin(2.0 * math.pi * freq_hz * t)
 
     x = v = 0.0
     for k in range(int(seconds / DT)):
@@ -38,12 +46,13 @@ def run_axis(true_delay_s: float, seconds: float, amp_rad: float = 0.02, freq_hz
         # truth: x'' = phi(t - d) / alpha  (semi-implicit, fine steps)
         for j in range(10):
             s = t - DT + (j + 0.5) * DT / 10
-            v += (phi(s - true_delay_s) / ALPHA + accel_m_s2) * DT / 10
+            fr = -friction_m_s2 * math.tanh(v / 0.001)
+            v += (phi(s - true_delay_s) / ALPHA + accel_m_s2 + fr) * DT / 10
             x += v * DT / 10
         a_model = phi(t - 0.5 * DT - obs.applied) / ALPHA
         kf.predict(DT, a_model, ACCEL_VAR)
         ky.predict(DT, 0.0, ACCEL_VAR)
-        obs.predicted(DT, phi(t - obs.applied), 0.0)
+        obs.predicted(DT, phi(t - obs.applied), 0.0, kf.vel, 0.0)
         z = x + rng.gauss(0.0, noise_m)
         e = z - kf.pos
         kf.update(z)
@@ -67,7 +76,7 @@ def test_a_rig_that_matches_its_config_keeps_the_configured_delay():
 
 def test_an_acceleration_the_model_misses_is_not_taken_for_a_delay():
     """A plate off level: the truth accelerates by 0.02 m/s^2 more than the model says."""
-    obs = run_axis(0.0, 6.0, accel_m_s2=0.02)
+    obs = run_axis(0.0, 6.0, accel_m_s2=0.02, moves=True)
     assert abs(obs.d) < APPLY_OFF_S and obs.applied == 0.0
     assert obs.bx == pytest.approx(0.02, abs=0.005)
 
@@ -96,7 +105,7 @@ def test_the_estimate_stays_within_its_bounds():
 
 
 def test_the_applied_belief_switches_with_hysteresis_and_a_bounded_rate():
-    obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R, step_max_s=0.001)
+    obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R, step_max_s=0.001, engage_sigma=0.0)
     obs.d = 0.9 * APPLY_ON_S
     obs._apply()
     assert obs.applied == 0.0
@@ -113,6 +122,29 @@ def test_the_applied_belief_switches_with_hysteresis_and_a_bounded_rate():
     for _ in range(100):
         obs._apply()
     assert obs.applied == pytest.approx(0.0) and not obs.engaged
+
+
+def test_a_rolling_resistance_the_model_misses_is_not_taken_for_a_delay():
+    """Planned moves on a rig whose rolling resistance is 0.04 m/s^2 more than modelled."""
+    obs = run_axis(0.0, 6.0, friction_m_s2=0.04, moves=True)
+    assert abs(obs.d) < APPLY_OFF_S and obs.applied == 0.0
+    assert obs.c == pytest.approx(0.04, abs=0.015)
+    # with a dead time as well, the dead time is learnt
+    both = run_axis(0.06, 6.0, friction_m_s2=0.04, moves=True)
+    assert both.d == pytest.approx(0.06, abs=0.012)
+    # (without the regressor, the same moves teach about half the dead time)
+    blind = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R, friction_std_m_s2=0.0)
+    assert blind.c == 0.0 and blind._P[3][3] == 0.0
+
+
+def test_an_uncertain_estimate_is_not_applied():
+    obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R)       # at the start: P at its cap
+    obs.d = 0.05                                            # beyond apply_on_s, within 1 sigma
+    obs._apply()
+    assert obs.applied == 0.0 and not obs.engaged
+    obs._P[0][0] = (0.05 / 2.0) ** 2                        # two sigma
+    obs._apply()
+    assert obs.engaged and obs.applied > 0.0
 
 
 def test_the_estimator_builds_it_only_when_asked_and_moves_its_actuator_delay():

@@ -343,7 +343,7 @@ class BallEstimator:
         self.t_filter = t1
         if self.delay is not None:
             s = self.servo
-            self.delay.predicted(dt, s.px, s.py)
+            self.delay.predicted(dt, s.px, s.py, kx.vel, ky.vel)
         if self.trace is not None:
             self.trace.append(("predict", dt, ux, uy, self.accel_var,
                                (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))

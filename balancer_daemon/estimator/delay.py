@@ -22,15 +22,24 @@ and, with the innovation ``e = z - x_prior`` (the reading less the prediction, v
 recursive least squares with forgetting.  An acceleration the model misses (a plate off
 level) would otherwise be taken for a delay: each axis also has a constant-acceleration
 regressor ``phi`` (the same sensitivity with ``g = 1``) and its own bias ``b`` (estimated
-only to keep it out of ``d``; :mod:`.bias` is what cancels it).  With ``theta = [d, b_x,
-b_y]``, per axis the regressor ``h = [psi, phi]`` (in that axis' columns):
+only to keep it out of ``d``; :mod:`.bias` is what cancels it).  A rolling resistance the
+model misses is an acceleration against the motion: during a planned move (accelerate,
+brake) it is a step where the delay's signature is a pulse at each change of the angle, but
+left out it is read as a delay (tens of ms).  So both axes also share a regressor ``rho``
+(the same sensitivity with ``g = -sgn(v)``, saturating at the speed gate) and its
+coefficient ``c``.  (For a steady sine the two are nearly collinear: there neither is
+identifiable, and the priors decide.)  With ``theta = [d, b_x, b_y, c]``, per axis the
+regressor ``h = [psi, phi, rho]`` (in that axis' columns):
 
     k = P h / (lambda S + h' P h),   theta += k (e - h' theta),   P = (P - k h' P) / lambda
 
 ``P`` is capped (an unexcited ball -- at rest on target -- would otherwise let it grow
 without bound and the first move would be learnt at once), each update's step is bounded,
 an innovation beyond :data:`CLIP_SIGMA` counts only up to it (a kick is not a delay), and
-``d`` stays within ``[-actuator delay, max_s]``.  The model runs on the delay believed so
+``d`` stays within ``[-actuator delay, max_s]``.  The estimate is applied only once it is
+beyond :data:`APPLY_ON_S` and :data:`ENGAGE_SIGMA` of its standard deviations: the first
+innovations of a catch or of a move correlate with everything (a level offset the nuisance
+has not learnt yet moves ``d`` by tens of ms, with a variance that says so).  The model runs on the delay believed so
 far (the estimate is the belief's correction), so the step is always about the residual.
 A ball at rest carries no information (``psi ~ 0``): the belief stays where it is.  The
 dead time is a property of the rig, not of the ball: it survives a ball loss.
@@ -41,7 +50,8 @@ from __future__ import annotations
 import math
 
 __all__ = ["DeadTimeObserver", "FORGET_S", "P_MAX_S2", "STEP_MAX_S", "CLIP_SIGMA",
-           "MOVING_M_S", "APPLY_ON_S", "APPLY_OFF_S", "BIAS_STD_M_S2", "WARMUP_S"]
+           "MOVING_M_S", "APPLY_ON_S", "APPLY_OFF_S", "BIAS_STD_M_S2", "WARMUP_S",
+           "ENGAGE_SIGMA", "FRICTION_STD_M_S2"]
 
 #: Memory of the least squares: information older than this (s) is forgotten.
 FORGET_S = 2.0
@@ -53,11 +63,18 @@ STEP_MAX_S = 0.002
 CLIP_SIGMA = 3.0
 #: The estimate is applied (the model runs on it) once it is beyond this (s) ...
 APPLY_ON_S = 0.02
+#: ... and beyond this many of its standard deviations (a catch that is mostly a level
+#: offset moves ``d`` too, but leaves it uncertain: it must not be applied on that).
+ENGAGE_SIGMA = 1.0
 #: ... and no longer once it is back within this (s): a rig that matches its config keeps
 #: the config's delay exactly, the estimate's noise is not in the loop.
 APPLY_OFF_S = 0.01
 #: Prior (and largest) standard deviation of the nuisance acceleration per axis, m/s^2.
 BIAS_STD_M_S2 = 0.03
+#: Prior (and largest) standard deviation of a rolling resistance beyond the model's, m/s^2
+#: (an acceleration against the motion, one for both axes: during a move it looks like a
+#: delay).
+FRICTION_STD_M_S2 = 0.05
 #: Nothing is learnt for this long (s) after the filter (re)starts: its first velocity is a
 #: guess, and the innovations while it converges correlate with everything.
 WARMUP_S = 0.25
@@ -82,7 +99,7 @@ class DeadTimeObserver:
     noise_var_m2 : float
         The variance of a reading about the ball's position (m^2): quantisation and noise.
     forget_s, p_max_s2, step_max_s, clip_sigma, moving_m_s, apply_on_s, apply_off_s, \
-    bias_std_m_s2, warmup_s : float
+    bias_std_m_s2, warmup_s, engage_sigma, friction_std_m_s2 : float
         See the module constants.
 
     Attributes
@@ -95,20 +112,23 @@ class DeadTimeObserver:
         The variance of ``d``, s^2.
     bx, by : float
         The nuisance acceleration per axis, m/s^2.
+    c : float
+        The rolling resistance beyond the model's, both axes, m/s^2.
     updates : int
         Innovations learnt from.
     """
 
     __slots__ = ("max_s", "min_s", "lam", "p_max", "b_max", "step_max", "clip", "moving", "on_s",
-                 "off_s", "applied", "engaged", "_ainv", "var", "d", "bx", "by", "_P", "updates",
-                 "_phx", "_phy", "_sx", "_sy", "warmup_updates", "_wait")
+                 "off_s", "applied", "engaged", "_ainv", "var", "d", "bx", "by", "c", "_P", "updates",
+                 "_phx", "_phy", "_sx", "_sy", "warmup_updates", "_wait", "engage_z2", "c_max")
 
     def __init__(self, max_s: float, min_s: float, period_s: float, alpha: float,
                  noise_var_m2: float, forget_s: float = FORGET_S, p_max_s2: float = P_MAX_S2,
                  step_max_s: float = STEP_MAX_S, clip_sigma: float = CLIP_SIGMA,
                  moving_m_s: float = MOVING_M_S, apply_on_s: float = APPLY_ON_S,
                  apply_off_s: float = APPLY_OFF_S, bias_std_m_s2: float = BIAS_STD_M_S2,
-                 warmup_s: float = WARMUP_S):
+                 warmup_s: float = WARMUP_S, engage_sigma: float = ENGAGE_SIGMA,
+                 friction_std_m_s2: float = FRICTION_STD_M_S2):
         self.max_s = float(max_s)
         self.min_s = min(0.0, float(min_s))
         # lambda = 1 - period / memory
@@ -120,13 +140,16 @@ class DeadTimeObserver:
         self.moving = float(moving_m_s)
         self.on_s = float(apply_on_s)
         self.off_s = float(apply_off_s)
+        self.engage_z2 = float(engage_sigma) ** 2
         self.applied = 0.0
         self.engaged = False
         self._ainv = 1.0 / float(alpha)
         self.var = float(noise_var_m2)
-        self.d = self.bx = self.by = 0.0
-        # P = [[p00, p01, p02], [., p11, p12], [., ., p22]] over theta = [d, b_x, b_y]
-        self._P = [self.p_max, 0.0, 0.0, self.b_max, 0.0, self.b_max]
+        self.c_max = float(friction_std_m_s2) ** 2
+        self.d = self.bx = self.by = self.c = 0.0
+        # P over theta = [d, b_x, b_y, c] (4 x 4, diagonal at the start)
+        self._P = [[self.p_max, 0.0, 0.0, 0.0], [0.0, self.b_max, 0.0, 0.0],
+                   [0.0, 0.0, self.b_max, 0.0], [0.0, 0.0, 0.0, self.c_max]]
         self.updates = 0
         self._phx = self._phy = None
         self.warmup_updates = int(round(float(warmup_s) / float(period_s))) if period_s > 0 else 0
@@ -146,18 +169,20 @@ class DeadTimeObserver:
     @property
     def P(self) -> float:
         """The variance of ``d``, s^2."""
-        return self._P[0]
+        return self._P[0][0]
 
     def restart(self) -> None:
         """The filter started afresh (its state is no longer a response to past angles)."""
-        # per axis [s_p, s_v] for the delay, [f_p, f_v] for a constant acceleration
-        self._sx = [0.0, 0.0, 0.0, 0.0]
-        self._sy = [0.0, 0.0, 0.0, 0.0]
+        # per axis [s_p, s_v] for the delay, [f_p, f_v] for a constant acceleration,
+        # [r_p, r_v] for a rolling resistance
+        self._sx = [0.0] * 6
+        self._sy = [0.0] * 6
         self._wait = self.warmup_updates
 
-    def predicted(self, dt: float, phi_x: float, phi_y: float) -> None:
+    def predicted(self, dt: float, phi_x: float, phi_y: float, vx: float = 0.0,
+                  vy: float = 0.0) -> None:
         """The filter predicted across ``dt`` (s); ``phi_x, phi_y``: the modelled servo angle
-        at its end (rad)."""
+        at its end (rad); ``vx, vy`` the predicted velocities (m/s)."""
         px, py = self._phx, self._phy
         self._phx, self._phy = phi_x, phi_y
         if px is None:
@@ -165,12 +190,17 @@ class DeadTimeObserver:
         ainv = self._ainv
         hh = 0.5 * dt * dt
         # g dt = -u' dt = -(phi_k - phi_k-1) / alpha  (m/s^2 per s of delay, times dt)
-        for s, g in ((self._sx, (px - phi_x) * ainv), (self._sy, (py - phi_y) * ainv)):
-            # s_p += s_v dt + g dt^2 / 2,  s_v += g dt;  the same with g = 1 for f
+        m = self.moving
+        for s, g, v in ((self._sx, (px - phi_x) * ainv, vx), (self._sy, (py - phi_y) * ainv, vy)):
+            # s_p += s_v dt + g dt^2 / 2,  s_v += g dt;  the same with g = 1 for f and
+            # g = -sgn(v) (saturating at the speed gate) for r
             s[0] += (s[1] + 0.5 * g) * dt
             s[1] += g
             s[2] += s[3] * dt + hh
             s[3] += dt
+            gr = -v / m if -m < v < m else (-1.0 if v > 0.0 else 1.0)
+            s[4] += s[5] * dt + gr * hh
+            s[5] += gr * dt
 
     def updated(self, kx, ky, ex: float, ey: float, x_updated: bool, y_updated: bool,
                 learn: bool) -> None:
@@ -190,62 +220,53 @@ class DeadTimeObserver:
             if up:
                 # s = (I - K H) s
                 k0, k1 = kf.K0, kf.K1
-                sp, fp = s[0], s[2]
+                sp, fp, rp = s[0], s[2], s[4]
                 s[0] = sp - k0 * sp
                 s[1] -= k1 * sp
                 s[2] = fp - k0 * fp
                 s[3] -= k1 * fp
+                s[4] = rp - k0 * rp
+                s[5] -= k1 * rp
 
     def _learn(self, sens: list, e: float, j: int) -> None:
         """One innovation ``e`` (m) of the axis whose bias is ``theta[j]``."""
-        psi, phi = sens[0], sens[2]
-        if not (psi - psi == 0.0 and phi - phi == 0.0 and e - e == 0.0):
+        psi, phi, rho = sens[0], sens[2], sens[4]
+        if not (psi - psi == 0.0 and phi - phi == 0.0 and rho - rho == 0.0 and e - e == 0.0):
             return
         S = self.var
         # a large innovation counts up to clip sigma (a kick, an outlier)
         lim = self.clip * math.sqrt(S)
         e = lim if e > lim else (-lim if e < -lim else e)
         P = self._P
-        p00, p01, p02, p11, p12, p22 = P
-        b = self.bx if j == 1 else self.by
-        # Ph = P h with h = psi e_0 + phi e_j
-        if j == 1:
-            g0, g1, g2 = p00 * psi + p01 * phi, p01 * psi + p11 * phi, p02 * psi + p12 * phi
-            s = self.lam * S + psi * g0 + phi * g1
-        else:
-            g0, g1, g2 = p00 * psi + p02 * phi, p01 * psi + p12 * phi, p02 * psi + p22 * phi
-            s = self.lam * S + psi * g0 + phi * g2
-        # the model runs on the applied belief A: e ~ psi (d - A) + phi b
-        r = e - psi * (self.d - self.applied) - phi * b
+        # g = P h with h = psi e_0 + phi e_j + rho e_3
+        g = [row[0] * psi + row[j] * phi + row[3] * rho for row in P]
+        s = self.lam * S + psi * g[0] + phi * g[j] + rho * g[3]
+        # the model runs on the applied belief A: e ~ psi (d - A) + phi b + rho c
+        r = e - psi * (self.d - self.applied) - phi * (self.bx if j == 1 else self.by) \
+            - rho * self.c
         si = 1.0 / s
-        k0, k1, k2 = g0 * si, g1 * si, g2 * si
-        step = k0 * r
+        k = [gi * si for gi in g]
+        step = k[0] * r
         sm = self.step_max
         step = sm if step > sm else (-sm if step < -sm else step)
         d = self.d + step
         self.d = self.max_s if d > self.max_s else (self.min_s if d < self.min_s else d)
-        self.bx += k1 * r
-        self.by += k2 * r
-        # P = (P - k (P h)') / lambda
+        self.bx += k[1] * r
+        self.by += k[2] * r
+        self.c += k[3] * r
+        # P = (P - k g') / lambda
         il = 1.0 / self.lam
-        p00 = (p00 - k0 * g0) * il
-        p01 = (p01 - k0 * g1) * il
-        p02 = (p02 - k0 * g2) * il
-        p11 = (p11 - k1 * g1) * il
-        p12 = (p12 - k1 * g2) * il
-        p22 = (p22 - k2 * g2) * il
+        for a in range(4):
+            row, ka = P[a], k[a]
+            for b in range(4):
+                row[b] = (row[b] - ka * g[b]) * il
         # capped: an unexcited parameter's variance does not grow without bound
-        if p00 > self.p_max:
-            c = math.sqrt(self.p_max / p00)
-            p00, p01, p02 = self.p_max, p01 * c, p02 * c
-        bm = self.b_max
-        if p11 > bm:
-            c = math.sqrt(bm / p11)
-            p11, p01, p12 = bm, p01 * c, p12 * c
-        if p22 > bm:
-            c = math.sqrt(bm / p22)
-            p22, p02, p12 = bm, p02 * c, p12 * c
-        P[:] = (p00, p01, p02, p11, p12, p22)
+        for a, cap in ((0, self.p_max), (1, self.b_max), (2, self.b_max), (3, self.c_max)):
+            if P[a][a] > cap:
+                f = math.sqrt(cap / P[a][a])
+                for b in range(4):
+                    P[a][b] *= f
+                    P[b][a] *= f
         self.updates += 1
         self._apply()
 
@@ -253,7 +274,8 @@ class DeadTimeObserver:
         """Move the applied belief: on once the estimate is beyond ``apply_on_s``, back to 0
         below ``apply_off_s``, by at most ``step_max_s`` an update."""
         d, a = self.d, self.applied
-        if a == 0.0 and not -self.on_s < d < self.on_s:
+        # on: |d| > on_s and d^2 > z^2 P_dd
+        if a == 0.0 and not -self.on_s < d < self.on_s and d * d > self.engage_z2 * self._P[0][0]:
             self.engaged = True
         elif -self.off_s < d < self.off_s:
             self.engaged = False
