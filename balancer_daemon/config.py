@@ -201,6 +201,12 @@ class EstimatorConfig:
                                        min=0, max=60)
     bias_limit_m_s2: float = _key("m/s^2", "clamp on the acceleration bias per axis",
                                   default=0.5, min=0)
+    noise_window_s: float = _key("s", "time constant of the online estimate of reading noise "
+                                 "beyond the grid's quantisation (readings off its lattice, "
+                                 "estimator/noise.py), which raises measurement_std_m; 0: off",
+                                 default=0.0, min=0, max=60)
+    noise_max_std_m: float = _key("m", "ceiling of the measurement std that estimate may raise "
+                                  "measurement_std_m to", default=0.001, min=0)
 
 
 @dataclass(frozen=True)

@@ -62,6 +62,7 @@ from .bias import AccelBias
 from .kalman import AxisKalman, both_finite, measurement_variance
 from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
+from .noise import LatticeNoise
 from .plate_rate import PLATE_RATE_WINDOW_S
 from .predictor import DeadTimePredictor
 from .process_model import ProcessModel
@@ -164,6 +165,8 @@ class BallEstimator:
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
         # a slow acceleration the model misses (plate off level, more rolling resistance)
         self.bias = AccelBias.from_config(cfg)
+        # noise on the readings that the config does not declare (noise.py)
+        self.noise = LatticeNoise.from_config(cfg)
         self.kx = AxisKalman(self.R)
         self.ky = AxisKalman(self.R)
         self.trace: list | None = None
@@ -259,6 +262,8 @@ class BallEstimator:
         if gap_frames > 0:
             track.gap(gap_frames)
         usable = present and zx - zx == 0.0 and zy - zy == 0.0
+        if usable and self.noise.observe(zx, zy):
+            self._measurement_std(self.noise.std_m)
         if self.initialized and t_new - self.t_filter > MAX_GAP_S:
             # too long without a frame to trust the prediction: start afresh (or wait)
             self.initialized = False
@@ -316,6 +321,14 @@ class BallEstimator:
         track.accept()
         self.status = _ACCEPTED
         return _ACCEPTED
+
+    def _measurement_std(self, std_m: float) -> None:
+        """Use ``std_m`` (m) as the noise beyond quantisation from now on: the variance
+        ``R`` (gate, start, the filters) and the cell model's widened cell."""
+        pitch = self.track.pitch_m
+        self.R = R = measurement_variance(pitch, std_m)
+        self.kx.R = self.ky.R = R
+        self.measurement.retune(R, 0.5 * pitch + 2.0 * std_m)
 
     def _predict(self, t1: float) -> None:
         """Predict both filters from ``t_filter`` to ``t1`` through the process model."""

@@ -114,6 +114,12 @@ class MeasurementModel:
         self.R = float(R)
         self.half_width_m = float(half_width_m)
 
+    def retune(self, R: float, half_width_m: float) -> None:
+        """New measurement variance and cell half-width (the sensor is noisier than
+        declared, :mod:`.noise`)."""
+        self.R = float(R)
+        self.half_width_m = float(half_width_m)
+
     def update(self, kx, ky, zx: float, zy: float) -> tuple:
         """Update the filters ``kx``, ``ky`` with the readings ``zx``, ``zy`` (m); return per
         axis the ``(z, R)`` the filter's update used, or None when that axis was not updated
