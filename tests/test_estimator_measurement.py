@@ -148,3 +148,44 @@ def test_the_config_offers_exactly_the_registered_strategies():
 
     field = {f.name: f for f in dataclasses.fields(EstimatorConfig)}["measurement_model"]
     assert set(field.metadata["choices"]) == set(M.MEASUREMENT_MODELS)
+
+
+@pytest.mark.parametrize("mu,P00,z,noise_var", [
+    (0.0101, 4e-7, 0.01125, 2.5e-7), (0.0128, 1e-7, 0.01125, 1e-8), (0.0, 1e-6, 0.00375, 4e-7)])
+def test_soft_cell_update_is_the_prior_times_the_soft_cell(mu, P00, z, noise_var):
+    """The soft cell's pseudo-measurement reproduces the moments of the prior times
+    ``Phi((z + h - x)/s) - Phi((z - h - x)/s)`` (quadrature); no noise is the hard cell."""
+    h = 0.00125
+    x = np.linspace(mu - 10 * math.sqrt(P00), mu + 10 * math.sqrt(P00), 200001)
+    sd = math.sqrt(noise_var)
+    erf = np.vectorize(math.erf)
+    like = 0.5 * (erf((z + h - x) / (sd * math.sqrt(2))) - erf((z - h - x) / (sd * math.sqrt(2))))
+    w = np.exp(-0.5 * (x - mu) ** 2 / P00) * like
+    m = float(np.sum(w * x) / np.sum(w))
+    v = float(np.sum(w * (x - m) ** 2) / np.sum(w))
+    kf = AxisKalman(1e-6)
+    kf.initialize(mu, 0.0, P00, 0.02, P01=1e-5)
+    z_eff, R_eff = M.soft_cell_pseudo_measurement(mu, P00, z, h, noise_var)
+    kf.update(z_eff, R_eff)
+    assert kf.pos == pytest.approx(m, rel=1e-6, abs=1e-10)
+    assert kf.P00 == pytest.approx(v, rel=1e-4)
+    assert M.soft_cell_pseudo_measurement(mu, P00, z, h, 0.0) == pytest.approx(
+        cell_pseudo_measurement(mu, P00, z, h), rel=1e-12)
+
+
+def test_the_cell_strategy_softens_its_edges_when_retuned(pitch):
+    cell = CellMeasurement(measurement_variance(pitch), 0.5 * pitch)
+    kx, ky = AxisKalman(cell.R), AxisKalman(cell.R)
+    for k in (kx, ky):
+        k.initialize(0.0128, 0.0, 1e-7, 0.02)
+    hard = cell.update(kx, ky, 0.01125, 0.01125)
+    cell.retune(2 * cell.R, 0.5 * pitch + 1e-4, 1e-8)
+    assert (cell.R, cell.half_width_m, cell.noise_var) == (2 * measurement_variance(pitch),
+                                                           0.5 * pitch + 1e-4, 1e-8)
+    for k in (kx, ky):
+        k.initialize(0.0128, 0.0, 1e-7, 0.02)
+    soft = cell.update(kx, ky, 0.01125, 0.01125)
+    assert soft[0] == M.soft_cell_pseudo_measurement(0.0128, 1e-7, 0.01125, 0.5 * pitch + 1e-4,
+                                                     1e-8)
+    # a reading whose cell edge sits 1.6 sigma inside the prior pins it less when soft
+    assert soft[0][1] > hard[0][1]

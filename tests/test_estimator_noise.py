@@ -7,8 +7,9 @@ import random
 
 import pytest
 
-from balancer_daemon.estimator.noise import HYSTERESIS, LatticeNoise
 from balancer_daemon.estimator.kalman import measurement_variance
+from balancer_daemon.estimator.noise import (HYSTERESIS, SOFT_SHARE, WIDEN_SIGMAS, LatticeNoise,
+                                             cell_for_noise)
 
 PITCH = 0.0025
 DT = 0.005
@@ -94,7 +95,20 @@ def test_the_estimator_widens_its_measurement_to_the_noise_it_sees(cfg):
     assert std == pytest.approx(math.hypot(c.estimator.measurement_std_m, 0.0004), rel=0.15)
     assert noisy.R == measurement_variance(c.sensor.pitch_m, std) == noisy.kx.R == noisy.ky.R
     assert noisy.measurement.R == noisy.R
-    assert noisy.measurement.half_width_m == pytest.approx(0.5 * c.sensor.pitch_m + 2.0 * std)
+    d = c.estimator.measurement_std_m
+    extra = math.sqrt(std * std - d * d)
+    assert noisy.measurement.half_width_m == pytest.approx(
+        0.5 * c.sensor.pitch_m + 2.0 * d + WIDEN_SIGMAS * extra)
+    assert noisy.measurement.noise_var == pytest.approx((SOFT_SHARE * extra) ** 2)
+    assert quiet.measurement.noise_var == 0.0
+
+
+def test_the_cell_for_noise():
+    # no extra noise: the declared cell, hard edges
+    assert cell_for_noise(PITCH, 0.0003, 0.0) == (0.5 * PITCH + 0.0006, 0.0)
+    half, var = cell_for_noise(PITCH, 0.0003, 0.0004)
+    assert half == pytest.approx(0.5 * PITCH + 0.0006 + WIDEN_SIGMAS * 0.0004)
+    assert var == pytest.approx((SOFT_SHARE * 0.0004) ** 2)
 
 
 def test_closed_loop_undeclared_noise_holds_tighter_and_the_reference_rig_is_unchanged(cfg):

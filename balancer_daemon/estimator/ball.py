@@ -62,7 +62,7 @@ from .bias import AccelBias
 from .kalman import AxisKalman, both_finite, measurement_variance
 from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
-from .noise import LatticeNoise
+from .noise import LatticeNoise, cell_for_noise
 from .plate_rate import PLATE_RATE_WINDOW_S
 from .predictor import DeadTimePredictor
 from .process_model import ProcessModel
@@ -324,11 +324,14 @@ class BallEstimator:
 
     def _measurement_std(self, std_m: float) -> None:
         """Use ``std_m`` (m) as the noise beyond quantisation from now on: the variance
-        ``R`` (gate, start, the filters) and the cell model's widened cell."""
+        ``R`` (gate, start, the filters), and the cell model's cell for the noise ``s``
+        beyond the declared (:func:`~.noise.cell_for_noise`)."""
         pitch = self.track.pitch_m
         self.R = R = measurement_variance(pitch, std_m)
         self.kx.R = self.ky.R = R
-        self.measurement.retune(R, 0.5 * pitch + 2.0 * std_m)
+        d = self.noise.declared
+        half, soft_var = cell_for_noise(pitch, d, math.sqrt(max(std_m * std_m - d * d, 0.0)))
+        self.measurement.retune(R, half, soft_var)
 
     def _predict(self, t1: float) -> None:
         """Predict both filters from ``t_filter`` to ``t1`` through the process model."""

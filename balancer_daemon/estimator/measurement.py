@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["MeasurementModel", "CellMeasurement", "GaussianMeasurement", "MEASUREMENT_MODELS",
-           "MEASUREMENT_MODEL", "make_measurement_model", "cell_pseudo_measurement",
+           "MEASUREMENT_MODEL", "make_measurement_model", "cell_pseudo_measurement", "soft_cell_pseudo_measurement",
            "truncated_normal_moments", "steady_state_gain"]
 
 #: The measurement model used when the config does not name one.
@@ -97,6 +97,37 @@ def cell_pseudo_measurement(mu: float, P00: float, z: float, half_width: float
     return mu + (m - mu) / k0, P00 * v / (P00 - v)
 
 
+def soft_cell_pseudo_measurement(mu: float, P00: float, z: float, half_width: float,
+                                 noise_var: float) -> tuple[float, float] | None:
+    r""":func:`cell_pseudo_measurement` for a reading that also carries Gaussian noise of
+    variance ``noise_var`` (m^2): "the ball is in the cell ``[z - n - h, z - n + h]``, ``n ~
+    N(0, noise_var)``", a cell with soft edges.
+
+    With ``s^2 = P00 + noise_var`` and ``m_t, v_t`` the moments of ``N(mu, s^2)`` truncated
+    to ``[z - h, z + h]`` (the reading of the noisy position ``x + n``), the posterior of
+    ``x`` has the moments of conditioning a Gaussian on its noisy copy:
+
+        m = mu + g (m_t - mu),   v = P00 - g^2 (s^2 - v_t),   g = P00 / s^2
+
+    (``noise_var = 0`` is the hard cell).  A reading the noise put in the neighbouring
+    cell moves the estimate by a share ``g`` of what the hard cell would, instead of pinning
+    it to a wrong edge.  Matched by a linear update as in :func:`cell_pseudo_measurement`.
+    """
+    s2 = P00 + noise_var
+    sd = _sqrt(s2)
+    e = 5.0 * sd
+    if z - half_width < mu - e and mu + e < z + half_width:
+        return None
+    mt, vt = truncated_normal_moments(mu, s2, z - half_width, z + half_width, sd)
+    g = P00 / s2
+    m = mu + g * (mt - mu)
+    v = P00 - g * g * (s2 - vt)
+    k0 = 1.0 - v / P00
+    if not k0 > 1e-9:
+        return None
+    return mu + (m - mu) / k0, P00 * v / (P00 - v)
+
+
 class MeasurementModel:
     """A measurement update strategy (base class; subclasses set :attr:`name`).
 
@@ -113,12 +144,15 @@ class MeasurementModel:
     def __init__(self, R: float, half_width_m: float):
         self.R = float(R)
         self.half_width_m = float(half_width_m)
+        self.noise_var = 0.0
 
-    def retune(self, R: float, half_width_m: float) -> None:
-        """New measurement variance and cell half-width (the sensor is noisier than
-        declared, :mod:`.noise`)."""
+    def retune(self, R: float, half_width_m: float, noise_var: float) -> None:
+        """The sensor is noisier than declared (:mod:`.noise`): the measurement variance
+        ``R`` (m^2), the cell's half-width (m) and the variance of the soft edges of the
+        cell (m^2, :func:`soft_cell_pseudo_measurement`; 0: hard edges)."""
         self.R = float(R)
         self.half_width_m = float(half_width_m)
+        self.noise_var = float(noise_var)
 
     def update(self, kx, ky, zx: float, zy: float) -> tuple:
         """Update the filters ``kx``, ``ky`` with the readings ``zx``, ``zy`` (m); return per
@@ -145,8 +179,13 @@ class CellMeasurement(MeasurementModel):
 
     def update(self, kx, ky, zx: float, zy: float) -> tuple:
         w = self.half_width_m
-        mx = cell_pseudo_measurement(kx.pos, kx.P00, zx, w)
-        my = cell_pseudo_measurement(ky.pos, ky.P00, zy, w)
+        nv = self.noise_var
+        if nv > 0.0:
+            mx = soft_cell_pseudo_measurement(kx.pos, kx.P00, zx, w, nv)
+            my = soft_cell_pseudo_measurement(ky.pos, ky.P00, zy, w, nv)
+        else:
+            mx = cell_pseudo_measurement(kx.pos, kx.P00, zx, w)
+            my = cell_pseudo_measurement(ky.pos, ky.P00, zy, w)
         if mx is None:
             kx.skip_update()
         else:

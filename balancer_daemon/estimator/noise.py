@@ -20,7 +20,8 @@ integer multiples of ``T``), so ``s = 0`` and nothing changes.  The estimator th
 
     measurement_std = sqrt(declared^2 + s^2),  clipped to ``max_std_m``
 
-for its measurement variance ``R`` (gate, start) and the cell model's widened cell, and
+for its measurement variance ``R`` (gate, start) and the cell model's cell (wider, and with
+soft edges, :func:`cell_for_noise`), and
 only once it differs from what it uses now by more than :data:`HYSTERESIS` (relative, or of
 ``T / 100`` when that is larger), so the filter is not retuned at every scan.  The declared value is a floor: the adaptation
 never trusts the sensor more than the config says.
@@ -37,18 +38,43 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["LatticeNoise", "HYSTERESIS", "MIN_RESULTANT", "MIN_WEIGHT"]
+__all__ = ["LatticeNoise", "cell_for_noise", "HYSTERESIS", "MIN_RESULTANT", "MIN_WEIGHT",
+           "RETUNE_EVERY", "WIDEN_SIGMAS", "SOFT_SHARE"]
 
 #: Relative change of the effective measurement std below which the filter keeps its own.
 HYSTERESIS = 0.05
 #: The estimate counts once the readings weigh this much of the window (``1 - e^-0.7``:
 #: about 0.7 of ``window_s`` of readings).
 MIN_WEIGHT = 0.5
+#: The estimate is re-evaluated every this many scans (the average moves slowly; the
+#: logarithm need not run on every tick).
+RETUNE_EVERY = 10
+#: The cell model's cell grows by this many standard deviations of the noise found beyond
+#: the declared one (the declared noise widens it by two, as always) ...
+WIDEN_SIGMAS = 1.0
+#: ... and its edges are softened by this share of that noise (a Gaussian edge of that
+#: standard deviation, :func:`~.measurement.soft_cell_pseudo_measurement`).
+SOFT_SHARE = 0.5
 #: ``R`` is floored here before the logarithm (a uniform phase: no information).
 MIN_RESULTANT = 1e-6
 
 _TWO_PI = 2.0 * math.pi
 _cos, _sin, _sqrt, _log = math.cos, math.sin, math.sqrt, math.log
+
+
+def cell_for_noise(pitch_m: float, declared_std_m: float, extra_std_m: float
+                   ) -> tuple[float, float]:
+    """The cell model's ``(half_width_m, soft_edge_var_m2)`` for a reading with the declared
+    noise and ``extra_std_m`` more (m): the declared cell ``pitch / 2 + 2 declared``, wider by
+    :data:`WIDEN_SIGMAS` ``extra`` and with edges softened by :data:`SOFT_SHARE` ``extra``.
+
+    Neither alone: a hard cell wide enough to hold the noise pins the estimate to a wrong
+    edge on the readings that still fall outside it (the ball was lost from such velocity
+    jumps); edges softened by all of the noise let every flicker move the estimate, which
+    costs the hold.
+    """
+    soft = SOFT_SHARE * extra_std_m
+    return 0.5 * pitch_m + 2.0 * declared_std_m + WIDEN_SIGMAS * extra_std_m, soft * soft
 
 
 class LatticeNoise:
@@ -124,7 +150,9 @@ class LatticeNoise:
         self._c = b * (b * self._c + a * _cos(px)) + a * _cos(py)
         self._s = b * (b * self._s + a * _sin(px)) + a * _sin(py)
         self._w = b * (b * self._w + a) + a
-        self.readings += 2
+        n = self.readings = self.readings + 2
+        if n % (2 * RETUNE_EVERY):
+            return False
         return self._retune()
 
     def _retune(self) -> bool:
