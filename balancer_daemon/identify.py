@@ -64,7 +64,7 @@ DRIFT_TRUST = 1.0
 IDENTIFY_GAINS = {"controller.kp": 12.0, "controller.ki": 4.0, "controller.kd": 5.0,
                   "controller.setpoint_weight": 1.0, "controller.integral_zone_m": 0.03,
                   "estimator.measurement_std_m": 0.0, "estimator.bias_time_constant_s": 0.0,
-                  "controller.deadband_dither": "never",
+                  "estimator.noise_window_s": 0.0, "controller.deadband_dither": "never",
                   "controller.backlash_compensation": 0.0}
 
 

@@ -69,8 +69,6 @@ estimator:
   bias_limit_m_s2: 0.5         # m/s^2  clamp on that bias per axis (default 0.5)
   noise_window_s: 1.0          # s      estimate reading noise the config does not declare (readings off the grid's lattice) and raise measurement_std_m to it; 0 = off (default 0)
   noise_max_std_m: 0.001       # m      ceiling of that raised measurement_std_m (default 0.001)
-  noise_window_s: 1.0          # s      estimate reading noise the config does not declare (readings off the grid's lattice) and raise measurement_std_m to it; 0 = off (default 0)
-  noise_max_std_m: 0.001       # m      ceiling of that raised measurement_std_m (default 0.001)
 
 controller:
   rate_hz: 200.0            # Hz     control rate (default 200)
