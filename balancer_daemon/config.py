@@ -207,6 +207,11 @@ class EstimatorConfig:
                                  default=0.0, min=0, max=60)
     noise_max_std_m: float = _key("m", "ceiling of the measurement std that estimate may raise "
                                   "measurement_std_m to", default=0.001, min=0)
+    dead_time_adapt: bool = _key("", "learn the dead time beyond the believed one online "
+                                 "(from the filter's innovations) and predict across it",
+                                 default=False)
+    dead_time_adapt_max_s: float = _key("s", "largest extra dead time the online observer "
+                                        "may learn", default=0.1, min=0, max=0.3)
 
 
 @dataclass(frozen=True)
