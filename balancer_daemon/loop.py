@@ -392,7 +392,9 @@ class ControlLoop:
             rec = self.recovery
             if rec is not None and rec.active:
                 # a kicked ball's brace or return move (recovery.py)
-                over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay))
+                a = self.model.alpha
+                over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay),
+                                   (ctl.phi_x / a, ctl.phi_y / a))
                 if over is not None:
                     rx, ry, rvx, rvy, ax, ay, jx, jy = over
                     if jx != 0.0 or jy != 0.0:

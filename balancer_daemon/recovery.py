@@ -67,9 +67,10 @@ REST_SPEED_M_S = 0.02
 #: default: every slow drift across a beam gets braced too, and on the reference rig that
 #: costs the hold more than it gains the kick (docs/MOTION.md, "Kick recovery").
 BRACE_ACCEL_M_S2 = 0.0
-#: A kicked ball turns back (the return move starts) when its speed along the kick has
-#: fallen below this fraction of the kick's.
-RETURN_SPEED_FRACTION = 0.1
+#: A kicked ball turns back (the return move starts) when its predicted speed along the
+#: kick has fallen to this fraction of the kick's: 0, when it has turned (with the return
+#: starting from the braking acceleration, an earlier start only carries the ball further).
+RETURN_SPEED_FRACTION = 0.0
 #: A return move the ball lags by more than this along its motion is abandoned, m.
 RETURN_LAG_M = 0.005
 #: The return move plans with this fraction of the rig's acceleration and followable jerk:
@@ -252,7 +253,9 @@ class KickRecovery:
             v = (c.x_c - ax.x1) / span if span > 0.0 else 0.0
             if (d == ax.d and abs(v) >= KICK_SPEED_M_S and span >= MIN_SPAN_SCANS * self.scan_s
                     and _surprise(est, i, c.x_c) >= KICK_SURPRISE_SIGMA):
-                self._kick(est, i, v, crossing_speed_var(self.pitch, span, self.scan_s))
+                # ... and where it is: past the boundary by v times the time since
+                self._kick(est, i, v, crossing_speed_var(self.pitch, span, self.scan_s),
+                           c.x_c + v * (t - c.t_c))
                 ax.v = abs(v)
                 ax.state, ax.accel, ax.t1 = _KICK, 0.0, c.t_c
             else:
@@ -267,16 +270,21 @@ class KickRecovery:
             ax.accel = -d * self.brace_accel
             self.braces += 1
 
-    def _kick(self, est, i: int, v: float, var: float) -> None:
+    def _kick(self, est, i: int, v: float, var: float, x: float) -> None:
+        """Correct axis ``i`` of ``est`` to a kicked ball at ``x`` (m) moving at ``v`` (m/s),
+        speed variance ``var`` (m^2/s^2)."""
         kf = est.kx if i == 0 else est.ky
         s = est.state
-        dv = v - (s[1] if i == 0 else s[3])
-        # the rolling-centre velocity moves with the ball's: xi' = x' + r theta'
-        kf.initialize(kf.pos, kf.vel + dv, kf.P00, max(var, kf.P11), kf.P01)
+        # the rolling centre moves with the ball: xi = x + r theta, xi' = x' + r theta'
+        dx, dv = x - s[2 * i], v - s[2 * i + 1]
+        # the position is the boundary's, known to the crossing time (uniform over a scan,
+        # (v scan)^2 / 12) and to the sensor's noise beyond the grid (R - pitch^2 / 12)
+        p00 = (v * self.scan_s) ** 2 / 12.0 + max(0.0, est.R - self.pitch * self.pitch / 12.0)
+        kf.initialize(kf.pos + dx, kf.vel + dv, p00, max(var, kf.P11), 0.0)
         self.kicks += 1
 
     # ------------------------------------------------------------------ per tick
-    def command(self, t_ref: float, lead_s: float, pred, ref) -> tuple | None:
+    def command(self, t_ref: float, lead_s: float, pred, ref, accel=None) -> tuple | None:
         """What to follow at ``t_ref`` instead of ``ref``, or None to follow ``ref``.
 
         Parameters
@@ -319,7 +327,11 @@ class KickRecovery:
                 if v * ax.d > RETURN_SPEED_FRACTION * ax.v:
                     continue                     # still braking on the true speed
                 # the ball has turned: the fastest way back to the resting reference
-                ax.profile = plan_axis(x, v, 0.0, ref[i], self.limits)
+                # from the acceleration last commanded: the braking tilt is continued by
+                # the move's feedforward, not dropped (a plate levelled at once throws
+                # the ball back towards the target ahead of its move)
+                a0 = 0.0 if accel is None else accel[i]
+                ax.profile = plan_axis(x, v, a0, ref[i], self.limits)
                 ax.t0, ax.state = t_ref, _RETURN
                 self.returns += 1
             p = ax.profile

@@ -81,7 +81,7 @@ controller:
   backlash_compensation: 0.0  # 1    share of servo.backlash_rad taken out of command reversals; 0 = off (default 0)
   deadband_dither: auto     #        +-deadband/2 every PWM frame: always | never | auto = when the sensor resolves the dead zone (default auto)
   kick_recovery: true       #        meet a kick by its beam-crossing times, plan its return (default true)
-  kick_brace_m_s2: 0.0      # m/s^2  brake on a crossing from rest before it is known a kick (default 0)
+  kick_brace_m_s2: 0.03     # m/s^2  brake on a crossing from rest before it is known a kick (default 0)
 
 serial:
   url: /dev/balancer        #        device path (the udev rule's name) or pyserial URL (default /dev/balancer)

@@ -99,9 +99,11 @@ def test_the_turned_ball_follows_the_planned_return_to_the_resting_reference():
     ref = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     # still fast along the kick: braking on the corrected state, the reference unchanged
     assert rec.command(1.0, 0.02, (0.006, 0.05, 0.0, 0.0), ref) is None
-    # turned (below RETURN_SPEED_FRACTION of 0.1 m/s): the fastest way back, from that state
-    out = rec.command(1.1, 0.02, (0.009, 0.005, 0.0, 0.0), ref)
-    prof = plan_axis(0.009, 0.005, 0.0, 0.0, LIM)
+    # nearly stopped but not turned: still braking
+    assert rec.command(1.05, 0.02, (0.009, 0.002, 0.0, 0.0), ref) is None
+    # turned: the fastest way back, from that state (no acceleration given: from a = 0)
+    out = rec.command(1.1, 0.02, (0.009, -0.001, 0.0, 0.0), ref)
+    prof = plan_axis(0.009, -0.001, 0.0, 0.0, LIM)
     assert out[0] == prof.x0 and out[2] == prof.v0
     assert out[4] == pytest.approx(prof.at(0.02)[2], abs=0) and out[6] == prof.jerk_at(0.02)
     later = rec.command(1.2, 0.02, (0.0, 0.0, 0.0, 0.0), ref)
@@ -111,6 +113,32 @@ def test_the_turned_ball_follows_the_planned_return_to_the_resting_reference():
     # a moving reference ends it: the trajectory's own loop takes over
     assert rec.command(1.25, 0.02, (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)) is None
     assert not rec.active
+
+
+def test_the_return_starts_from_the_acceleration_last_commanded():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
+    ref = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # the plate still brakes the ball at -0.4 m/s^2 when it turns: the move continues that
+    out = rec.command(1.1, 0.02, (0.009, -0.001, 0.0, 0.0), ref, (-0.4, 0.1))
+    prof = plan_axis(0.009, -0.001, -0.4, 0.0, LIM)
+    assert prof.at(0.0)[2] == pytest.approx(-0.4)
+    assert (out[0], out[2], out[4]) == (prof.x0, prof.v0, prof.at(0.02)[2])
+    assert out[4] != plan_axis(0.009, -0.001, 0.0, 0.0, LIM).at(0.02)[2]
+    assert out[1] == 0.0 and out[5] == 0.0          # the y axis was not kicked: untouched
+
+
+def test_a_kick_puts_the_estimate_past_the_boundary_at_the_kick_speed():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.010, 0.00375), (2.015, 0.00375),
+                    (2.020, 0.00375), (2.025, 0.00375), (2.030, 0.00625)])
+    # the 5 mm boundary was crossed at 2.0275 (half a scan before the reading at 2.030):
+    # 2.5 ms later at 0.1 m/s the ball is 0.25 mm past it
+    assert est.kx.pos == pytest.approx(0.005 + 0.1 * 0.0025, rel=1e-9)
+    # known to the crossing time within a scan and to the sensor noise beyond the grid
+    assert est.kx.P00 == pytest.approx((0.1 * SCAN) ** 2 / 12.0 + Est.R - P * P / 12.0, rel=1e-9)
+    assert est.kx.P01 == 0.0
+    assert est.ky.pos == 0.0
 
 
 def test_the_return_ends_with_its_move():
@@ -144,10 +172,11 @@ def test_on_the_reference_rig_both_kicks_are_met_and_the_ball_comes_back_sooner(
     off, _ = _peak_and_kicks(cfg.replace(**{"controller.kick_recovery": False}))
     assert (kicks, returns) == (2, 2)
     assert not on["ball_lost"]
-    # lock-step figures (recovery on / off): peak 12.10 / 14.52 mm, worst resettle
-    # 0.407 / 0.63 s; bounds ~15 % above the figures with it
-    assert on["max_deviation_mm"] < 13.9 and off["max_deviation_mm"] > 14.0
-    assert max(on["kick_resettle_s"]) < 0.47 < 0.55 < max(off["kick_resettle_s"])
+    # lock-step figures (recovery on / off): peak 11.26 / 14.52 mm, worst resettle
+    # 0.372 / 0.63 s; bounds ~15 % above the figures with it (the peak moves by up to
+    # ~2 mm with where in its cell the ball rests when kicked: docs/MOTION.md §7)
+    assert on["max_deviation_mm"] < 12.9 and off["max_deviation_mm"] > 14.0
+    assert max(on["kick_resettle_s"]) < 0.45 < 0.55 < max(off["kick_resettle_s"])
     assert math.isfinite(on["max_deviation_mm"])
 
 
@@ -233,6 +262,7 @@ def test_a_second_crossing_the_estimator_expected_is_no_kick():
     assert rec.kicks == 0 and est.kx.vel == 0.0
     # the same crossings from a filter that had the ball at rest at 0: 5 mm is 6 sigma away
     rec, est = R.KickRecovery(P, SCAN, LIM), Est()
-    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
-    assert rec.kicks == 1
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375)])
     assert R._surprise(est, 0, 0.005) >= R.KICK_SURPRISE_SIGMA
+    feed(rec, est, [(2.030, 0.00625)])
+    assert rec.kicks == 1

@@ -78,8 +78,8 @@ def test_disturbance_kicks_are_rejected(runs):
     result, m = runs["disturbance"]
     assert 3.0 < m["max_deviation_mm"]             # the kicks really moved the ball
     # with the kick recovery (recovery.py); without: 14.5 mm, 0.44 / 0.63 s
-    assert m["max_deviation_mm"] < 13.9                                       # 12.1 mm
-    assert all(v is not None and v < 0.47 for v in m["kick_resettle_s"])     # 0.41, 0.41 s
+    assert m["max_deviation_mm"] < 12.9                                       # 11.3 mm
+    assert all(v is not None and v < 0.45 for v in m["kick_resettle_s"])     # 0.37, 0.37 s
 
 
 def test_lockstep_is_deterministic(cfg):
