@@ -390,16 +390,20 @@ class ControlLoop:
                                                    self.model)
             moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
             rec = self.recovery
-            if rec is not None and rec.active:
-                # a kicked ball's brace or return move (recovery.py)
-                a = self.model.alpha
-                over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay),
-                                   (ctl.phi_x / a, ctl.phi_y / a))
-                if over is not None:
-                    rx, ry, rvx, rvy, ax, ay, jx, jy = over
-                    if jx != 0.0 or jy != 0.0:
-                        ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
-                                                   self.model)
+            if rec is not None:
+                # (a kick is braced for only on a reference that has rested a while)
+                rec.reference(t_ref, rx, ry, moving)
+                if rec.active:
+                    # a kicked ball's brace or return move (recovery.py); a return starts
+                    # from the acceleration last commanded, phi / alpha
+                    a = self.model.alpha
+                    over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay),
+                                       (ctl.phi_x / a, ctl.phi_y / a))
+                    if over is not None:
+                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                        if jx != 0.0 or jy != 0.0:
+                            ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                       self.model)
             # the controller cancels the acceleration the model misses (estimator.bias)
             b = est.bias
             phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax - b.x, ay - b.y, pred)

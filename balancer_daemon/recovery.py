@@ -8,19 +8,23 @@ boundary one ``pitch`` later; only then do two crossing times give its speed.  T
 watches those crossings, per axis, and acts in three steps:
 
 1. **brace** (a crossing while the ball was believed at rest): a kick or a slow drift, nobody
-   can tell yet.  Both cost little to brace for: a small brake acceleration against the
-   crossing, ``-brace_accel``, for at most :data:`BRACE_S`, withdrawn at once when the ball
-   crosses back.  Starting the plate early is what the peak after a kick is made of: the
-   plate needs its servo lag and dead time before it tilts at all.
+   can tell yet (the estimator's state before the crossing does not tell them apart
+   either).  Both get a small brake acceleration against the crossing, ``-brace_accel``,
+   for at most :data:`BRACE_S`, withdrawn at once when the ball crosses back: small enough
+   that a drift hardly notices it, but the servo is already moving when the kick is
+   confirmed one pitch later (the plate needs its PWM wait, lag and dead time before it
+   tilts at all).
 2. **kick** (a second crossing the same way within :data:`BRACE_S`): the speed is known,
 
        v = (x_c2 - x_c1) / (t_c2 - t_c1)                  (two boundaries, two times)
 
-   and handed to the estimator (its velocity is corrected by the difference, its velocity
-   variance set to what the crossing times leave, :func:`crossing_speed_var`), so the linear
-   loop brakes on the true speed.
+   and handed to the estimator with where the ball is, ``x_c2 + v (t - t_c2)`` (its
+   velocity and position corrected by the difference, their variances set to what the
+   crossing times leave, :func:`crossing_speed_var`), so the linear loop brakes on the
+   true state.
 3. **return** (the braked ball turns, ``v`` through 0, while the reference is at rest): a
-   time-optimal move from the estimated state back to the reference, planned by
+   time-optimal move from the estimated state and the acceleration last commanded (the
+   braking tilt is continued, not dropped) back to the reference, planned by
    :func:`~.planner.plan_axis` within :attr:`KickRecovery.limits`; the loop follows it
    (position, velocity and feedforward acceleration) instead of the resting reference
    until it ends, so the return is the feedforward's, not a slow linear pull.  A new kick
@@ -63,10 +67,19 @@ KICK_S = 0.3
 QUIET_S = 0.1
 #: A crossing counts as "from rest" when the estimated speed along the axis is below this, m/s.
 REST_SPEED_M_S = 0.02
-#: The brake acceleration of a brace, m/s^2 (against the crossing direction).  Off by
-#: default: every slow drift across a beam gets braced too, and on the reference rig that
-#: costs the hold more than it gains the kick (docs/MOTION.md, "Kick recovery").
+#: The brake acceleration of a brace, m/s^2 (against the crossing direction), when none is
+#: configured (``controller.kick_brace_m_s2``).  Every slow drift across a beam is braced
+#: too, so it stays small: a few mrad of servo angle (docs/MOTION.md, "Kick recovery").
 BRACE_ACCEL_M_S2 = 0.0
+#: A crossing is braced when its boundary lies at most this many pitches behind the
+#: reference (along the crossing): the beam under a reference on a beam is crossed away
+#: from it, whichever way.
+BRACE_BEHIND = 0.25
+#: ... and at most this many pitches from it: a kick is met at rest at the reference...
+BRACE_REACH = 1.01
+#: ... which has not moved for this long, s: a ball still settling after a move crosses the
+#: beams near its target slowly, by the loop's doing.
+BRACE_AFTER_MOVE_S = 1.0
 #: A kicked ball turns back (the return move starts) when its predicted speed along the
 #: kick has fallen to this fraction of the kick's: 0, when it has turned (with the return
 #: starting from the braking acceleration, an earlier start only carries the ball further).
@@ -182,7 +195,7 @@ class KickRecovery:
         Per-axis limits of the return move.
     brace_accel_m_s2 : float
         Brake acceleration of a brace, m/s^2 (0: no brace, the kick is met at the second
-        crossing).
+        crossing; also 0 on a grid too fine for a kick to be confirmed, see the code).
 
     Attributes
     ----------
@@ -195,9 +208,15 @@ class KickRecovery:
         self.pitch = float(pitch_m)
         self.scan_s = float(scan_s)
         self.limits = limits
-        self.brace_accel = float(brace_accel_m_s2)
+        # on a grid finer than a kick crosses in MIN_SPAN_SCANS scans no kick is ever
+        # confirmed (the estimator sees it by itself): nothing to brace for
+        coarse = pitch_m >= KICK_SPEED_M_S * MIN_SPAN_SCANS * scan_s
+        self.brace_accel = float(brace_accel_m_s2) if coarse else 0.0
         self.axes = (_Axis(pitch_m), _Axis(pitch_m))
         self.kicks = self.braces = self.returns = 0
+        self.t_moved = -math.inf
+        self.t_last, self.gap = -math.inf, False
+        self.ref_x = self.ref_y = math.nan
 
     @classmethod
     def from_config(cls, cfg) -> "KickRecovery":
@@ -216,6 +235,13 @@ class KickRecovery:
         for ax in self.axes:
             ax.reset()
 
+    def reference(self, t_ref: float, x: float, y: float, moving: bool) -> None:
+        """The reference at trajectory time ``t_ref`` (s) is at ``(x, y)`` (m), ``moving`` or
+        at rest: when it moves or jumps, no brace until it has rested
+        :data:`BRACE_AFTER_MOVE_S`."""
+        if moving or x != self.ref_x or y != self.ref_y:
+            self.t_moved, self.ref_x, self.ref_y = t_ref, x, y
+
     @property
     def active(self) -> bool:
         """Any axis bracing, kicked or returning."""
@@ -225,6 +251,8 @@ class KickRecovery:
     def observe(self, est, t_s: float, zx: float, zy: float) -> None:
         """An accepted reading ``(zx, zy)`` (m) scanned at sensor time ``t_s``; ``est`` is
         the estimator (its velocity is corrected on a kick)."""
+        # readings missing just before: a crossing's time is not known to half a scan
+        self.gap, self.t_last = t_s - self.t_last > 1.5 * self.scan_s, t_s
         a, b = self.axes
         if (zx == a.cross.z and zy == b.cross.z and a.state != _BRACE and a.state != _KICK
                 and b.state != _BRACE and b.state != _KICK):
@@ -265,7 +293,7 @@ class KickRecovery:
             return                  # braking, then turning: the return starts in command()
         # from rest, and not a ball dithering on a boundary: brace
         quiet = not t_before - t_before == 0.0 or c.t_c - t_before > QUIET_S
-        if quiet and abs(v_est) < REST_SPEED_M_S:
+        if quiet and abs(v_est) < REST_SPEED_M_S and not self.gap:
             ax.state, ax.t1, ax.x1, ax.d = _BRACE, c.t_c, c.x_c, d
             ax.accel = -d * self.brace_accel
             self.braces += 1
@@ -299,6 +327,9 @@ class KickRecovery:
             The reference ``(x, y, vx, vy, ax, ay)``: position and velocity at ``t_ref``,
             the feedforward acceleration at ``t_ref + lead_s``; at rest when the last four
             are 0.
+        accel : tuple of 2 floats, optional
+            ``(ax, ay)``, the ball acceleration the last command asked for, m/s^2: a return
+            move starts from it (from 0 when omitted).
 
         Returns
         -------
@@ -315,7 +346,13 @@ class KickRecovery:
             if st == _IDLE:
                 continue
             if st == _BRACE:
-                if ax.accel != 0.0:
+                # only a ball leaving its reference: a crossing farther than a pitch from
+                # it, or one towards it, is the loop's own doing (a brace would hold the
+                # ball back on that beam)
+                off = ax.x1 - ref[i]
+                if (ax.accel != 0.0 and ax.d * off > -BRACE_BEHIND * self.pitch
+                        and abs(off) <= BRACE_REACH * self.pitch
+                        and t_ref - self.t_moved >= BRACE_AFTER_MOVE_S):
                     out[4 + i] += ax.accel
                     changed = True
                 continue
@@ -402,6 +439,13 @@ class Replanner:
         self.t0 = 0.0
         self.scale = 1.0
         self.end = None
+
+    def reference(self, t_ref: float, x: float, y: float, moving: bool) -> None:
+        """The reference at trajectory time ``t_ref`` (s) is at ``(x, y)`` (m), ``moving`` or
+        at rest: when it moves or jumps, no brace until it has rested
+        :data:`BRACE_AFTER_MOVE_S`."""
+        if moving or x != self.ref_x or y != self.ref_y:
+            self.t_moved, self.ref_x, self.ref_y = t_ref, x, y
 
     @property
     def active(self) -> bool:

@@ -93,6 +93,50 @@ def test_the_brace_brakes_against_the_crossing_until_the_window_ends():
     assert rec.command(0.1, 0.02, (0.003, 0.0, 0.0, 0.0), ref) is None
 
 
+def _braced(rec, est, ref_x, t_ref=10.0):
+    """The acceleration a crossing of the 2.5 mm beam upward adds to a resting reference at
+    ``ref_x`` (None: no brace)."""
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375)])
+    out = rec.command(t_ref, 0.02, (0.003, 0.0, 0.0, 0.0), (ref_x, 0.0, 0.0, 0.0, 0.0, 0.0))
+    return None if out is None else out[4]
+
+
+def test_only_a_ball_leaving_its_reference_is_braced_for():
+    est = Est
+    assert _braced(R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), est(), 0.0) == -0.3
+    # the beam under the reference, crossed either way
+    assert _braced(R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), est(), 0.0025) == -0.3
+    # towards the reference (a beam behind it): the loop's own doing
+    assert _braced(R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), est(), 0.005) is None
+    # away from it, but farther than a pitch: not a ball at rest at its reference
+    assert _braced(R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), est(), -0.0026) is None
+
+
+def test_no_brace_soon_after_the_reference_moved_or_jumped():
+    rec = R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3)
+    rec.reference(9.0, 0.0, 0.0, True)                 # moving until 9.0 s
+    rec.reference(9.2, 0.0, 0.0, False)
+    assert _braced(rec, Est(), 0.0, t_ref=9.0 + R.BRACE_AFTER_MOVE_S - 0.01) is None
+    rec = R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3)
+    rec.reference(9.0, 0.0, 0.0, False)
+    assert _braced(rec, Est(), 0.0, t_ref=9.0 + R.BRACE_AFTER_MOVE_S) == -0.3
+    rec.reference(9.0 + R.BRACE_AFTER_MOVE_S, 0.001, 0.0, False)     # a jump (a hard step)
+    assert _braced(rec, Est(), 0.001, t_ref=9.5 + R.BRACE_AFTER_MOVE_S) is None
+
+
+def test_no_brace_on_a_crossing_after_missing_readings():
+    rec, est = R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), Est()
+    # the reading at 2.005 is missing: when the ball crossed is not known to half a scan
+    feed(rec, est, [(2.000, 0.00125), (2.010, 0.00375)])
+    assert rec.braces == 0 and not rec.active
+
+
+def test_no_brace_on_a_grid_too_fine_to_confirm_a_kick():
+    # a kick of KICK_SPEED_M_S crosses 0.1 mm in less than MIN_SPAN_SCANS scans
+    assert R.KickRecovery(0.0001, SCAN, LIM, brace_accel_m_s2=0.3).brace_accel == 0.0
+    assert R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3).brace_accel == 0.3
+
+
 def test_the_turned_ball_follows_the_planned_return_to_the_resting_reference():
     rec, est = R.KickRecovery(P, SCAN, LIM), Est()
     feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
