@@ -93,15 +93,61 @@ def test_the_brace_brakes_against_the_crossing_until_the_window_ends():
     assert rec.command(0.1, 0.02, (0.003, 0.0, 0.0, 0.0), ref) is None
 
 
+def _braced(rec, est, ref_x, t_ref=10.0):
+    """The acceleration a crossing of the 2.5 mm beam upward adds to a resting reference at
+    ``ref_x`` (None: no brace)."""
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375)])
+    out = rec.command(t_ref, 0.02, (0.003, 0.0, 0.0, 0.0), (ref_x, 0.0, 0.0, 0.0, 0.0, 0.0))
+    return None if out is None else out[4]
+
+
+def test_only_a_ball_leaving_its_reference_is_braced_for():
+    est = Est
+    assert _braced(R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), est(), 0.0) == -0.3
+    # the beam under the reference, crossed either way
+    assert _braced(R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), est(), 0.0025) == -0.3
+    # towards the reference (a beam behind it): the loop's own doing
+    assert _braced(R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), est(), 0.005) is None
+    # away from it, but farther than a pitch: not a ball at rest at its reference
+    assert _braced(R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), est(), -0.0026) is None
+
+
+def test_no_brace_soon_after_the_reference_moved_or_jumped():
+    rec = R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3)
+    rec.reference(9.0, 0.0, 0.0, True)                 # moving until 9.0 s
+    rec.reference(9.2, 0.0, 0.0, False)
+    assert _braced(rec, Est(), 0.0, t_ref=9.0 + R.BRACE_AFTER_MOVE_S - 0.01) is None
+    rec = R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3)
+    rec.reference(9.0, 0.0, 0.0, False)
+    assert _braced(rec, Est(), 0.0, t_ref=9.0 + R.BRACE_AFTER_MOVE_S) == -0.3
+    rec.reference(9.0 + R.BRACE_AFTER_MOVE_S, 0.001, 0.0, False)     # a jump (a hard step)
+    assert _braced(rec, Est(), 0.001, t_ref=9.5 + R.BRACE_AFTER_MOVE_S) is None
+
+
+def test_no_brace_on_a_crossing_after_missing_readings():
+    rec, est = R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), Est()
+    # the reading at 2.005 is missing: when the ball crossed is not known to half a scan
+    feed(rec, est, [(2.000, 0.00125), (2.010, 0.00375)])
+    assert rec.braces == 0 and not rec.active
+
+
+def test_no_brace_on_a_grid_too_fine_to_confirm_a_kick():
+    # a kick of KICK_SPEED_M_S crosses 0.1 mm in less than MIN_SPAN_SCANS scans
+    assert R.KickRecovery(0.0001, SCAN, LIM, brace_accel_m_s2=0.3).brace_accel == 0.0
+    assert R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3).brace_accel == 0.3
+
+
 def test_the_turned_ball_follows_the_planned_return_to_the_resting_reference():
     rec, est = R.KickRecovery(P, SCAN, LIM), Est()
     feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
     ref = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     # still fast along the kick: braking on the corrected state, the reference unchanged
     assert rec.command(1.0, 0.02, (0.006, 0.05, 0.0, 0.0), ref) is None
-    # turned (below RETURN_SPEED_FRACTION of 0.1 m/s): the fastest way back, from that state
-    out = rec.command(1.1, 0.02, (0.009, 0.005, 0.0, 0.0), ref)
-    prof = plan_axis(0.009, 0.005, 0.0, 0.0, LIM)
+    # nearly stopped but not turned: still braking
+    assert rec.command(1.05, 0.02, (0.009, 0.002, 0.0, 0.0), ref) is None
+    # turned: the fastest way back, from that state (no acceleration given: from a = 0)
+    out = rec.command(1.1, 0.02, (0.009, -0.001, 0.0, 0.0), ref)
+    prof = plan_axis(0.009, -0.001, 0.0, 0.0, LIM)
     assert out[0] == prof.x0 and out[2] == prof.v0
     assert out[4] == pytest.approx(prof.at(0.02)[2], abs=0) and out[6] == prof.jerk_at(0.02)
     later = rec.command(1.2, 0.02, (0.0, 0.0, 0.0, 0.0), ref)
@@ -111,6 +157,32 @@ def test_the_turned_ball_follows_the_planned_return_to_the_resting_reference():
     # a moving reference ends it: the trajectory's own loop takes over
     assert rec.command(1.25, 0.02, (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)) is None
     assert not rec.active
+
+
+def test_the_return_starts_from_the_acceleration_last_commanded():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
+    ref = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # the plate still brakes the ball at -0.4 m/s^2 when it turns: the move continues that
+    out = rec.command(1.1, 0.02, (0.009, -0.001, 0.0, 0.0), ref, (-0.4, 0.1))
+    prof = plan_axis(0.009, -0.001, -0.4, 0.0, LIM)
+    assert prof.at(0.0)[2] == pytest.approx(-0.4)
+    assert (out[0], out[2], out[4]) == (prof.x0, prof.v0, prof.at(0.02)[2])
+    assert out[4] != plan_axis(0.009, -0.001, 0.0, 0.0, LIM).at(0.02)[2]
+    assert out[1] == 0.0 and out[5] == 0.0          # the y axis was not kicked: untouched
+
+
+def test_a_kick_puts_the_estimate_past_the_boundary_at_the_kick_speed():
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.010, 0.00375), (2.015, 0.00375),
+                    (2.020, 0.00375), (2.025, 0.00375), (2.030, 0.00625)])
+    # the 5 mm boundary was crossed at 2.0275 (half a scan before the reading at 2.030):
+    # 2.5 ms later at 0.1 m/s the ball is 0.25 mm past it
+    assert est.kx.pos == pytest.approx(0.005 + 0.1 * 0.0025, rel=1e-9)
+    # known to the crossing time within a scan and to the sensor noise beyond the grid
+    assert est.kx.P00 == pytest.approx((0.1 * SCAN) ** 2 / 12.0 + Est.R - P * P / 12.0, rel=1e-9)
+    assert est.kx.P01 == 0.0
+    assert est.ky.pos == 0.0
 
 
 def test_the_return_ends_with_its_move():
@@ -144,10 +216,11 @@ def test_on_the_reference_rig_both_kicks_are_met_and_the_ball_comes_back_sooner(
     off, _ = _peak_and_kicks(cfg.replace(**{"controller.kick_recovery": False}))
     assert (kicks, returns) == (2, 2)
     assert not on["ball_lost"]
-    # lock-step figures (recovery on / off): peak 12.10 / 14.52 mm, worst resettle
-    # 0.407 / 0.63 s; bounds ~15 % above the figures with it
-    assert on["max_deviation_mm"] < 13.9 and off["max_deviation_mm"] > 14.0
-    assert max(on["kick_resettle_s"]) < 0.47 < 0.55 < max(off["kick_resettle_s"])
+    # lock-step figures (recovery on / off): peak 11.26 / 14.52 mm, worst resettle
+    # 0.372 / 0.63 s; bounds ~15 % above the figures with it (the peak moves by up to
+    # ~2 mm with where in its cell the ball rests when kicked: docs/MOTION.md §7)
+    assert on["max_deviation_mm"] < 12.9 and off["max_deviation_mm"] > 14.0
+    assert max(on["kick_resettle_s"]) < 0.45 < 0.55 < max(off["kick_resettle_s"])
     assert math.isfinite(on["max_deviation_mm"])
 
 
@@ -233,6 +306,7 @@ def test_a_second_crossing_the_estimator_expected_is_no_kick():
     assert rec.kicks == 0 and est.kx.vel == 0.0
     # the same crossings from a filter that had the ball at rest at 0: 5 mm is 6 sigma away
     rec, est = R.KickRecovery(P, SCAN, LIM), Est()
-    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375), (2.030, 0.00625)])
-    assert rec.kicks == 1
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375)])
     assert R._surprise(est, 0, 0.005) >= R.KICK_SURPRISE_SIGMA
+    feed(rec, est, [(2.030, 0.00625)])
+    assert rec.kicks == 1
