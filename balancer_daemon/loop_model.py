@@ -1,0 +1,350 @@
+r"""A per-axis model of the loop the daemon runs, fast enough to search for delay margins.
+
+Why a model of its own
+----------------------
+The linear model of :mod:`.design` (Pade delays, the observer's continuous equivalent)
+gives a *stability* margin: the extra dead time at which the linearised loop diverges.
+The lock-step simulation loses a ball for another reason: a planned move or a released
+ball is lost when its first swings reach the plate's edge, long before the loop is
+unstable, because every millisecond of dead time the estimator does not know about makes
+the feedforward late and the loop's damping poorer, while the servo's slew limit keeps it
+from catching up.  What decides the loss is the *amplitude* of the response, so its model
+must carry the move, the limits and the sensor's cells.  This module integrates one axis
+of the loop on a fine time grid, with the parts that the lock-step measurements show to
+matter (and their real timing), and nothing of the wire protocol:
+
+* plant: the rolling centre ``xi'' = 5/7 g sin(theta)``, ``theta = atan(r_p phi / d)``;
+  the ball relative to the plate ``x = xi - r_ball theta``; lost past ``|x| > L/2``;
+* servo: the command reaches the firmware after the BALL and SERVO frames' wire time,
+  waits ``servo.dead_time_s`` (the true one: the model's ``extra_dead_s`` on top of the
+  configured), is taken at the next PWM edge unless within the deadband, then follows
+  with the first-order lag, the slew limit and the angle clamp;
+* sensor: every scan, the cell centre ``(floor(x / pitch) + 1/2) pitch`` of the ball one
+  ``latency_scans`` earlier;
+* estimator: the daemon's own per-axis filter (:class:`~.estimator.kalman.AxisKalman`)
+  with its measurement update (``estimator.measurement_model``, the cell update
+  included), in the rolling-centre coordinate, driven by its servo-command model (commands
+  take effect ``actuator_delay_s`` after issue, lag ``servo.time_constant_s``, no slew);
+  the dead-time predictor runs the estimate across the *believed* horizon;
+* controller: the daemon's :class:`~.controller.AxisPID` (setpoint weight, integral zone
+  and clamp, anti-windup) with the angle and slew clamps of :class:`~.controller.Controller`
+  and the reference and feedforward read as :class:`~.loop.ControlLoop` reads them
+  (previewed by the actuator delay, the feedforward one servo lag later).
+
+Left out (measured not to move the moved-ball margin, or absent on one axis): friction,
+the plate-rate terms, the kick recovery, the re-planner, the bias observer, the dither,
+the other axis.  The estimator's dead time is the configured belief: an online dead-time
+observer, if the daemon has one, is not modelled (off).
+
+Plain floats; a 4 s run is a few tens of milliseconds.  Nothing here is on the daemon's path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .controller import AxisPID
+from .loop import _move_end
+from .recovery import Replanner
+from .trajectories import planning_limits
+from .estimator import EstimatorTiming, make_measurement_model, measurement_variance
+from .estimator.kalman import AxisKalman
+from .model import (InverseModel, RigParams, axis_acceleration, feedforward_accel, linkage_tilt,
+                    per_axis)
+
+__all__ = ["AxisLoop", "AxisRun", "Limits", "BALL_FRAME_BYTES", "SERVO_FRAME_BYTES",
+           "FINE_STEPS_PER_SCAN"]
+
+#: Encoded sizes of the frames on the wire (firmware_protocol/PROTOCOL.md), bytes.
+BALL_FRAME_BYTES = 23
+SERVO_FRAME_BYTES = 17
+#: Integration steps per sensor scan.
+FINE_STEPS_PER_SCAN = 5
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Which of the rig's nonlinearities the model keeps (all by default).
+
+    Attributes
+    ----------
+    angle, slew, deadband, cells : bool
+        The servo's angle clamp (and the controller's ``limits.phi_max``), its slew limit
+        (and the controller's ``limits.phidot_max``), the servo deadband, and the sensor's
+        cells (off: the sensor reads the true position).
+    """
+
+    angle: bool = True
+    slew: bool = True
+    deadband: bool = True
+    cells: bool = True
+
+
+@dataclass
+class AxisRun:
+    """One run of :meth:`AxisLoop.run`.
+
+    Attributes
+    ----------
+    lost_at_s : float or None
+        When the ball's centre passed the plate's edge, s (None: kept).
+    peak_m : float
+        Largest ``|x|`` before that, m.
+    t, x : list of float
+        Tick times (s) and the true ball position at them (m).
+    """
+
+    lost_at_s: float | None
+    peak_m: float
+    t: list
+    x: list
+
+
+class AxisLoop:
+    """One axis of the daemon's loop on the rig of its config (see the module doc).
+
+    Parameters
+    ----------
+    cfg : Config
+        The daemon's config: what it believes, and the rig (the same file, as
+        ``balancer design`` assumes).
+    kp, ki, kd : float, optional
+        Gains (1/s^2, 1/s^3, 1/s); default the config's.
+    limits : Limits, optional
+        The nonlinearities kept.
+    lag_ratio : float
+        True servo lag over the configured one.
+    """
+
+    def __init__(self, cfg, kp: float | None = None, ki: float | None = None,
+                 kd: float | None = None, limits: Limits | None = None,
+                 lag_ratio: float = 1.0):
+        c = cfg.controller
+        self.cfg = cfg
+        self.kp = c.kp if kp is None else float(kp)
+        self.ki = c.ki if ki is None else float(ki)
+        self.kd = c.kd if kd is None else float(kd)
+        self.limits = limits or Limits()
+        self.p = RigParams.from_config(cfg)
+        self.inverse = InverseModel.from_params(self.p)
+        self.alpha = self.inverse.alpha
+        self.timing = EstimatorTiming.from_config(cfg)
+        self.tau_true = lag_ratio * sum(per_axis(cfg.servo.time_constant_s)) / 2.0
+        sv, ser = cfg.servo, cfg.serial
+        byte_s = 10.0 / ser.baudrate if cfg.sim.emulate_wire else 0.0
+        # host -> firmware: the BALL frame up, the SERVO frame down, the adapter both ways
+        self.wire_s = (BALL_FRAME_BYTES + SERVO_FRAME_BYTES) * byte_s + 2.0 * cfg.sim.usb_latency_s
+        self.dead_s = sv.dead_time_s
+
+    # ------------------------------------------------------------------ one run
+
+    def run(self, extra_dead_s: float, x0: float = 0.0, v0: float = 0.0, trajectory=None,
+            duration_s: float = 4.0, axis: int = 0) -> AxisRun:
+        """Simulate ``duration_s`` with ``extra_dead_s`` of dead time the daemon does not know.
+
+        Parameters
+        ----------
+        extra_dead_s : float
+            Unmodelled dead time, s.
+        x0, v0 : float
+            Ball at rest relative to the plate at ``x0`` (m) moving at ``v0`` (m/s); the
+            loop is balancing from the start, as a ball acquired there.
+        trajectory : Trajectory, optional
+            Followed on this axis (``axis`` 0: x, 1: y); default: hold the centre.
+        """
+        sim = _Run(self, extra_dead_s, x0, v0, trajectory, axis)
+        return sim.go(duration_s)
+
+
+class _Run:
+    """The state of one :meth:`AxisLoop.run` (fine grid of ``h`` s, one tick per scan)."""
+
+    def __init__(self, m: AxisLoop, extra_dead_s: float, x0: float, v0: float, trajectory,
+                 axis: int):
+        cfg, lim, tm = m.cfg, m.limits, m.timing
+        self.m = m
+        self.scan = tm.scan_period_s
+        self.h = self.scan / FINE_STEPS_PER_SCAN
+        self.lat_steps = int(round(tm.latency_s / self.h))
+        # a command issued at tick k reaches the servo register this many fine steps later
+        self.reg_steps = int(round((m.wire_s + m.dead_s + extra_dead_s) / self.h))
+        self.pwm_steps = max(1, int(round(1.0 / (cfg.servo.pwm_rate_hz * self.h))))
+        self.model_steps = int(round(tm.actuator_delay_s / self.h))
+        self.horizon_steps = self.lat_steps + self.model_steps
+        self.traj, self.axis = trajectory, axis
+        end = _move_end(trajectory) if trajectory is not None else None
+        # the move's end on this axis (the other axis at 0, where the model holds it)
+        self.end = None if end is None else (end[axis], 0.0)
+        self.replanner = Replanner(planning_limits(cfg))
+        self.jerk = getattr(trajectory, "jerk", None)
+        self.preview_s = tm.actuator_delay_s
+        self.ff_lead_s = tm.servo_tau_s
+        c = cfg.controller
+        self.pid = AxisPID(m.kp, m.ki, m.kd, c.setpoint_weight, c.integral_limit_m_s2,
+                           c.integral_zone_m, c.integral_settled_speed_m_s)
+        self.ff_on = bool(c.feedforward)
+        big = 1e9
+        self.phi_max = cfg.limits.phi_max if lim.angle else big
+        self.rate_step = cfg.limits.phidot_max * self.scan if lim.slew else big
+        self.angle_max = cfg.servo.angle_max_rad if lim.angle else big
+        self.slew = cfg.servo.slew_max_rad_s if lim.slew else big
+        self.deadband = cfg.servo.deadband_rad if lim.deadband else 0.0
+        self.pitch = cfg.sensor.pitch_m if lim.cells else 0.0
+        est = cfg.estimator
+        R = measurement_variance(cfg.sensor.pitch_m, est.measurement_std_m)
+        model = est.measurement_model if lim.cells else "gaussian"
+        self.meas = make_measurement_model(model, R, 0.5 * cfg.sensor.pitch_m
+                                           + 2.0 * est.measurement_std_m)
+        self.accel_var = est.process_accel_std_m_s2 ** 2
+        self.kf, self.kf_dummy = AxisKalman(R), AxisKalman(R)
+        # kz: the rolling geometry's offset per rad of servo angle, x = xi - kz_phi phi
+        p = m.p
+        self.kz_phi = p.r_ball * p.r_p / p.d
+        self._th = 0.0
+        # true state
+        self.xi, self.vxi = x0, v0
+        self.phi, self.target, self.register = 0.0, 0.0, 0.0
+        # fine-grid histories: true x, commands reaching the register, the believed angle
+        self.x_hist: list[float] = []
+        self.reg_queue: dict[int, float] = {}
+        self.phi_m: list[float] = [0.0] * (self.model_steps + 1)   # fine steps 0..model
+        self.cmd = 0.0
+        self.lag_m = math.exp(-self.h / m.timing.servo_tau_s) if m.timing.servo_tau_s > 0 else 0.0
+        self.lag_t = math.exp(-self.h / m.tau_true) if m.tau_true > 0 else 0.0
+
+    # ------------------------------------------------------------------ pieces
+
+    def _servo_step(self, j: int) -> float:
+        """Fine step ``j``: the register, the PWM edge, lag + slew, the clamp; returns the
+        servo's rate over the step (rad/s)."""
+        if j in self.reg_queue:
+            self.register = self.reg_queue.pop(j)
+        if j % self.pwm_steps == 0 and abs(self.register - self.target) >= self.deadband:
+            self.target = self.register
+        tgt = max(-self.angle_max, min(self.angle_max, self.target))
+        # lag: phi -> tgt + (phi - tgt) e^{-h/tau}, the move limited to slew * h
+        dphi = (tgt - self.phi) * (1.0 - self.lag_t)
+        lim = self.slew * self.h
+        dphi = max(-lim, min(lim, dphi))
+        self.phi += dphi
+        return dphi / self.h
+
+    def _plant_step(self, phidot: float) -> None:
+        # semi-implicit Euler on the rolling centre P = x' + r theta' (analysis._run_axis):
+        # P' = axis_acceleration(x, x', theta, theta', 0) -- gravity, the plate's turning,
+        # friction
+        p = self.m.p
+        th, thd = linkage_tilt(self.phi, phidot, p.r_p, p.d)
+        x = self.xi - p.r_ball * th
+        xd = self.vxi - p.r_ball * thd
+        self.vxi += axis_acceleration(x, xd, th, thd, 0.0, p) * self.h
+        self.xi += self.vxi * self.h
+        self._th = th
+
+    def _x(self) -> float:
+        return self.xi - self.m.p.r_ball * self._th
+
+    def _extend_belief(self) -> None:
+        """The servo-command model one scan further: the last command, lagged."""
+        pm = self.phi_m
+        a = self.lag_m
+        for _ in range(FINE_STEPS_PER_SCAN):
+            pm.append(self.cmd + (pm[-1] - self.cmd) * a)
+
+    def _read(self, j: int) -> float:
+        x = self.x_hist[max(0, j - self.lat_steps)]
+        if self.pitch <= 0.0:
+            return x
+        # the IR grid reports the centre of the cell the ball's centre is in
+        return (math.floor(x / self.pitch) + 0.5) * self.pitch
+
+    def _estimate(self, j: int, z: float, first: bool) -> tuple[float, float]:
+        """Filter at the reading's time, then the prediction to ``j + model_steps``.
+
+        ``phi_m[k]`` is the believed servo angle at fine step ``k``.
+        """
+        kf, pm, h, ainv = self.kf, self.phi_m, self.h, 1.0 / self.m.alpha
+        s = max(0, j - self.lat_steps)       # fine index of the reading
+        kz = self.kz_phi
+        # the estimator's rolling-centre reading: xi = x + r theta(phi believed)
+        zxi = z + kz * pm[s]
+        if first:
+            kf.initialize(zxi, 0.0, self.meas.R, 1.0)
+            self.kf_dummy.initialize(0.0, 0.0, self.meas.R, 1.0)
+        else:
+            # the mean believed acceleration over the last scan
+            lo = max(0, s - FINE_STEPS_PER_SCAN)
+            u = sum(pm[lo:s]) / (s - lo) * ainv if s > lo else pm[s] * ainv
+            kf.predict(self.scan, u, self.accel_var)
+            self.kf_dummy.predict(self.scan, 0.0, self.accel_var)
+            self.meas.update(kf, self.kf_dummy, zxi, 0.0)
+        # predictor: xi(t1) = xi + xi' H + int (t1 - s) a_m ds over the believed horizon
+        x, v = kf.pos, kf.vel
+        end = j + self.model_steps
+        for k in range(s, end):
+            a = pm[k] * ainv
+            x += v * h + 0.5 * a * h * h
+            v += a * h
+        # back to the ball relative to the plate (the lag's rate term is small: left out)
+        return x - kz * pm[end], v
+
+    def _reference(self, t: float, xp: float, vp: float) -> tuple[float, float, float]:
+        """Position, velocity and feedforward acceleration to follow at tick time ``t``:
+        as the loop reads them (previewed; the feedforward one servo lag later), through
+        the loop's re-planner on a planned move."""
+        if self.traj is None:
+            return 0.0, 0.0, 0.0
+        a = self.axis
+        t_ref = t + self.preview_s
+        r = self.traj.sample(t_ref)
+        ff = self.traj.sample(t_ref + self.ff_lead_s)
+        acc = ff[4 + a]
+        if self.jerk is not None:
+            # the plate turns along the reference: the exact inverse asks for what the
+            # rotation takes away (model.feedforward_accel), as the loop does
+            acc = feedforward_accel(ff[a], 0.0, acc, 0.0, self.jerk(t_ref + self.ff_lead_s)[a],
+                                    0.0, self.m.p, self.m.inverse)[0]
+        ref = (r[a], 0.0, r[2 + a], 0.0, acc, 0.0)
+        if self.end is not None:
+            over = self.replanner.command(t_ref, self.ff_lead_s, (xp, vp, 0.0, 0.0), ref,
+                                          self.end)
+            if over is not None:
+                ref = over
+        return ref[0], ref[2], ref[4]
+
+    # ------------------------------------------------------------------ the run
+
+    def go(self, duration_s: float) -> AxisRun:
+        n_scans = int(round(duration_s / self.scan))
+        half = 0.5 * self.m.p.L
+        ts, xs = [], []
+        peak = 0.0
+        j = 0
+        for k in range(n_scans):
+            t = k * self.scan
+            # the tick at the scan: read, estimate, command
+            if k == 0:
+                self.x_hist.append(self._x())
+            else:
+                # the last command takes effect model_steps after it was issued
+                self._extend_belief()
+            xp, vp = self._estimate(j, self._read(j), k == 0)
+            r, rd, ff = self._reference(t, xp, vp)
+            last = self.cmd
+            lo = max(-self.phi_max, last - self.rate_step)
+            hi = min(self.phi_max, last + self.rate_step)
+            self.cmd = self.pid.step(self.scan if k else 0.0, r, rd, ff if self.ff_on else 0.0,
+                                     xp, vp, self.m.alpha, lo, hi)
+            self.reg_queue[j + self.reg_steps] = self.cmd
+            for _ in range(FINE_STEPS_PER_SCAN):
+                j += 1
+                self._plant_step(self._servo_step(j))
+                self.x_hist.append(self._x())
+            x = self.x_hist[-1]
+            ts.append(t + self.scan)
+            xs.append(x)
+            if abs(x) > half:
+                return AxisRun(t + self.scan, peak, ts, xs)
+            peak = max(peak, abs(x))
+        return AxisRun(None, peak, ts, xs)
