@@ -163,6 +163,13 @@ class GainDesign:
     timing : LoopTiming
     small_step_settling_time_s, small_step_overshoot_pct : float
         The same for a step within the integral zone (the full PID answers it).
+    moved_delay_margin_s : float
+        The delay margin to plan with: the unmodelled dead time at which the per-axis model
+        of the loop as the daemon runs it (:mod:`.loop_model`) loses the ball of a planned
+        30 mm step or of a released ball (the smaller); ``delay_margin_s`` is the linear
+        loop's small-signal stability margin.  NaN when not computed.
+    moved_margins : dict
+        ``step_s``, ``released_s``, ``moved_s`` of :func:`~.loop_model.moved_delay_margins_s`.
     """
 
     kp: float
@@ -189,6 +196,8 @@ class GainDesign:
     timing: LoopTiming | None = None
     small_step_settling_time_s: float = math.nan
     small_step_overshoot_pct: float = math.nan
+    moved_delay_margin_s: float = math.nan
+    moved_margins: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """JSON-friendly view (arrays as lists, complex poles as [re, im])."""
@@ -616,17 +625,32 @@ def _max_accel(cfg) -> float:
     return 5.0 / 7.0 * p.g * math.sin(theta)
 
 
-def analyse_gains(cfg, kp: float, ki: float, kd: float, setpoint_weight: float | None = None
-                  ) -> GainDesign:
+def _with_moved_margin(cfg, d: GainDesign) -> GainDesign:
+    """Fill ``d.moved_delay_margin_s`` from the model of the loop as it runs."""
+    from .loop_model import moved_delay_margins_s
+
+    m = moved_delay_margins_s(cfg.replace(**{"controller.setpoint_weight": d.setpoint_weight}),
+                              d.kp, d.ki, d.kd)
+    d.moved_margins = m
+    d.moved_delay_margin_s = m["moved_s"]
+    return d
+
+
+def analyse_gains(cfg, kp: float, ki: float, kd: float, setpoint_weight: float | None = None,
+                  moved: bool = True) -> GainDesign:
     """Margins, poles, predicted step and kick of given gains on the configured rig.
 
-    ``setpoint_weight`` defaults to ``cfg.controller.setpoint_weight``.
+    ``setpoint_weight`` defaults to ``cfg.controller.setpoint_weight``.  ``moved``: also
+    the delay margin at the move's amplitude (:func:`~.loop_model.moved_delay_margins_s`,
+    about a second).
     """
     b = cfg.controller.setpoint_weight if setpoint_weight is None else float(setpoint_weight)
-    return _evaluate(cfg, loop_timing(cfg), float(kp), float(ki), float(kd), b)
+    d = _evaluate(cfg, loop_timing(cfg), float(kp), float(ki), float(kd), b)
+    return _with_moved_margin(cfg, d) if moved else d
 
 
-def propose_gains(cfg, settling_time_s: float, overshoot_pct: float) -> GainDesign:
+def propose_gains(cfg, settling_time_s: float, overshoot_pct: float, moved: bool = True
+                  ) -> GainDesign:
     """Gains for a wanted 2 % settling time and overshoot of a large hard step, delays,
     servo lag and Kalman filter included.
 
@@ -634,7 +658,8 @@ def propose_gains(cfg, settling_time_s: float, overshoot_pct: float) -> GainDesi
     (:func:`pole_placement`; integral ``ki = kp * INTEGRAL_FRACTION * wn``, setpoint weight
     1: with the integral zoned out of large steps there is no integral overshoot to weigh
     away), then ``wn`` and ``zeta`` are corrected until the *full* model (delays, observer,
-    predictor) predicts the asked settling time and overshoot.
+    predictor) predicts the asked settling time and overshoot.  ``moved``: as in
+    :func:`analyse_gains`.
     """
     ts_goal = float(settling_time_s)
     po_goal = float(overshoot_pct)
@@ -712,7 +737,7 @@ def propose_gains(cfg, settling_time_s: float, overshoot_pct: float) -> GainDesi
                       f"overshoot {q.overshoot_pct:.1f} %, settling {_fmt_s(q.settling_time_s)}, "
                       f"GM {q.gain_margin_db:.1f} dB, PM {q.phase_margin_deg:.0f} deg, "
                       f"quantisation limit cycle +-{q.limit_cycle_amplitude_m * 1e3:.2f} mm"))
-    return d
+    return _with_moved_margin(cfg, d) if moved else d
 
 
 def _fmt_s(v: float) -> str:
@@ -738,9 +763,9 @@ def format_design(d: GainDesign) -> str:
         f"  hard step: settling {f(d.settling_time_s)} s, overshoot {f(d.overshoot_pct, '{:.2f}')} %",
         f"  gain margin {f(d.gain_margin_db, '{:.1f}')} dB at {f(d.phase_crossover_rad_s, '{:.1f}')} rad/s, "
         f"phase margin {f(d.phase_margin_deg, '{:.1f}')} deg at {f(d.crossover_rad_s, '{:.1f}')} rad/s",
-        f"  delay margin {f(d.delay_margin_s * 1e3 if math.isfinite(d.delay_margin_s) else math.inf, '{:.1f}')} ms "
-        "(small signal: large moves are lost at about half, see --dead-time-range), "
-        f"bandwidth {f(d.bandwidth_rad_s, '{:.1f}')} rad/s, stable: {'yes' if d.stable else 'NO'}",
+        f"  bandwidth {f(d.bandwidth_rad_s, '{:.1f}')} rad/s, stable: {'yes' if d.stable else 'NO'}",
+        f"  delay margin, small signal (linear loop, phase margin / crossover): "
+        f"{f(d.delay_margin_s * 1e3 if math.isfinite(d.delay_margin_s) else math.inf, '{:.1f}')} ms",
         f"  0.1 m/s kick: max deviation {f(d.kick_max_deviation_m * 1e3, '{:.1f}')} mm",
         f"  quantisation limit cycle at a beam boundary: +-{f(d.limit_cycle_amplitude_m * 1e3, '{:.2f}')} mm "
         f"(RMS ~{f(d.limit_cycle_amplitude_m * 1e3 / math.sqrt(2.0), '{:.2f}')} mm)",
@@ -748,6 +773,13 @@ def format_design(d: GainDesign) -> str:
             f"{p.real:.1f}{'+' if p.imag >= 0 else '-'}{abs(p.imag):.1f}j" if abs(p.imag) > 1e-9
             else f"{p.real:.1f}" for p in d.closed_loop_poles),
     ]
+    mm = d.moved_margins
+    if mm:
+        lines.append(
+            f"  delay margin at the move's amplitude (model of the loop as run, unmodelled "
+            f"dead time, dead-time belief fixed): the planned 30 mm step is lost at "
+            f"+{mm['step_s'] * 1e3:.1f} ms, the released ball at +{mm['released_s'] * 1e3:.1f} ms"
+            f" -- plan with +{d.moved_delay_margin_s * 1e3:.1f} ms")
     for n in d.notes:
         lines.append(f"note: {n}")
     return "\n".join(lines)

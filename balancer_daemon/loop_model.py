@@ -31,9 +31,10 @@ matter (and their real timing), and nothing of the wire protocol:
   and the reference and feedforward read as :class:`~.loop.ControlLoop` reads them
   (previewed by the actuator delay, the feedforward one servo lag later).
 
-Left out (measured not to move the moved-ball margin, or absent on one axis): friction,
-the plate-rate terms, the kick recovery, the re-planner, the bias observer, the dither,
-the other axis.  The estimator's dead time is the configured belief: an online dead-time
+The estimator's process model includes the plate's fling (``estimator.plate_rate_model``)
+as the daemon's does.  Left out (measured not to move the moved-ball margin, or absent on
+one axis): the kick recovery, the bias observer, the deadband compensator and dither, the
+friction feedforward, the other axis.  The estimator's dead time is the configured belief: an online dead-time
 observer, if the daemon has one, is not modelled (off).
 
 Plain floats; a 4 s run is a few tens of milliseconds.  Nothing here is on the daemon's path.
@@ -50,10 +51,11 @@ from .recovery import Replanner
 from .trajectories import planning_limits
 from .estimator import EstimatorTiming, make_measurement_model, measurement_variance
 from .estimator.kalman import AxisKalman
+from .estimator.plate_rate import PLATE_RATE_WINDOW_S
 from .model import (InverseModel, RigParams, axis_acceleration, feedforward_accel, linkage_tilt,
-                    per_axis)
+                    per_axis, plate_rate_accel)
 
-__all__ = ["AxisLoop", "AxisRun", "Limits", "BALL_FRAME_BYTES", "SERVO_FRAME_BYTES",
+__all__ = ["AxisLoop", "AxisRun", "Limits", "first_loss_s", "moved_delay_margins_s", "BALL_FRAME_BYTES", "SERVO_FRAME_BYTES",
            "FINE_STEPS_PER_SCAN"]
 
 #: Encoded sizes of the frames on the wire (firmware_protocol/PROTOCOL.md), bytes.
@@ -197,6 +199,8 @@ class _Run:
         self.meas = make_measurement_model(model, R, 0.5 * cfg.sensor.pitch_m
                                            + 2.0 * est.measurement_std_m)
         self.accel_var = est.process_accel_std_m_s2 ** 2
+        self.fling_steps = (int(round(PLATE_RATE_WINDOW_S / self.h))
+                            if getattr(est, "plate_rate_model", True) else 0)
         self.kf, self.kf_dummy = AxisKalman(R), AxisKalman(R)
         # kz: the rolling geometry's offset per rad of servo angle, x = xi - kz_phi phi
         p = m.p
@@ -276,6 +280,13 @@ class _Run:
             # the mean believed acceleration over the last scan
             lo = max(0, s - FINE_STEPS_PER_SCAN)
             u = sum(pm[lo:s]) / (s - lo) * ainv if s > lo else pm[s] * ainv
+            if self.fling_steps:
+                # estimator.plate_rate_model: the plate's fling at the angle in effect, its
+                # rate the secant over the estimator's window (plate_rate.PlateRateModel)
+                w = self.fling_steps
+                rate = (pm[lo] - pm[max(0, lo - w)]) / (w * h)
+                u += plate_rate_accel(kf.pos - kz * pm[lo], 0.0, pm[lo], 0.0, rate, 0.0,
+                                      self.m.p)[0]
             kf.predict(self.scan, u, self.accel_var)
             self.kf_dummy.predict(self.scan, 0.0, self.accel_var)
             self.meas.update(kf, self.kf_dummy, zxi, 0.0)
@@ -348,3 +359,68 @@ class _Run:
                 return AxisRun(t + self.scan, peak, ts, xs)
             peak = max(peak, abs(x))
         return AxisRun(None, peak, ts, xs)
+
+
+# --------------------------------------------------------------------------- delay margins
+
+def first_loss_s(lost, hi_s: float = 0.30, resolution_s: float = 0.0025) -> float:
+    """The least dead time (s) at which ``lost(d)`` (0 if at 0; ``hi_s`` if never up to
+    there): a scan upward in 10 ms steps finds the first loss (a loss is not monotonic in
+    the dead time), then bisection between the last dead time kept and it, to
+    ``resolution_s`` -- the search :func:`~.robustness.simulated_delay_margin_s` runs on
+    the lock-step simulation, so the two figures are comparable."""
+    if lost(0.0):
+        return 0.0
+    lo, hi, d = 0.0, None, 0.01
+    while d <= hi_s + 1e-12:
+        if lost(d):
+            hi = d
+            break
+        lo = d
+        d += 0.01
+    if hi is None:
+        return hi_s
+    while hi - lo > resolution_s:
+        mid = 0.5 * (lo + hi)
+        if lost(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def moved_delay_margins_s(cfg, kp: float | None = None, ki: float | None = None,
+                          kd: float | None = None, lag_ratio: float = 1.0,
+                          limits: Limits | None = None, hi_s: float = 0.30,
+                          resolution_s: float = 0.0025) -> dict:
+    """Unmodelled dead time (s) at which the model loses the ball of the registry's
+    ``step`` (the planned move, its long axis) and ``hold`` (the released ball, its farther
+    axis) scenarios, and the smaller of the two (``moved_s``): the delay margin at the
+    move's amplitude.
+
+    Returns
+    -------
+    dict
+        ``step_s``, ``released_s``, ``moved_s`` (s).
+    """
+    from .sim.scenarios import get_scenario     # plain data: the registry's moves
+    from .trajectories import build
+
+    m = AxisLoop(cfg, kp, ki, kd, limits=limits, lag_ratio=lag_ratio)
+    step = get_scenario("step")
+    hold = get_scenario("hold").world
+
+    def step_lost(d: float) -> bool:
+        traj = build(step.trajectory.kind, step.trajectory.args, cfg)
+        return m.run(d, trajectory=traj, duration_s=step.duration_s).lost_at_s is not None
+
+    x0, y0, vx0, vy0 = hold.initial
+    # the farther of the two axes (the other swings less)
+    x0, v0 = (x0, vx0) if abs(x0) >= abs(y0) else (y0, vy0)
+
+    def released_lost(d: float) -> bool:
+        return m.run(d, x0, v0, duration_s=hold.duration_s).lost_at_s is not None
+
+    s = first_loss_s(step_lost, hi_s, resolution_s)
+    r = first_loss_s(released_lost, hi_s, resolution_s)
+    return {"step_s": s, "released_s": r, "moved_s": min(s, r)}

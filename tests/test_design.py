@@ -156,3 +156,46 @@ def test_the_design_gain_is_the_update_the_estimator_runs(cfg):
         steady_state_gain(est.measurement, est.scan_period_s, est.accel_var), rel=1e-12)
     assert tc.K0 < tg.K0 and tc.K1 < tg.K1
     assert max(p.real for p in tc.observer_poles) > max(p.real for p in tg.observer_poles)
+
+
+def _gains(cfg, kp, ki, kd):
+    return cfg.replace(**{"controller.kp": kp, "controller.ki": ki, "controller.kd": kd})
+
+
+@pytest.mark.parametrize("gains", [None, (40.0, 5.0, 12.0)], ids=["shipped", "40-5-12"])
+def test_the_reported_delay_margin_agrees_with_the_lock_step_simulation(cfg, gains, capsys):
+    """design's delay margin to plan with (the model of the loop as it runs, at the move's
+    amplitude) against the dead time at which the lock-step simulation of the daemon loses
+    the ball of the planned step or the released ball (the same search): within 20 %.  The
+    linear small-signal margin is far from it."""
+    from balancer_daemon.robustness import simulated_delay_margin_s
+    c = cfg.controller
+    g = cfg if gains is None else _gains(cfg, *gains)
+    d = D.analyse_gains(g, *(gains or (c.kp, c.ki, c.kd)))
+    sim = simulated_delay_margin_s(g, resolution_s=0.005)
+    with capsys.disabled():
+        print(f"\n[design] delay margin: linear {d.delay_margin_s * 1e3:.1f} ms, model "
+              f"{d.moved_delay_margin_s * 1e3:.1f} ms, lock-step {sim * 1e3:.1f} ms")
+    assert 0.02 < sim < 0.3
+    assert d.moved_delay_margin_s == pytest.approx(sim, rel=0.2)
+    assert d.moved_delay_margin_s < 0.8 * d.delay_margin_s
+    assert "plan with" in D.format_design(d)
+
+
+@pytest.mark.slow
+def test_the_model_margin_over_a_sweep_of_gain_sets(cfg, capsys):
+    """The model's moved-ball margin against the lock-step one over gain sets scaled in loop
+    speed (robustness.tradeoff's scaling): printed; bounded, since the ball-loss dead time
+    is a threshold on a near-flat peak-excursion curve (see README, Delay margins)."""
+    from balancer_daemon.robustness import simulated_delay_margin_s
+    c = cfg.controller
+    for sc in (1.15, 1.0, 0.85, 0.7):
+        g = _gains(cfg, c.kp * sc * sc, c.ki * sc ** 3, c.kd * sc)
+        model = D._with_moved_margin(g, D.analyse_gains(g, g.controller.kp, g.controller.ki,
+                                                        g.controller.kd, moved=False))
+        sim = simulated_delay_margin_s(g, resolution_s=0.0025)
+        ratio = model.moved_delay_margin_s / sim
+        with capsys.disabled():
+            print(f"\n[design] x{sc}: model {model.moved_delay_margin_s * 1e3:.1f} ms, "
+                  f"lock-step {sim * 1e3:.1f} ms, ratio {ratio:.2f}")
+        assert 0.6 < ratio < 1.8
