@@ -20,10 +20,11 @@ matter (and their real timing), and nothing of the wire protocol:
   configured), is taken at the next PWM edge unless within the deadband, then follows
   with the first-order lag, the slew limit and the angle clamp;
 * sensor: every scan, the cell centre ``(floor(x / pitch) + 1/2) pitch`` of the ball one
-  ``latency_scans`` earlier;
+  ``latency_scans`` earlier (``x`` itself on a beam);
 * estimator: the daemon's own per-axis filter (:class:`~.estimator.kalman.AxisKalman`)
   with its measurement update (``estimator.measurement_model``, the cell update
-  included), in the rolling-centre coordinate, driven by its servo-command model (commands
+  included) and its gate and re-acquisition (:class:`~.estimator.track.TrackPolicy`: a
+  ball given up counts as lost), in the rolling-centre coordinate, driven by its servo-command model (commands
   take effect ``actuator_delay_s`` after issue, lag ``servo.time_constant_s``, no slew);
   the dead-time predictor runs the estimate across the *believed* horizon;
 * controller: the daemon's :class:`~.controller.AxisPID` (setpoint weight, integral zone
@@ -34,7 +35,7 @@ matter (and their real timing), and nothing of the wire protocol:
 The estimator's process model includes the plate's fling (``estimator.plate_rate_model``)
 as the daemon's does.  Left out (measured not to move the moved-ball margin, or absent on
 one axis): the kick recovery, the bias observer, the deadband compensator and dither, the
-friction feedforward, the other axis.  The estimator's dead time is the configured belief: an online dead-time
+other axis.  The estimator's dead time is the configured belief: an online dead-time
 observer, if the daemon has one, is not modelled (off).
 
 Plain floats; a 4 s run is a few tens of milliseconds.  Nothing here is on the daemon's path.
@@ -52,8 +53,9 @@ from .trajectories import planning_limits
 from .estimator import EstimatorTiming, make_measurement_model, measurement_variance
 from .estimator.kalman import AxisKalman
 from .estimator.plate_rate import PLATE_RATE_WINDOW_S
+from .estimator.track import TrackPolicy
 from .model import (InverseModel, RigParams, axis_acceleration, feedforward_accel, linkage_tilt,
-                    per_axis, plate_rate_accel)
+                    forward_model, per_axis, plate_rate_accel)
 
 __all__ = ["AxisLoop", "AxisRun", "Limits", "first_loss_s", "moved_delay_margins_s", "BALL_FRAME_BYTES", "SERVO_FRAME_BYTES",
            "FINE_STEPS_PER_SCAN"]
@@ -93,14 +95,16 @@ class AxisRun:
         When the ball's centre passed the plate's edge, s (None: kept).
     peak_m : float
         Largest ``|x|`` before that, m.
-    t, x : list of float
-        Tick times (s) and the true ball position at them (m).
+    t, x, phi : list of float
+        Tick times (s), the true ball position at them (m) and the command of the tick
+        (rad).
     """
 
     lost_at_s: float | None
     peak_m: float
     t: list
     x: list
+    phi: list
 
 
 class AxisLoop:
@@ -137,6 +141,9 @@ class AxisLoop:
         byte_s = 10.0 / ser.baudrate if cfg.sim.emulate_wire else 0.0
         # host -> firmware: the BALL frame up, the SERVO frame down, the adapter both ways
         self.wire_s = (BALL_FRAME_BYTES + SERVO_FRAME_BYTES) * byte_s + 2.0 * cfg.sim.usb_latency_s
+        # the host ticks when the BALL frame has arrived: its clock (the reference's) is this
+        # far ahead of the sensor time its estimator runs on (sensor_clock.py)
+        self.host_lag_s = BALL_FRAME_BYTES * byte_s + cfg.sim.usb_latency_s
         self.dead_s = sv.dead_time_s
 
     # ------------------------------------------------------------------ one run
@@ -170,7 +177,7 @@ class _Run:
         self.h = self.scan / FINE_STEPS_PER_SCAN
         self.lat_steps = int(round(tm.latency_s / self.h))
         # a command issued at tick k reaches the servo register this many fine steps later
-        self.reg_steps = int(round((m.wire_s + m.dead_s + extra_dead_s) / self.h))
+        self.reg_steps = max(1, int(round((m.wire_s + m.dead_s + extra_dead_s) / self.h)))
         self.pwm_steps = max(1, int(round(1.0 / (cfg.servo.pwm_rate_hz * self.h))))
         self.model_steps = int(round(tm.actuator_delay_s / self.h))
         self.horizon_steps = self.lat_steps + self.model_steps
@@ -202,6 +209,9 @@ class _Run:
         self.fling_steps = (int(round(PLATE_RATE_WINDOW_S / self.h))
                             if getattr(est, "plate_rate_model", True) else 0)
         self.kf, self.kf_dummy = AxisKalman(R), AxisKalman(R)
+        self.track = TrackPolicy(est.gate_sigma, 0.5 * cfg.rig.L + 2.0 * cfg.sensor.pitch_m,
+                                 cfg.sensor.pitch_m, est.lost_after_missing,
+                                 est.lost_after_rejected, self.scan)
         # kz: the rolling geometry's offset per rad of servo angle, x = xi - kz_phi phi
         p = m.p
         self.kz_phi = p.r_ball * p.r_p / p.d
@@ -260,8 +270,11 @@ class _Run:
         x = self.x_hist[max(0, j - self.lat_steps)]
         if self.pitch <= 0.0:
             return x
-        # the IR grid reports the centre of the cell the ball's centre is in
-        return (math.floor(x / self.pitch) + 0.5) * self.pitch
+        # the IR grid (sim.ir_grid, beams at k pitch, a ball of r_ball = n pitch) reports the
+        # centre of the cell the ball's centre is in, or the beam it sits exactly on
+        q = x / self.pitch
+        k = math.floor(q)
+        return x if q == k else (k + 0.5) * self.pitch
 
     def _estimate(self, j: int, z: float, first: bool) -> tuple[float, float]:
         """Filter at the reading's time, then the prediction to ``j + model_steps``.
@@ -279,7 +292,9 @@ class _Run:
         else:
             # the mean believed acceleration over the last scan
             lo = max(0, s - FINE_STEPS_PER_SCAN)
-            u = sum(pm[lo:s]) / (s - lo) * ainv if s > lo else pm[s] * ainv
+            # u = forward_model(mean angle, x'): the believed tilt less friction
+            mean = sum(pm[lo:s]) / (s - lo) if s > lo else pm[s]
+            u = forward_model(mean, self._rel_vel(kf.vel, lo), self.m.inverse)
             if self.fling_steps:
                 # estimator.plate_rate_model: the plate's fling at the angle in effect, its
                 # rate the secant over the estimator's window (plate_rate.PlateRateModel)
@@ -289,16 +304,44 @@ class _Run:
                                       self.m.p)[0]
             kf.predict(self.scan, u, self.accel_var)
             self.kf_dummy.predict(self.scan, 0.0, self.accel_var)
-            self.meas.update(kf, self.kf_dummy, zxi, 0.0)
+            self._update(kf, z, zxi, s * h)
         # predictor: xi(t1) = xi + xi' H + int (t1 - s) a_m ds over the believed horizon
         x, v = kf.pos, kf.vel
         end = j + self.model_steps
+        # friction on the velocity at the reading, as a deceleration (predictor.py)
+        f = self.m.inverse.friction_phi(self._rel_vel(v, s)) * ainv
         for k in range(s, end):
-            a = pm[k] * ainv
+            a = pm[k] * ainv - f
             x += v * h + 0.5 * a * h * h
             v += a * h
-        # back to the ball relative to the plate (the lag's rate term is small: left out)
-        return x - kz * pm[end], v
+        # back to the ball relative to the plate, x = xi - r theta, x' = xi' - r theta', the
+        # believed servo rate phi' = (c - phi) / tau (rolling.offsets, small angle)
+        tau = self.m.timing.servo_tau_s
+        rate = (self.cmd - pm[end]) / tau if tau > 0.0 else 0.0
+        return x - kz * pm[end], v - kz * rate
+
+    def _rel_vel(self, v_xi: float, k: int) -> float:
+        """The ball's velocity relative to the plate, ``x' = xi' - r theta'``, at fine step
+        ``k`` of the believed servo angle (its rate a one-step difference, small angle)."""
+        pm = self.phi_m
+        return v_xi - self.kz_phi * (pm[k] - pm[k - 1]) / self.h if k > 0 else v_xi
+
+    def _update(self, kf: AxisKalman, z: float, zxi: float, t: float) -> None:
+        """The estimator's gate, re-acquisition and measurement update (ball.py, track.py)."""
+        R = self.meas.R
+        # the gate: y = z - H x, S = H P H' + R on the rolling centre
+        y = zxi - kf.pos
+        track = self.track
+        if track.gated_out(t, y * y / (kf.P00 + R), z, 0.0):
+            kf.skip_update()
+            again = track.reject(t, z, 0.0)
+            if again is not None:
+                # consistent rejected readings: the filter restarts on them
+                vx, _vy, span = again
+                kf.initialize(zxi, vx, R, 2.0 * R / (span * span))
+            return
+        self.meas.update(kf, self.kf_dummy, zxi, 0.0)
+        track.accept()
 
     def _reference(self, t: float, xp: float, vp: float) -> tuple[float, float, float]:
         """Position, velocity and feedforward acceleration to follow at tick time ``t``:
@@ -307,7 +350,7 @@ class _Run:
         if self.traj is None:
             return 0.0, 0.0, 0.0
         a = self.axis
-        t_ref = t + self.preview_s
+        t_ref = t + self.m.host_lag_s + self.preview_s
         r = self.traj.sample(t_ref)
         ff = self.traj.sample(t_ref + self.ff_lead_s)
         acc = ff[4 + a]
@@ -329,7 +372,7 @@ class _Run:
     def go(self, duration_s: float) -> AxisRun:
         n_scans = int(round(duration_s / self.scan))
         half = 0.5 * self.m.p.L
-        ts, xs = [], []
+        ts, xs, cmds = [], [], []
         peak = 0.0
         j = 0
         for k in range(n_scans):
@@ -345,9 +388,12 @@ class _Run:
             last = self.cmd
             lo = max(-self.phi_max, last - self.rate_step)
             hi = min(self.phi_max, last + self.rate_step)
+            # FF = r'' + friction_phi(x') / alpha (controller.Controller.update_values)
+            ff += self.m.inverse.friction_phi(vp) / self.m.alpha
             self.cmd = self.pid.step(self.scan if k else 0.0, r, rd, ff if self.ff_on else 0.0,
                                      xp, vp, self.m.alpha, lo, hi)
             self.reg_queue[j + self.reg_steps] = self.cmd
+            cmds.append(self.cmd)
             for _ in range(FINE_STEPS_PER_SCAN):
                 j += 1
                 self._plant_step(self._servo_step(j))
@@ -355,10 +401,11 @@ class _Run:
             x = self.x_hist[-1]
             ts.append(t + self.scan)
             xs.append(x)
-            if abs(x) > half:
-                return AxisRun(t + self.scan, peak, ts, xs)
+            if abs(x) > half or self.track.lost:
+                # off the plate, or the estimator gave it up (the loop levels the plate)
+                return AxisRun(t + self.scan, peak, ts, xs, cmds)
             peak = max(peak, abs(x))
-        return AxisRun(None, peak, ts, xs)
+        return AxisRun(None, peak, ts, xs, cmds)
 
 
 # --------------------------------------------------------------------------- delay margins
