@@ -169,7 +169,8 @@ class GainDesign:
         30 mm step or of a released ball (the smaller); ``delay_margin_s`` is the linear
         loop's small-signal stability margin.  NaN when not computed.
     moved_margins : dict
-        ``step_s``, ``released_s``, ``moved_s`` of :func:`~.loop_model.moved_delay_margins_s`.
+        :func:`~.loop_model.moved_delay_margins_s`'s figures and ``held_s``
+        (:func:`~.loop_model.held_delay_margin_s`), s.
     """
 
     kp: float
@@ -626,23 +627,25 @@ def _max_accel(cfg) -> float:
 
 
 def _with_moved_margin(cfg, d: GainDesign) -> GainDesign:
-    """Fill ``d.moved_delay_margin_s`` from the model of the loop as it runs."""
-    from .loop_model import moved_delay_margins_s
+    """Fill ``d.moved_delay_margin_s`` and ``d.moved_margins`` from the model of the loop as
+    it runs (:mod:`.loop_model`): the moved ball's margins and the held ball's."""
+    from .loop_model import held_delay_margin_s, moved_delay_margins_s
 
-    m = moved_delay_margins_s(cfg.replace(**{"controller.setpoint_weight": d.setpoint_weight}),
-                              d.kp, d.ki, d.kd)
+    g = cfg.replace(**{"controller.setpoint_weight": d.setpoint_weight})
+    m = moved_delay_margins_s(g, d.kp, d.ki, d.kd)
+    m["held_s"] = held_delay_margin_s(g, d.kp, d.ki, d.kd)
     d.moved_margins = m
     d.moved_delay_margin_s = m["moved_s"]
     return d
 
 
 def analyse_gains(cfg, kp: float, ki: float, kd: float, setpoint_weight: float | None = None,
-                  moved: bool = True) -> GainDesign:
+                  moved: bool = False) -> GainDesign:
     """Margins, poles, predicted step and kick of given gains on the configured rig.
 
     ``setpoint_weight`` defaults to ``cfg.controller.setpoint_weight``.  ``moved``: also
-    the delay margin at the move's amplitude (:func:`~.loop_model.moved_delay_margins_s`,
-    about a second).
+    the delay margins of the loop as it runs (:func:`~.loop_model.moved_delay_margins_s`,
+    :func:`~.loop_model.held_delay_margin_s`: seconds of computing).
     """
     b = cfg.controller.setpoint_weight if setpoint_weight is None else float(setpoint_weight)
     d = _evaluate(cfg, loop_timing(cfg), float(kp), float(ki), float(kd), b)
@@ -775,11 +778,17 @@ def format_design(d: GainDesign) -> str:
     ]
     mm = d.moved_margins
     if mm:
-        lines.append(
-            f"  delay margin at the move's amplitude (model of the loop as run, unmodelled "
-            f"dead time, dead-time belief fixed): the planned 30 mm step is lost at "
-            f"+{mm['step_s'] * 1e3:.1f} ms, the released ball at +{mm['released_s'] * 1e3:.1f} ms"
-            f" -- plan with +{d.moved_delay_margin_s * 1e3:.1f} ms")
+        lines += [
+            "delay margins of the loop as the daemon runs it (loop_model: cell update, believed "
+            "dead time fixed, PWM hold, servo lag/slew/angle/deadband, re-planner), unmodelled "
+            "dead time:",
+            f"  held ball (nudged 2 mm, small signal): lost at +{mm['held_s'] * 1e3:.1f} ms",
+            f"  at the move's amplitude: the planned 30 mm step is lost at "
+            f"+{mm['step_s'] * 1e3:.1f} ms (median over start phases in the PWM frame; "
+            f"+{mm['step_first_s'] * 1e3:.1f} to +{mm['step_last_s'] * 1e3:.1f} ms), the released "
+            f"ball at +{mm['released_s'] * 1e3:.1f} ms",
+            f"  plan with +{d.moved_delay_margin_s * 1e3:.1f} ms (the move's; the small-signal "
+            "figures are not what loses a moving ball)"]
     for n in d.notes:
         lines.append(f"note: {n}")
     return "\n".join(lines)

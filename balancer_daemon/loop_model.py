@@ -15,10 +15,12 @@ matter (and their real timing), and nothing of the wire protocol:
 
 * plant: the rolling centre ``xi'' = 5/7 g sin(theta)``, ``theta = atan(r_p phi / d)``;
   the ball relative to the plate ``x = xi - r_ball theta``; lost past ``|x| > L/2``;
-* servo: the command reaches the firmware after the BALL and SERVO frames' wire time,
-  waits ``servo.dead_time_s`` (the true one: the model's ``extra_dead_s`` on top of the
-  configured), is taken at the next PWM edge unless within the deadband, then follows
-  with the first-order lag, the slew limit and the angle clamp;
+* servo: the command reaches the firmware after the BALL and SERVO frames' wire time;
+  the firmware's output slews toward it at ``servo.slew_max_rad_s``, updated at its scans
+  and on each SERVO frame, and is written to the servo ``servo.dead_time_s`` later (the
+  true one: the model's ``extra_dead_s`` on top of the configured); the servo takes it at
+  its next PWM edge unless within the deadband, then follows with the first-order lag,
+  the slew limit and the angle clamp;
 * sensor: every scan, the cell centre ``(floor(x / pitch) + 1/2) pitch`` of the ball one
   ``latency_scans`` earlier (``x`` itself on a beam);
 * estimator: the daemon's own per-axis filter (:class:`~.estimator.kalman.AxisKalman`)
@@ -44,6 +46,7 @@ Plain floats; a 4 s run is a few tens of milliseconds.  Nothing here is on the d
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass
 
 from .controller import AxisPID
@@ -57,7 +60,8 @@ from .estimator.track import TrackPolicy
 from .model import (InverseModel, RigParams, axis_acceleration, feedforward_accel, linkage_tilt,
                     forward_model, per_axis, plate_rate_accel)
 
-__all__ = ["AxisLoop", "AxisRun", "Limits", "first_loss_s", "moved_delay_margins_s", "BALL_FRAME_BYTES", "SERVO_FRAME_BYTES",
+__all__ = ["AxisLoop", "AxisRun", "Limits", "first_loss_s", "moved_delay_margins_s",
+           "step_scenario_at", "step_phases_s", "STEP_PHASES", "held_delay_margin_s", "BALL_FRAME_BYTES", "SERVO_FRAME_BYTES",
            "FINE_STEPS_PER_SCAN"]
 
 #: Encoded sizes of the frames on the wire (firmware_protocol/PROTOCOL.md), bytes.
@@ -65,6 +69,8 @@ BALL_FRAME_BYTES = 23
 SERVO_FRAME_BYTES = 17
 #: Integration steps per sensor scan.
 FINE_STEPS_PER_SCAN = 5
+#: Start phases of the planned step across one PWM frame (:func:`moved_delay_margins_s`).
+STEP_PHASES = 5
 
 
 @dataclass(frozen=True)
@@ -177,7 +183,6 @@ class _Run:
         self.h = self.scan / FINE_STEPS_PER_SCAN
         self.lat_steps = int(round(tm.latency_s / self.h))
         # a command issued at tick k reaches the servo register this many fine steps later
-        self.reg_steps = max(1, int(round((m.wire_s + m.dead_s + extra_dead_s) / self.h)))
         self.pwm_steps = max(1, int(round(1.0 / (cfg.servo.pwm_rate_hz * self.h))))
         self.model_steps = int(round(tm.actuator_delay_s / self.h))
         self.horizon_steps = self.lat_steps + self.model_steps
@@ -198,6 +203,7 @@ class _Run:
         self.rate_step = cfg.limits.phidot_max * self.scan if lim.slew else big
         self.angle_max = cfg.servo.angle_max_rad if lim.angle else big
         self.slew = cfg.servo.slew_max_rad_s if lim.slew else big
+        self.fw_slew = self.slew
         self.deadband = cfg.servo.deadband_rad if lim.deadband else 0.0
         self.pitch = cfg.sensor.pitch_m if lim.cells else 0.0
         est = cfg.estimator
@@ -221,7 +227,14 @@ class _Run:
         self.phi, self.target, self.register = 0.0, 0.0, 0.0
         # fine-grid histories: true x, commands reaching the register, the believed angle
         self.x_hist: list[float] = []
-        self.reg_queue: dict[int, float] = {}
+        self.reg_before: dict[int, float] = {}
+        self.reg_after: dict[int, float] = {}
+        # the firmware's output (sim.firmware): slews toward the host's target at the servo's
+        # rate, updated at its events (scans) and on a SERVO frame, written to the servo
+        # register the rig's dead time later
+        self.fw_target = self.fw_out = self.fw_last = 0.0
+        self.j_done = 0
+        self.dead_total_s = m.dead_s + extra_dead_s
         self.phi_m: list[float] = [0.0] * (self.model_steps + 1)   # fine steps 0..model
         self.cmd = 0.0
         self.lag_m = math.exp(-self.h / m.timing.servo_tau_s) if m.timing.servo_tau_s > 0 else 0.0
@@ -232,10 +245,15 @@ class _Run:
     def _servo_step(self, j: int) -> float:
         """Fine step ``j``: the register, the PWM edge, lag + slew, the clamp; returns the
         servo's rate over the step (rad/s)."""
-        if j in self.reg_queue:
-            self.register = self.reg_queue.pop(j)
+        self.j_done = j
+        # a write strictly before the edge is taken by it; one at the edge's instant waits
+        # a frame (sim.servo: the edge is processed first)
+        if j in self.reg_before:
+            self.register = self.reg_before.pop(j)
         if j % self.pwm_steps == 0 and abs(self.register - self.target) >= self.deadband:
             self.target = self.register
+        if j in self.reg_after:
+            self.register = self.reg_after.pop(j)
         tgt = max(-self.angle_max, min(self.angle_max, self.target))
         # lag: phi -> tgt + (phi - tgt) e^{-h/tau}, the move limited to slew * h
         dphi = (tgt - self.phi) * (1.0 - self.lag_t)
@@ -244,17 +262,50 @@ class _Run:
         self.phi += dphi
         return dphi / self.h
 
-    def _plant_step(self, phidot: float) -> None:
-        # semi-implicit Euler on the rolling centre P = x' + r theta' (analysis._run_axis):
-        # P' = axis_acceleration(x, x', theta, theta', 0) -- gravity, the plate's turning,
-        # friction
-        p = self.m.p
-        th, thd = linkage_tilt(self.phi, phidot, p.r_p, p.d)
-        x = self.xi - p.r_ball * th
-        xd = self.vxi - p.r_ball * thd
-        self.vxi += axis_acceleration(x, xd, th, thd, 0.0, p) * self.h
-        self.xi += self.vxi * self.h
-        self._th = th
+    def _firmware(self, t: float) -> None:
+        """The firmware's output at time ``t`` (s): moved toward its target by at most
+        ``slew (t - t_last)``, and written to the register ``dead`` later."""
+        if t <= self.fw_last:
+            return
+        step = self.fw_slew * (t - self.fw_last)
+        self.fw_last = t
+        e = self.fw_target - self.fw_out
+        if e == 0.0:
+            return
+        self.fw_out += max(-step, min(step, e))
+        tw = (t + self.dead_total_s) / self.h
+        jw = round(tw)
+        if abs(tw - jw) < 1e-6:
+            if jw <= self.j_done:
+                # at a step already integrated (its edge came first): the register now
+                self.register = self.fw_out
+            else:
+                self.reg_after[int(jw)] = self.fw_out
+        else:
+            self.reg_before[int(math.ceil(tw))] = self.fw_out
+
+    def _plant_step(self, phi0: float, phidot: float) -> None:
+        """One fine step of the plant, the servo having moved from ``phi0`` at ``phidot``.
+
+        Heun's method on the rolling centre ``P = x' + r theta'`` (analysis._run_axis):
+        ``P' = axis_acceleration(x, x', theta, theta', 0)`` -- gravity, the plate's turning,
+        friction -- at both ends of the step.
+        """
+        p, h = self.m.p, self.h
+
+        def acc(xi: float, vxi: float, phi: float) -> tuple[float, float]:
+            th, thd = linkage_tilt(phi, phidot, p.r_p, p.d)
+            # x = xi - r theta, x' = xi' - r theta'
+            return axis_acceleration(xi - p.r_ball * th, vxi - p.r_ball * thd, th, thd, 0.0,
+                                     p), th
+
+        a0, _th0 = acc(self.xi, self.vxi, phi0)
+        xi1, v1 = self.xi + self.vxi * h, self.vxi + a0 * h
+        a1, th1 = acc(xi1, v1, self.phi)
+        # xi(h) = xi + xi' h + (2 a0 + a1) h^2 / 6 ; xi'(h) = xi' + (a0 + a1) h / 2
+        self.xi += self.vxi * h + (2.0 * a0 + a1) * h * h / 6.0
+        self.vxi += 0.5 * (a0 + a1) * h
+        self._th = th1
 
     def _x(self) -> float:
         return self.xi - self.m.p.r_ball * self._th
@@ -377,7 +428,9 @@ class _Run:
         j = 0
         for k in range(n_scans):
             t = k * self.scan
-            # the tick at the scan: read, estimate, command
+            # the firmware's scan event, then the host's tick on its frame: read, estimate,
+            # command
+            self._firmware(t)
             if k == 0:
                 self.x_hist.append(self._x())
             else:
@@ -392,11 +445,15 @@ class _Run:
             ff += self.m.inverse.friction_phi(vp) / self.m.alpha
             self.cmd = self.pid.step(self.scan if k else 0.0, r, rd, ff if self.ff_on else 0.0,
                                      xp, vp, self.m.alpha, lo, hi)
-            self.reg_queue[j + self.reg_steps] = self.cmd
+            # the SERVO frame reaches the firmware: its output so far, then the new target
+            t_arr = t + self.m.wire_s
+            self._firmware(t_arr)
+            self.fw_target = max(-self.angle_max, min(self.angle_max, self.cmd))
             cmds.append(self.cmd)
             for _ in range(FINE_STEPS_PER_SCAN):
                 j += 1
-                self._plant_step(self._servo_step(j))
+                phi0 = self.phi
+                self._plant_step(phi0, self._servo_step(j))
                 self.x_hist.append(self._x())
             x = self.x_hist[-1]
             ts.append(t + self.scan)
@@ -436,31 +493,58 @@ def first_loss_s(lost, hi_s: float = 0.30, resolution_s: float = 0.0025) -> floa
     return hi
 
 
+def step_scenario_at(phase_s: float):
+    """The registry's ``step`` scenario with its move starting ``phase_s`` later (s): the
+    same move at another phase of the PWM frame and the scan."""
+    import dataclasses
+
+    from .sim.scenarios import get_scenario     # plain data: the registry's moves
+
+    step = get_scenario("step")
+    args = dict(step.trajectory.args)
+    args["t_step_s"] = args["t_step_s"] + phase_s
+    return dataclasses.replace(step, trajectory=dataclasses.replace(step.trajectory, args=args))
+
+
+def step_phases_s(cfg, n: int = STEP_PHASES) -> tuple[float, ...]:
+    """``n`` start offsets spread over one PWM frame (s)."""
+    frame = 1.0 / cfg.servo.pwm_rate_hz
+    return tuple(k * frame / n for k in range(n))
+
+
 def moved_delay_margins_s(cfg, kp: float | None = None, ki: float | None = None,
                           kd: float | None = None, lag_ratio: float = 1.0,
                           limits: Limits | None = None, hi_s: float = 0.30,
-                          resolution_s: float = 0.0025) -> dict:
+                          resolution_s: float = 0.0025, phases: int = STEP_PHASES) -> dict:
     """Unmodelled dead time (s) at which the model loses the ball of the registry's
     ``step`` (the planned move, its long axis) and ``hold`` (the released ball, its farther
-    axis) scenarios, and the smaller of the two (``moved_s``): the delay margin at the
-    move's amplitude.
+    axis) scenarios: the delay margin at the move's amplitude.
+
+    The step's figure is the median over ``phases`` start times spread across one PWM
+    frame: whether the first swing reaches the edge turns on where the move starts within
+    the frame once the peak runs close to the edge, so one start time is a sample, not a
+    margin; the spread is reported too.
 
     Returns
     -------
     dict
-        ``step_s``, ``released_s``, ``moved_s`` (s).
+        ``step_s`` (median), ``step_first_s`` / ``step_last_s`` (least / largest over the
+        phases), ``released_s``, ``moved_s = min(step_s, released_s)`` (s).
     """
     from .sim.scenarios import get_scenario     # plain data: the registry's moves
     from .trajectories import build
 
     m = AxisLoop(cfg, kp, ki, kd, limits=limits, lag_ratio=lag_ratio)
-    step = get_scenario("step")
     hold = get_scenario("hold").world
+    steps = []
+    for ph in step_phases_s(cfg, phases):
+        sc = step_scenario_at(ph)
 
-    def step_lost(d: float) -> bool:
-        traj = build(step.trajectory.kind, step.trajectory.args, cfg)
-        return m.run(d, trajectory=traj, duration_s=step.duration_s).lost_at_s is not None
+        def step_lost(d: float, sc=sc) -> bool:
+            traj = build(sc.trajectory.kind, sc.trajectory.args, cfg)
+            return m.run(d, trajectory=traj, duration_s=sc.duration_s).lost_at_s is not None
 
+        steps.append(first_loss_s(step_lost, hi_s, resolution_s))
     x0, y0, vx0, vy0 = hold.initial
     # the farther of the two axes (the other swings less)
     x0, v0 = (x0, vx0) if abs(x0) >= abs(y0) else (y0, vy0)
@@ -468,6 +552,26 @@ def moved_delay_margins_s(cfg, kp: float | None = None, ki: float | None = None,
     def released_lost(d: float) -> bool:
         return m.run(d, x0, v0, duration_s=hold.duration_s).lost_at_s is not None
 
-    s = first_loss_s(step_lost, hi_s, resolution_s)
+    s = statistics.median(steps)
     r = first_loss_s(released_lost, hi_s, resolution_s)
-    return {"step_s": s, "released_s": r, "moved_s": min(s, r)}
+    return {"step_s": s, "step_first_s": min(steps), "step_last_s": max(steps),
+            "released_s": r, "moved_s": min(s, r)}
+
+
+#: The held ball of :func:`held_delay_margin_s` starts this far from the centre, at rest
+#: (m; robustness.NUDGE_M) ...
+NUDGE_M = 0.002
+#: ... and is held this long (s; robustness.NUDGE_RUN_S).
+NUDGE_RUN_S = 8.0
+
+
+def held_delay_margin_s(cfg, kp: float | None = None, ki: float | None = None,
+                        kd: float | None = None, lag_ratio: float = 1.0,
+                        limits: Limits | None = None, hi_s: float = 0.30,
+                        resolution_s: float = 0.0025) -> float:
+    """Unmodelled dead time (s) at which the model loses a ball held near the centre
+    (nudged :data:`NUDGE_M`, held :data:`NUDGE_RUN_S`): the small-signal margin of the loop
+    as it runs, cells, deadband and limits included (``hi_s`` if never)."""
+    m = AxisLoop(cfg, kp, ki, kd, limits=limits, lag_ratio=lag_ratio)
+    return first_loss_s(lambda d: m.run(d, NUDGE_M, 0.0, duration_s=NUDGE_RUN_S).lost_at_s
+                        is not None, hi_s, resolution_s)

@@ -162,40 +162,72 @@ def _gains(cfg, kp, ki, kd):
     return cfg.replace(**{"controller.kp": kp, "controller.ki": ki, "controller.kd": kd})
 
 
+def _lockstep_lost(cfg, scenario, extra_dead_s):
+    from balancer_daemon.simulation import run_lockstep, score
+    plant = cfg.replace(**{"servo.dead_time_s": cfg.servo.dead_time_s + extra_dead_s})
+    return bool(score(cfg, scenario, run_lockstep(cfg, scenario, plant_cfg=plant))["ball_lost"])
+
+
+def _lockstep_margins(cfg, resolution_s):
+    """The lock-step search of the same figures: the step at each of the model's start
+    phases (median) and the released ball (the hold scenario, both axes)."""
+    import statistics
+    from balancer_daemon.loop_model import first_loss_s, step_phases_s, step_scenario_at
+    steps = [first_loss_s(lambda d, sc=step_scenario_at(ph): _lockstep_lost(cfg, sc, d),
+                          resolution_s=resolution_s) for ph in step_phases_s(cfg)]
+    hold = first_loss_s(lambda d: _lockstep_lost(cfg, "hold", d), resolution_s=resolution_s)
+    return {"step_s": statistics.median(steps), "step_first_s": min(steps),
+            "step_last_s": max(steps), "step_phase0_s": steps[0], "released_s": hold,
+            "moved_s": min(statistics.median(steps), hold)}
+
+
 @pytest.mark.parametrize("gains", [None, (40.0, 5.0, 12.0)], ids=["shipped", "40-5-12"])
 def test_the_reported_delay_margin_agrees_with_the_lock_step_simulation(cfg, gains, capsys):
     """design's delay margin to plan with (the model of the loop as it runs, at the move's
-    amplitude) against the dead time at which the lock-step simulation of the daemon loses
-    the ball of the planned step or the released ball (the same search): within 20 %.  The
-    linear small-signal margin is far from it."""
-    from balancer_daemon.robustness import simulated_delay_margin_s
+    amplitude) against the same search on the lock-step simulation of the daemon (the
+    planned step at the same start phases, the released ball): within 20 %.  The linear
+    small-signal margin is far above both."""
     c = cfg.controller
     g = cfg if gains is None else _gains(cfg, *gains)
-    d = D.analyse_gains(g, *(gains or (c.kp, c.ki, c.kd)))
-    sim = simulated_delay_margin_s(g, resolution_s=0.005)
+    d = D.analyse_gains(g, *(gains or (c.kp, c.ki, c.kd)), moved=True)
+    sim = _lockstep_margins(g, resolution_s=0.005)
     with capsys.disabled():
         print(f"\n[design] delay margin: linear {d.delay_margin_s * 1e3:.1f} ms, model "
-              f"{d.moved_delay_margin_s * 1e3:.1f} ms, lock-step {sim * 1e3:.1f} ms")
-    assert 0.02 < sim < 0.3
-    assert d.moved_delay_margin_s == pytest.approx(sim, rel=0.2)
+              f"{d.moved_delay_margin_s * 1e3:.1f} ms, lock-step {sim['moved_s'] * 1e3:.1f} ms")
+    assert 0.02 < sim["moved_s"] < 0.3
+    assert d.moved_delay_margin_s == pytest.approx(sim["moved_s"], rel=0.2)
     assert d.moved_delay_margin_s < 0.8 * d.delay_margin_s
-    assert "plan with" in D.format_design(d)
+    text = D.format_design(d)
+    assert "plan with" in text and "small signal" in text
 
 
 @pytest.mark.slow
-def test_the_model_margin_over_a_sweep_of_gain_sets(cfg, capsys):
-    """The model's moved-ball margin against the lock-step one over gain sets scaled in loop
-    speed (robustness.tradeoff's scaling): printed; bounded, since the ball-loss dead time
-    is a threshold on a near-flat peak-excursion curve (see README, Delay margins)."""
-    from balancer_daemon.robustness import simulated_delay_margin_s
+def test_the_model_margins_over_a_sweep_of_gain_sets(cfg, capsys):
+    """The model's margins against the lock-step's over gain sets scaled in loop speed
+    (robustness.tradeoff's scaling) and one stiffer set; printed as the README's table."""
+    from balancer_daemon.robustness import small_signal_delay_margin_s
     c = cfg.controller
-    for sc in (1.15, 1.0, 0.85, 0.7):
-        g = _gains(cfg, c.kp * sc * sc, c.ki * sc ** 3, c.kd * sc)
-        model = D._with_moved_margin(g, D.analyse_gains(g, g.controller.kp, g.controller.ki,
-                                                        g.controller.kd, moved=False))
-        sim = simulated_delay_margin_s(g, resolution_s=0.0025)
-        ratio = model.moved_delay_margin_s / sim
+    sets = [("shipped", 1.0), ("x1.15", 1.15), ("x0.85", 0.85), ("x0.7", 0.7)]
+    rows = [(name, (c.kp * k * k, c.ki * k ** 3, c.kd * k)) for name, k in sets]
+    rows.append(("40-5-12", (40.0, 5.0, 12.0)))
+    ratios = []
+    for name, gains in rows:
+        g = _gains(cfg, *gains)
+        d = D.analyse_gains(g, *gains, moved=True)
+        sim = _lockstep_margins(g, resolution_s=0.0025)
+        held = small_signal_delay_margin_s(g)
+        mm = d.moved_margins
+        ratio = d.moved_delay_margin_s / sim["moved_s"]
+        ratios.append(ratio)
         with capsys.disabled():
-            print(f"\n[design] x{sc}: model {model.moved_delay_margin_s * 1e3:.1f} ms, "
-                  f"lock-step {sim * 1e3:.1f} ms, ratio {ratio:.2f}")
-        assert 0.6 < ratio < 1.8
+            print(f"\n[design] {name} kp/ki/kd {gains[0]:.1f}/{gains[1]:.2f}/{gains[2]:.1f}: "
+                  f"linear {d.delay_margin_s * 1e3:.1f} | held model "
+                  f"{mm['held_s'] * 1e3:.1f} lock-step {held * 1e3:.1f} | step model "
+                  f"{mm['step_s'] * 1e3:.1f} ({mm['step_first_s'] * 1e3:.1f}-"
+                  f"{mm['step_last_s'] * 1e3:.1f}) lock-step {sim['step_s'] * 1e3:.1f} "
+                  f"({sim['step_first_s'] * 1e3:.1f}-{sim['step_last_s'] * 1e3:.1f}, phase 0 "
+                  f"{sim['step_phase0_s'] * 1e3:.1f}) | released model "
+                  f"{mm['released_s'] * 1e3:.1f} lock-step {sim['released_s'] * 1e3:.1f} | "
+                  f"moved model {d.moved_delay_margin_s * 1e3:.1f} lock-step "
+                  f"{sim['moved_s'] * 1e3:.1f} ratio {ratio:.2f}")
+    assert all(0.6 < r < 1.6 for r in ratios)
