@@ -4,43 +4,48 @@ Why a model of its own
 ----------------------
 The linear model of :mod:`.design` (Pade delays, the observer's continuous equivalent)
 gives a *stability* margin: the extra dead time at which the linearised loop diverges.
-The lock-step simulation loses a ball for another reason: a planned move or a released
-ball is lost when its first swings reach the plate's edge, long before the loop is
-unstable, because every millisecond of dead time the estimator does not know about makes
-the feedforward late and the loop's damping poorer, while the servo's slew limit keeps it
-from catching up.  What decides the loss is the *amplitude* of the response, so its model
-must carry the move, the limits and the sensor's cells.  This module integrates one axis
-of the loop on a fine time grid, with the parts that the lock-step measurements show to
-matter (and their real timing), and nothing of the wire protocol:
+The lock-step simulation loses a moving ball for another reason: a planned move or a
+released ball is lost when its first swing reaches the plate's edge, long before the loop
+is unstable.  Dead time the estimator does not know about makes the feedforward late and
+the prediction wrong; the feedback, already near the slew limit on a move planned at the
+rig's limits, cannot catch up; the estimator's cell update and gate, the re-planner (which
+re-plans a lagging move slower, from a ball that is already fast) and the plate-rate model
+decide how far the first swing goes.  What decides the loss is the *amplitude*, so its
+model must carry the move, the limits, the cells and the loop's own logic.  This module
+integrates one axis of the loop on a fine time grid, with those parts and their real
+timing, and nothing of the wire protocol:
 
-* plant: the rolling centre ``xi'' = 5/7 g sin(theta)``, ``theta = atan(r_p phi / d)``;
-  the ball relative to the plate ``x = xi - r_ball theta``; lost past ``|x| > L/2``;
-* servo: the command reaches the firmware after the BALL and SERVO frames' wire time;
-  the firmware's output slews toward it at ``servo.slew_max_rad_s``, updated at its scans
-  and on each SERVO frame, and is written to the servo ``servo.dead_time_s`` later (the
-  true one: the model's ``extra_dead_s`` on top of the configured); the servo takes it at
-  its next PWM edge unless within the deadband, then follows with the first-order lag,
-  the slew limit and the angle clamp;
+* plant: the per-axis equations of motion (:func:`~.model.axis_acceleration`: gravity
+  through the linkage, the plate's turning, friction) of the rolling centre
+  ``xi = x + r_ball theta``; lost past ``|x| > L/2``;
+* firmware and servo (:mod:`.sim.firmware`, :mod:`.sim.servo`): the SERVO frame reaches
+  the firmware after the BALL and SERVO frames' wire time; the firmware's output slews
+  toward it at ``servo.slew_max_rad_s``, updated at its scans and on each SERVO frame, and
+  is written to the servo ``servo.dead_time_s`` later (the true one: the model's
+  ``extra_dead_s`` on top of the configured); the servo takes it at its next PWM edge
+  unless within the deadband, then follows with the first-order lag and the slew limit;
 * sensor: every scan, the cell centre ``(floor(x / pitch) + 1/2) pitch`` of the ball one
   ``latency_scans`` earlier (``x`` itself on a beam);
 * estimator: the daemon's own per-axis filter (:class:`~.estimator.kalman.AxisKalman`)
   with its measurement update (``estimator.measurement_model``, the cell update
-  included) and its gate and re-acquisition (:class:`~.estimator.track.TrackPolicy`: a
-  ball given up counts as lost), in the rolling-centre coordinate, driven by its servo-command model (commands
-  take effect ``actuator_delay_s`` after issue, lag ``servo.time_constant_s``, no slew);
-  the dead-time predictor runs the estimate across the *believed* horizon;
+  included), gate and re-acquisition (:class:`~.estimator.track.TrackPolicy`; a ball
+  given up counts as lost), in the rolling-centre coordinate, driven by its servo-command
+  model (commands take effect ``actuator_delay_s`` after issue, lag
+  ``servo.time_constant_s``), friction and the plate's fling
+  (``estimator.plate_rate_model``); the dead-time predictor runs the estimate across the
+  *believed* horizon and returns the velocity relative to the plate;
 * controller: the daemon's :class:`~.controller.AxisPID` (setpoint weight, integral zone
-  and clamp, anti-windup) with the angle and slew clamps of :class:`~.controller.Controller`
-  and the reference and feedforward read as :class:`~.loop.ControlLoop` reads them
-  (previewed by the actuator delay, the feedforward one servo lag later).
+  and clamp, anti-windup) with the angle and slew clamps of :class:`~.controller.Controller`,
+  the friction feedforward, the reference read as :class:`~.loop.ControlLoop` reads it
+  (on the host's clock, previewed by the actuator delay, the feedforward one servo lag
+  later through :func:`~.model.feedforward_accel`) and its :class:`~.recovery.Replanner`.
 
-The estimator's process model includes the plate's fling (``estimator.plate_rate_model``)
-as the daemon's does.  Left out (measured not to move the moved-ball margin, or absent on
-one axis): the kick recovery, the bias observer, the deadband compensator and dither, the
-other axis.  The estimator's dead time is the configured belief: an online dead-time
-observer, if the daemon has one, is not modelled (off).
+Left out (measured not to move the moved ball's margin, or absent on one axis): the kick
+recovery, the bias observer, the deadband compensator and dither, the other axis.  The
+estimator's dead time is the configured belief: an online dead-time observer, if the
+daemon has one, is not modelled (off).
 
-Plain floats; a 4 s run is a few tens of milliseconds.  Nothing here is on the daemon's path.
+Plain floats.  Nothing here is on the daemon's path.
 """
 
 from __future__ import annotations
@@ -172,8 +177,119 @@ class AxisLoop:
         return sim.go(duration_s)
 
 
+class _Rig:
+    """The rig of one run on the fine grid (step ``h`` s): the firmware's output, the servo,
+    the plant and the sensor's history (see the module doc)."""
+
+    def __init__(self, m: AxisLoop, extra_dead_s: float, x0: float, v0: float, h: float):
+        cfg, lim = m.cfg, m.limits
+        self.p, self.h = m.p, h
+        big = 1e9
+        self.angle_max = cfg.servo.angle_max_rad if lim.angle else big
+        self.slew = cfg.servo.slew_max_rad_s if lim.slew else big
+        self.deadband = cfg.servo.deadband_rad if lim.deadband else 0.0
+        self.pwm_steps = max(1, int(round(1.0 / (cfg.servo.pwm_rate_hz * h))))
+        self.lag = math.exp(-h / m.tau_true) if m.tau_true > 0 else 0.0
+        self.dead_s = m.dead_s + extra_dead_s
+        # the firmware's output (sim.firmware): slews toward the host's target at the servo's
+        # rate, updated at its events (scans) and on a SERVO frame, written to the servo
+        # register the rig's dead time later
+        self.fw_target = self.fw_out = self.fw_last = 0.0
+        # the servo: its register (writes queued by fine step), PWM target and angle
+        self.register = self.target = self.phi = 0.0
+        self.before: dict[int, float] = {}
+        self.after: dict[int, float] = {}
+        self.j = 0
+        # the ball: rolling centre xi and its velocity; x = xi - r theta
+        self.xi, self.vxi, self.theta = x0, v0, 0.0
+        self.x_hist: list[float] = [x0]
+
+    def firmware(self, t: float) -> None:
+        """The firmware's output at time ``t`` (s): moved toward its target by at most
+        ``slew (t - t_last)``, written to the servo register the dead time later."""
+        if t <= self.fw_last:
+            return
+        step = self.slew * (t - self.fw_last)
+        self.fw_last = t
+        e = self.fw_target - self.fw_out
+        if e == 0.0:
+            return
+        self.fw_out += max(-step, min(step, e))
+        tw = (t + self.dead_s) / self.h
+        jw = round(tw)
+        if abs(tw - jw) < 1e-6:
+            if jw <= self.j:
+                # at a step already integrated (its edge came first): the register now
+                self.register = self.fw_out
+            else:
+                self.after[int(jw)] = self.fw_out
+        else:
+            self.before[int(math.ceil(tw))] = self.fw_out
+
+    def servo_frame(self, t: float, phi: float) -> None:
+        """A SERVO frame with ``phi`` (rad) reaches the firmware at ``t`` (s): its output so
+        far toward the old target, then the new target (clamped)."""
+        self.firmware(t)
+        self.fw_target = max(-self.angle_max, min(self.angle_max, phi))
+
+    def _servo_step(self, j: int) -> float:
+        """Fine step ``j``: the register, the PWM edge, lag + slew; returns the servo's rate
+        over the step (rad/s)."""
+        # a write strictly before the edge is taken by it; one at the edge's instant waits
+        # a frame (sim.servo: the edge is processed first)
+        if j in self.before:
+            self.register = self.before.pop(j)
+        if j % self.pwm_steps == 0 and abs(self.register - self.target) >= self.deadband:
+            self.target = self.register
+        if j in self.after:
+            self.register = self.after.pop(j)
+        # lag: phi -> target + (phi - target) e^{-h/tau}, the move limited to slew * h
+        dphi = (self.target - self.phi) * (1.0 - self.lag)
+        lim = self.slew * self.h
+        dphi = max(-lim, min(lim, dphi))
+        self.phi += dphi
+        return dphi / self.h
+
+    def _acc(self, xi: float, vxi: float, phi: float, phidot: float) -> tuple[float, float]:
+        p = self.p
+        th, thd = linkage_tilt(phi, phidot, p.r_p, p.d)
+        # x = xi - r theta, x' = xi' - r theta'
+        return axis_acceleration(xi - p.r_ball * th, vxi - p.r_ball * thd, th, thd, 0.0, p), th
+
+    def step(self) -> float:
+        """One fine step of servo and plant; returns the ball's position after it (m).
+
+        Heun's method on the rolling centre ``P = x' + r theta'`` (analysis._run_axis):
+        ``P' = axis_acceleration(x, x', theta, theta', 0)`` -- gravity, the plate's turning,
+        friction -- at both ends of the step.
+        """
+        self.j += 1
+        h, phi0 = self.h, self.phi
+        phidot = self._servo_step(self.j)
+        a0, _th = self._acc(self.xi, self.vxi, phi0, phidot)
+        a1, self.theta = self._acc(self.xi + self.vxi * h, self.vxi + a0 * h, self.phi, phidot)
+        # xi(h) = xi + xi' h + (2 a0 + a1) h^2 / 6 ; xi'(h) = xi' + (a0 + a1) h / 2
+        self.xi += self.vxi * h + (2.0 * a0 + a1) * h * h / 6.0
+        self.vxi += 0.5 * (a0 + a1) * h
+        x = self.xi - self.p.r_ball * self.theta
+        self.x_hist.append(x)
+        return x
+
+    def read(self, j: int, lat_steps: int, pitch: float) -> float:
+        """The sensor's reading at fine step ``j``: the ball ``lat_steps`` earlier (m)."""
+        x = self.x_hist[max(0, j - lat_steps)]
+        if pitch <= 0.0:
+            return x
+        # the IR grid (sim.ir_grid, beams at k pitch, a ball of r_ball = n pitch) reports the
+        # centre of the cell the ball's centre is in, or the beam it sits exactly on
+        q = x / pitch
+        k = math.floor(q)
+        return x if q == k else (k + 0.5) * pitch
+
+
 class _Run:
-    """The state of one :meth:`AxisLoop.run` (fine grid of ``h`` s, one tick per scan)."""
+    """One :meth:`AxisLoop.run`: the daemon's side (estimator, predictor, reference,
+    controller) ticking once per scan on the :class:`_Rig`."""
 
     def __init__(self, m: AxisLoop, extra_dead_s: float, x0: float, v0: float, trajectory,
                  axis: int):
@@ -181,11 +297,9 @@ class _Run:
         self.m = m
         self.scan = tm.scan_period_s
         self.h = self.scan / FINE_STEPS_PER_SCAN
+        self.rig = _Rig(m, extra_dead_s, x0, v0, self.h)
         self.lat_steps = int(round(tm.latency_s / self.h))
-        # a command issued at tick k reaches the servo register this many fine steps later
-        self.pwm_steps = max(1, int(round(1.0 / (cfg.servo.pwm_rate_hz * self.h))))
         self.model_steps = int(round(tm.actuator_delay_s / self.h))
-        self.horizon_steps = self.lat_steps + self.model_steps
         self.traj, self.axis = trajectory, axis
         end = _move_end(trajectory) if trajectory is not None else None
         # the move's end on this axis (the other axis at 0, where the model holds it)
@@ -201,10 +315,6 @@ class _Run:
         big = 1e9
         self.phi_max = cfg.limits.phi_max if lim.angle else big
         self.rate_step = cfg.limits.phidot_max * self.scan if lim.slew else big
-        self.angle_max = cfg.servo.angle_max_rad if lim.angle else big
-        self.slew = cfg.servo.slew_max_rad_s if lim.slew else big
-        self.fw_slew = self.slew
-        self.deadband = cfg.servo.deadband_rad if lim.deadband else 0.0
         self.pitch = cfg.sensor.pitch_m if lim.cells else 0.0
         est = cfg.estimator
         R = measurement_variance(cfg.sensor.pitch_m, est.measurement_std_m)
@@ -221,94 +331,12 @@ class _Run:
         # kz: the rolling geometry's offset per rad of servo angle, x = xi - kz_phi phi
         p = m.p
         self.kz_phi = p.r_ball * p.r_p / p.d
-        self._th = 0.0
-        # true state
-        self.xi, self.vxi = x0, v0
-        self.phi, self.target, self.register = 0.0, 0.0, 0.0
-        # fine-grid histories: true x, commands reaching the register, the believed angle
-        self.x_hist: list[float] = []
-        self.reg_before: dict[int, float] = {}
-        self.reg_after: dict[int, float] = {}
-        # the firmware's output (sim.firmware): slews toward the host's target at the servo's
-        # rate, updated at its events (scans) and on a SERVO frame, written to the servo
-        # register the rig's dead time later
-        self.fw_target = self.fw_out = self.fw_last = 0.0
-        self.j_done = 0
-        self.dead_total_s = m.dead_s + extra_dead_s
-        self.phi_m: list[float] = [0.0] * (self.model_steps + 1)   # fine steps 0..model
+        # the believed servo angle by fine step (the servo-command model), 0..model_steps
+        self.phi_m: list[float] = [0.0] * (self.model_steps + 1)
         self.cmd = 0.0
-        self.lag_m = math.exp(-self.h / m.timing.servo_tau_s) if m.timing.servo_tau_s > 0 else 0.0
-        self.lag_t = math.exp(-self.h / m.tau_true) if m.tau_true > 0 else 0.0
+        self.lag_m = math.exp(-self.h / tm.servo_tau_s) if tm.servo_tau_s > 0 else 0.0
 
     # ------------------------------------------------------------------ pieces
-
-    def _servo_step(self, j: int) -> float:
-        """Fine step ``j``: the register, the PWM edge, lag + slew, the clamp; returns the
-        servo's rate over the step (rad/s)."""
-        self.j_done = j
-        # a write strictly before the edge is taken by it; one at the edge's instant waits
-        # a frame (sim.servo: the edge is processed first)
-        if j in self.reg_before:
-            self.register = self.reg_before.pop(j)
-        if j % self.pwm_steps == 0 and abs(self.register - self.target) >= self.deadband:
-            self.target = self.register
-        if j in self.reg_after:
-            self.register = self.reg_after.pop(j)
-        tgt = max(-self.angle_max, min(self.angle_max, self.target))
-        # lag: phi -> tgt + (phi - tgt) e^{-h/tau}, the move limited to slew * h
-        dphi = (tgt - self.phi) * (1.0 - self.lag_t)
-        lim = self.slew * self.h
-        dphi = max(-lim, min(lim, dphi))
-        self.phi += dphi
-        return dphi / self.h
-
-    def _firmware(self, t: float) -> None:
-        """The firmware's output at time ``t`` (s): moved toward its target by at most
-        ``slew (t - t_last)``, and written to the register ``dead`` later."""
-        if t <= self.fw_last:
-            return
-        step = self.fw_slew * (t - self.fw_last)
-        self.fw_last = t
-        e = self.fw_target - self.fw_out
-        if e == 0.0:
-            return
-        self.fw_out += max(-step, min(step, e))
-        tw = (t + self.dead_total_s) / self.h
-        jw = round(tw)
-        if abs(tw - jw) < 1e-6:
-            if jw <= self.j_done:
-                # at a step already integrated (its edge came first): the register now
-                self.register = self.fw_out
-            else:
-                self.reg_after[int(jw)] = self.fw_out
-        else:
-            self.reg_before[int(math.ceil(tw))] = self.fw_out
-
-    def _plant_step(self, phi0: float, phidot: float) -> None:
-        """One fine step of the plant, the servo having moved from ``phi0`` at ``phidot``.
-
-        Heun's method on the rolling centre ``P = x' + r theta'`` (analysis._run_axis):
-        ``P' = axis_acceleration(x, x', theta, theta', 0)`` -- gravity, the plate's turning,
-        friction -- at both ends of the step.
-        """
-        p, h = self.m.p, self.h
-
-        def acc(xi: float, vxi: float, phi: float) -> tuple[float, float]:
-            th, thd = linkage_tilt(phi, phidot, p.r_p, p.d)
-            # x = xi - r theta, x' = xi' - r theta'
-            return axis_acceleration(xi - p.r_ball * th, vxi - p.r_ball * thd, th, thd, 0.0,
-                                     p), th
-
-        a0, _th0 = acc(self.xi, self.vxi, phi0)
-        xi1, v1 = self.xi + self.vxi * h, self.vxi + a0 * h
-        a1, th1 = acc(xi1, v1, self.phi)
-        # xi(h) = xi + xi' h + (2 a0 + a1) h^2 / 6 ; xi'(h) = xi' + (a0 + a1) h / 2
-        self.xi += self.vxi * h + (2.0 * a0 + a1) * h * h / 6.0
-        self.vxi += 0.5 * (a0 + a1) * h
-        self._th = th1
-
-    def _x(self) -> float:
-        return self.xi - self.m.p.r_ball * self._th
 
     def _extend_belief(self) -> None:
         """The servo-command model one scan further: the last command, lagged."""
@@ -316,16 +344,6 @@ class _Run:
         a = self.lag_m
         for _ in range(FINE_STEPS_PER_SCAN):
             pm.append(self.cmd + (pm[-1] - self.cmd) * a)
-
-    def _read(self, j: int) -> float:
-        x = self.x_hist[max(0, j - self.lat_steps)]
-        if self.pitch <= 0.0:
-            return x
-        # the IR grid (sim.ir_grid, beams at k pitch, a ball of r_ball = n pitch) reports the
-        # centre of the cell the ball's centre is in, or the beam it sits exactly on
-        q = x / self.pitch
-        k = math.floor(q)
-        return x if q == k else (k + 0.5) * self.pitch
 
     def _estimate(self, j: int, z: float, first: bool) -> tuple[float, float]:
         """Filter at the reading's time, then the prediction to ``j + model_steps``.
@@ -423,20 +441,19 @@ class _Run:
     def go(self, duration_s: float) -> AxisRun:
         n_scans = int(round(duration_s / self.scan))
         half = 0.5 * self.m.p.L
+        rig = self.rig
         ts, xs, cmds = [], [], []
         peak = 0.0
-        j = 0
         for k in range(n_scans):
             t = k * self.scan
+            j = rig.j
             # the firmware's scan event, then the host's tick on its frame: read, estimate,
             # command
-            self._firmware(t)
-            if k == 0:
-                self.x_hist.append(self._x())
-            else:
+            rig.firmware(t)
+            if k:
                 # the last command takes effect model_steps after it was issued
                 self._extend_belief()
-            xp, vp = self._estimate(j, self._read(j), k == 0)
+            xp, vp = self._estimate(j, rig.read(j, self.lat_steps, self.pitch), k == 0)
             r, rd, ff = self._reference(t, xp, vp)
             last = self.cmd
             lo = max(-self.phi_max, last - self.rate_step)
@@ -445,17 +462,10 @@ class _Run:
             ff += self.m.inverse.friction_phi(vp) / self.m.alpha
             self.cmd = self.pid.step(self.scan if k else 0.0, r, rd, ff if self.ff_on else 0.0,
                                      xp, vp, self.m.alpha, lo, hi)
-            # the SERVO frame reaches the firmware: its output so far, then the new target
-            t_arr = t + self.m.wire_s
-            self._firmware(t_arr)
-            self.fw_target = max(-self.angle_max, min(self.angle_max, self.cmd))
+            rig.servo_frame(t + self.m.wire_s, self.cmd)
             cmds.append(self.cmd)
             for _ in range(FINE_STEPS_PER_SCAN):
-                j += 1
-                phi0 = self.phi
-                self._plant_step(phi0, self._servo_step(j))
-                self.x_hist.append(self._x())
-            x = self.x_hist[-1]
+                x = rig.step()
             ts.append(t + self.scan)
             xs.append(x)
             if abs(x) > half or self.track.lost:

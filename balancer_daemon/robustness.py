@@ -182,11 +182,12 @@ def nudge_grows(cfg, extra_dead_s: float) -> bool:
 def small_signal_delay_margin_s(cfg, hi_s: float = 0.30, resolution_s: float = 0.0025) -> float:
     """The least unmodelled dead time (s) at which a ball held near the centre is lost
     (lock-step, :func:`nudge_grows`): the small-signal counterpart of the linear model's
-    delay margin (phase margin / crossover).  In the quantised loop the oscillation does
-    not diverge at the linear limit: its amplitude grows with the dead time until the ball
-    is lost, somewhat beyond it.  Large moves (:func:`simulated_delay_margin_s`) lose the
-    ball at far less: the angle and slew limits cut the loop gain of a loop that is only
-    conditionally stable (an integral on a double integrator).
+    delay margin (phase margin / crossover) and of
+    :func:`~.loop_model.held_delay_margin_s`.  In the quantised loop the oscillation does
+    not diverge at the linear limit: the cells, the servo deadband and the bias observer
+    shape it, and the ball is lost near it.  Moving balls (:func:`simulated_delay_margin_s`,
+    :func:`~.loop_model.moved_delay_margins_s`) are lost at far less: their first swing
+    reaches the plate's edge while the loop is still stable.
     """
     return _first_failure(lambda d: nudge_grows(cfg, d), hi_s, resolution_s)
 
