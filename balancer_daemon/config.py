@@ -435,6 +435,27 @@ def default_config_path() -> Path | Traversable:
     return locate_config(None).path
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping.
+
+    Plain YAML loading keeps the later value silently, so a key pasted twice (say a
+    gain edited in one place and left in another) would make the file say two things
+    and the daemon believe one of them without a word.
+    """
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict[Any, Any] = {}
+        for key_node, _value in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None,
+                    f"key {key!r} is given twice (first on line {seen[key].line + 1}); "
+                    "YAML would keep only the later one", key_node.start_mark)
+            seen[key] = key_node.start_mark
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_config(path: str | os.PathLike | ConfigLocation | None = None) -> Config:
     """Find (:func:`locate_config`), read and validate a YAML config file.
 
@@ -457,7 +478,7 @@ def load_config(path: str | os.PathLike | ConfigLocation | None = None) -> Confi
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(source, "", f"cannot read: {exc}") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where_ = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""

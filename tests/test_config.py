@@ -159,6 +159,8 @@ def test_cli_exits_2_with_one_line(tmp_path, reference_data, capsys, path, value
     ("- just\n- a list\n", "top level must be a mapping"),
     ("", "rig: missing section"),
     ("\tfoo: 1\n", "malformed YAML"),
+    ("controller:\n  kp: 20\n  ki: 2\n  kp: 30\n",
+     "line 4, column 3: key 'kp' is given twice (first on line 2)"),
 ])
 def test_malformed_yaml_is_one_line(tmp_path, capsys, text, words):
     f = tmp_path / "broken.yaml"
