@@ -201,6 +201,12 @@ class EstimatorConfig:
                                        min=0, max=60)
     bias_limit_m_s2: float = _key("m/s^2", "clamp on the acceleration bias per axis",
                                   default=0.5, min=0)
+    noise_window_s: float = _key("s", "time constant of the online estimate of reading noise "
+                                 "beyond the grid's quantisation (readings off its lattice, "
+                                 "estimator/noise.py), which raises measurement_std_m; 0: off",
+                                 default=0.0, min=0, max=60)
+    noise_max_std_m: float = _key("m", "ceiling of the measurement std that estimate may raise "
+                                  "measurement_std_m to", default=0.001, min=0)
     dead_time_adapt: bool = _key("", "learn the dead time beyond the believed one online "
                                  "(from the filter's innovations) and predict across it",
                                  default=False)
@@ -429,6 +435,27 @@ def default_config_path() -> Path | Traversable:
     return locate_config(None).path
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping.
+
+    Plain YAML loading keeps the later value silently, so a key pasted twice (say a
+    gain edited in one place and left in another) would make the file say two things
+    and the daemon believe one of them without a word.
+    """
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict[Any, Any] = {}
+        for key_node, _value in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None,
+                    f"key {key!r} is given twice (first on line {seen[key].line + 1}); "
+                    "YAML would keep only the later one", key_node.start_mark)
+            seen[key] = key_node.start_mark
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_config(path: str | os.PathLike | ConfigLocation | None = None) -> Config:
     """Find (:func:`locate_config`), read and validate a YAML config file.
 
@@ -451,7 +478,7 @@ def load_config(path: str | os.PathLike | ConfigLocation | None = None) -> Confi
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(source, "", f"cannot read: {exc}") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where_ = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""

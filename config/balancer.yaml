@@ -67,6 +67,8 @@ estimator:
   plate_rate_model: true       #        the turning plate flings the ball from its hinge (default true)
   bias_time_constant_s: 0.7    # s      slow acceleration-bias observer (plate off level, rolling resistance); 0 = off (default 0)
   bias_limit_m_s2: 0.5         # m/s^2  clamp on that bias per axis (default 0.5)
+  noise_window_s: 1.0          # s      estimate reading noise the config does not declare (readings off the grid's lattice) and raise measurement_std_m to it; 0 = off (default 0)
+  noise_max_std_m: 0.001       # m      ceiling of that raised measurement_std_m (default 0.001)
   dead_time_adapt: false       #        learn the dead time beyond the believed one online and predict across it (default false)
   dead_time_adapt_max_s: 0.1   # s      largest extra dead time it may learn (default 0.1)
 
@@ -83,7 +85,7 @@ controller:
   backlash_compensation: 0.0  # 1    share of servo.backlash_rad taken out of command reversals; 0 = off (default 0)
   deadband_dither: auto     #        +-deadband/2 every PWM frame: always | never | auto = when the sensor resolves the dead zone (default auto)
   kick_recovery: true       #        meet a kick by its beam-crossing times, plan its return (default true)
-  kick_brace_m_s2: 0.0      # m/s^2  brake on a crossing from rest before it is known a kick (default 0)
+  kick_brace_m_s2: 0.03     # m/s^2  brake on a crossing from rest before it is known a kick (default 0)
 
 serial:
   url: /dev/balancer        #        device path (the udev rule's name) or pyserial URL (default /dev/balancer)

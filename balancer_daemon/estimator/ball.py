@@ -63,6 +63,7 @@ from .delay import DeadTimeObserver
 from .kalman import AxisKalman, both_finite, measurement_variance
 from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
+from .noise import LatticeNoise, cell_for_noise
 from .plate_rate import PLATE_RATE_WINDOW_S
 from .predictor import DeadTimePredictor
 from .process_model import ProcessModel
@@ -165,6 +166,8 @@ class BallEstimator:
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
         # a slow acceleration the model misses (plate off level, more rolling resistance)
         self.bias = AccelBias.from_config(cfg)
+        # noise on the readings that the config does not declare (noise.py)
+        self.noise = LatticeNoise.from_config(cfg)
         # the dead time beyond the believed one, learnt online (None: off); it moves
         # actuator_delay_s (delay.py)
         self.delay = DeadTimeObserver.from_config(cfg, self.model.alpha, tm.actuator_delay_s,
@@ -264,6 +267,8 @@ class BallEstimator:
         if gap_frames > 0:
             track.gap(gap_frames)
         usable = present and zx - zx == 0.0 and zy - zy == 0.0
+        if usable and self.noise.observe(zx, zy):
+            self._measurement_std(self.noise.std_m)
         if self.initialized and t_new - self.t_filter > MAX_GAP_S:
             # too long without a frame to trust the prediction: start afresh (or wait)
             self.initialized = False
@@ -327,6 +332,17 @@ class BallEstimator:
         track.accept()
         self.status = _ACCEPTED
         return _ACCEPTED
+
+    def _measurement_std(self, std_m: float) -> None:
+        """Use ``std_m`` (m) as the noise beyond quantisation from now on: the variance
+        ``R`` (gate, start, the filters), and the cell model's cell for the noise ``s``
+        beyond the declared (:func:`~.noise.cell_for_noise`)."""
+        pitch = self.track.pitch_m
+        self.R = R = measurement_variance(pitch, std_m)
+        self.kx.R = self.ky.R = R
+        d = self.noise.declared
+        half, soft_var = cell_for_noise(pitch, d, math.sqrt(max(std_m * std_m - d * d, 0.0)))
+        self.measurement.retune(R, half, soft_var)
 
     def _predict(self, t1: float) -> None:
         """Predict both filters from ``t_filter`` to ``t1`` through the process model."""
