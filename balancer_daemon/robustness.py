@@ -94,6 +94,8 @@ DEAD_TIME_ADAPT: tuple[Variant, ...] = (
     Variant("servo lag 2x, observer on", {"servo.time_constant_s": _lag(2.0)}, daemon=_ADAPT),
     Variant("plate 0.02 rad off level, observer on", {"servo.zero_offset_rad": [0.02, 0.02]},
             daemon=_ADAPT),
+    Variant("rolling resistance 3x, observer on",
+            {"friction.mu_r": lambda cfg: 3.0 * cfg.friction.mu_r}, daemon=_ADAPT),
     Variant("all of these at once, observer on", VARIANTS[-1].plant, daemon=_ADAPT),
 )
 

@@ -105,7 +105,8 @@ def test_the_estimate_stays_within_its_bounds():
 
 
 def test_the_applied_belief_switches_with_hysteresis_and_a_bounded_rate():
-    obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R, step_max_s=0.001, engage_sigma=0.0)
+    obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R, step_max_s=0.001, engage_sigma=0.0,
+                           engage_dwell_s=0.0)
     obs.d = 0.9 * APPLY_ON_S
     obs._apply()
     assert obs.applied == 0.0
@@ -138,11 +139,28 @@ def test_a_rolling_resistance_the_model_misses_is_not_taken_for_a_delay():
 
 
 def test_an_uncertain_estimate_is_not_applied():
-    obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R)       # at the start: P at its cap
-    obs.d = 0.05                                            # beyond apply_on_s, within 1 sigma
+    obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R, engage_dwell_s=0.0)
+    obs.d = 0.05                       # beyond apply_on_s, within 1 sigma (P at its cap)
     obs._apply()
     assert obs.applied == 0.0 and not obs.engaged
     obs._P[0][0] = (0.05 / 2.0) ** 2                        # two sigma
+    obs._apply()
+    assert obs.engaged and obs.applied > 0.0
+
+
+def test_a_transient_estimate_is_not_applied():
+    """Beyond the thresholds for less than the dwell (a move's first updates): not applied."""
+    obs = DeadTimeObserver(0.1, -0.015, DT, ALPHA, R, engage_sigma=0.0, engage_dwell_s=0.1)
+    obs.d = 0.05
+    for _ in range(20):                # 0.1 s of updates
+        obs._apply()
+    assert not obs.engaged and obs.applied == 0.0
+    obs.d = 0.0                        # back within: the count starts again
+    obs._apply()
+    obs.d = 0.05
+    for _ in range(20):
+        obs._apply()
+    assert not obs.engaged
     obs._apply()
     assert obs.engaged and obs.applied > 0.0
 

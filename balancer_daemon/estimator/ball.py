@@ -340,6 +340,8 @@ class BallEstimator:
         pitch = self.track.pitch_m
         self.R = R = measurement_variance(pitch, std_m)
         self.kx.R = self.ky.R = R
+        if self.delay is not None:
+            self.delay.var = R
         d = self.noise.declared
         half, soft_var = cell_for_noise(pitch, d, math.sqrt(max(std_m * std_m - d * d, 0.0)))
         self.measurement.retune(R, half, soft_var)

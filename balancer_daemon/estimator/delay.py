@@ -51,7 +51,8 @@ import math
 
 __all__ = ["DeadTimeObserver", "FORGET_S", "P_MAX_S2", "STEP_MAX_S", "CLIP_SIGMA",
            "MOVING_M_S", "APPLY_ON_S", "APPLY_OFF_S", "BIAS_STD_M_S2", "WARMUP_S",
-           "ENGAGE_SIGMA", "FRICTION_STD_M_S2"]
+           "ENGAGE_SIGMA", "FRICTION_STD_M_S2",
+           "ENGAGE_DWELL_S"]
 
 #: Memory of the least squares: information older than this (s) is forgotten.
 FORGET_S = 2.0
@@ -66,6 +67,9 @@ APPLY_ON_S = 0.02
 #: ... and beyond this many of its standard deviations (a catch that is mostly a level
 #: offset moves ``d`` too, but leaves it uncertain: it must not be applied on that).
 ENGAGE_SIGMA = 1.0
+#: ... for this long (s) of learning in a row: the first ~0.1 s of a planned move teaches a
+#: transient (the servo's PWM frame phase is a delay of 0-20 ms the model does not know).
+ENGAGE_DWELL_S = 0.1
 #: ... and no longer once it is back within this (s): a rig that matches its config keeps
 #: the config's delay exactly, the estimate's noise is not in the loop.
 APPLY_OFF_S = 0.01
@@ -99,7 +103,7 @@ class DeadTimeObserver:
     noise_var_m2 : float
         The variance of a reading about the ball's position (m^2): quantisation and noise.
     forget_s, p_max_s2, step_max_s, clip_sigma, moving_m_s, apply_on_s, apply_off_s, \
-    bias_std_m_s2, warmup_s, engage_sigma, friction_std_m_s2 : float
+    bias_std_m_s2, warmup_s, engage_sigma, friction_std_m_s2, engage_dwell_s : float
         See the module constants.
 
     Attributes
@@ -120,7 +124,7 @@ class DeadTimeObserver:
 
     __slots__ = ("max_s", "min_s", "lam", "p_max", "b_max", "step_max", "clip", "moving", "on_s",
                  "off_s", "applied", "engaged", "_ainv", "var", "d", "bx", "by", "c", "_P", "updates",
-                 "_phx", "_phy", "_sx", "_sy", "warmup_updates", "_wait", "engage_z2", "c_max")
+                 "_phx", "_phy", "_sx", "_sy", "warmup_updates", "_wait", "engage_z2", "c_max", "dwell", "_beyond")
 
     def __init__(self, max_s: float, min_s: float, period_s: float, alpha: float,
                  noise_var_m2: float, forget_s: float = FORGET_S, p_max_s2: float = P_MAX_S2,
@@ -128,7 +132,8 @@ class DeadTimeObserver:
                  moving_m_s: float = MOVING_M_S, apply_on_s: float = APPLY_ON_S,
                  apply_off_s: float = APPLY_OFF_S, bias_std_m_s2: float = BIAS_STD_M_S2,
                  warmup_s: float = WARMUP_S, engage_sigma: float = ENGAGE_SIGMA,
-                 friction_std_m_s2: float = FRICTION_STD_M_S2):
+                 friction_std_m_s2: float = FRICTION_STD_M_S2,
+                 engage_dwell_s: float = ENGAGE_DWELL_S):
         self.max_s = float(max_s)
         self.min_s = min(0.0, float(min_s))
         # lambda = 1 - period / memory
@@ -141,6 +146,8 @@ class DeadTimeObserver:
         self.on_s = float(apply_on_s)
         self.off_s = float(apply_off_s)
         self.engage_z2 = float(engage_sigma) ** 2
+        self.dwell = int(round(float(engage_dwell_s) / float(period_s))) if period_s > 0 else 0
+        self._beyond = 0
         self.applied = 0.0
         self.engaged = False
         self._ainv = 1.0 / float(alpha)
@@ -274,11 +281,16 @@ class DeadTimeObserver:
         """Move the applied belief: on once the estimate is beyond ``apply_on_s``, back to 0
         below ``apply_off_s``, by at most ``step_max_s`` an update."""
         d, a = self.d, self.applied
-        # on: |d| > on_s and d^2 > z^2 P_dd
-        if a == 0.0 and not -self.on_s < d < self.on_s and d * d > self.engage_z2 * self._P[0][0]:
-            self.engaged = True
+        # on: |d| > on_s and d^2 > z^2 P_dd, for dwell updates in a row
+        if a == 0.0 and not self.engaged:
+            if not -self.on_s < d < self.on_s and d * d > self.engage_z2 * self._P[0][0]:
+                self._beyond += 1
+                self.engaged = self._beyond > self.dwell
+            else:
+                self._beyond = 0
         elif -self.off_s < d < self.off_s:
             self.engaged = False
+            self._beyond = 0
         target = d if self.engaged else 0.0
         sm = self.step_max
         step = target - a
