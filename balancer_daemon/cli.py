@@ -262,7 +262,9 @@ def cmd_design(args) -> int:
             lag = parse_range(args.lag_range, "--lag-range") if args.lag_range else None
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-    design = propose_gains(cfg, args.settling_time, args.overshoot)
+    # the model's margins at the worst servo lag of the range (the largest)
+    design = propose_gains(cfg, args.settling_time, args.overshoot,
+                           lag_ratio=lag[1] if lag is not None else 1.0)
     check_text, check = "", None
     if dead is not None or lag is not None:
         from .robustness import design_check

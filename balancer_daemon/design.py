@@ -626,14 +626,16 @@ def _max_accel(cfg) -> float:
     return 5.0 / 7.0 * p.g * math.sin(theta)
 
 
-def _with_moved_margin(cfg, d: GainDesign) -> GainDesign:
+def _with_moved_margin(cfg, d: GainDesign, lag_ratio: float = 1.0) -> GainDesign:
     """Fill ``d.moved_delay_margin_s`` and ``d.moved_margins`` from the model of the loop as
-    it runs (:mod:`.loop_model`): the moved ball's margins and the held ball's."""
+    it runs (:mod:`.loop_model`, on a rig with ``lag_ratio`` times the configured servo
+    lag): the moved ball's margins and the held ball's."""
     from .loop_model import held_delay_margin_s, moved_delay_margins_s
 
     g = cfg.replace(**{"controller.setpoint_weight": d.setpoint_weight})
-    m = moved_delay_margins_s(g, d.kp, d.ki, d.kd)
-    m["held_s"] = held_delay_margin_s(g, d.kp, d.ki, d.kd)
+    m = moved_delay_margins_s(g, d.kp, d.ki, d.kd, lag_ratio=lag_ratio)
+    m["held_s"] = held_delay_margin_s(g, d.kp, d.ki, d.kd, lag_ratio=lag_ratio)
+    m["lag_ratio"] = float(lag_ratio)
     d.moved_margins = m
     d.moved_delay_margin_s = m["moved_s"]
     return d
@@ -652,8 +654,8 @@ def analyse_gains(cfg, kp: float, ki: float, kd: float, setpoint_weight: float |
     return _with_moved_margin(cfg, d) if moved else d
 
 
-def propose_gains(cfg, settling_time_s: float, overshoot_pct: float, moved: bool = True
-                  ) -> GainDesign:
+def propose_gains(cfg, settling_time_s: float, overshoot_pct: float, moved: bool = True,
+                  lag_ratio: float = 1.0) -> GainDesign:
     """Gains for a wanted 2 % settling time and overshoot of a large hard step, delays,
     servo lag and Kalman filter included.
 
@@ -662,7 +664,8 @@ def propose_gains(cfg, settling_time_s: float, overshoot_pct: float, moved: bool
     1: with the integral zoned out of large steps there is no integral overshoot to weigh
     away), then ``wn`` and ``zeta`` are corrected until the *full* model (delays, observer,
     predictor) predicts the asked settling time and overshoot.  ``moved``: as in
-    :func:`analyse_gains`.
+    :func:`analyse_gains`, on a rig with ``lag_ratio`` times the configured servo lag (the
+    worst of an uncertainty range).
     """
     ts_goal = float(settling_time_s)
     po_goal = float(overshoot_pct)
@@ -740,7 +743,7 @@ def propose_gains(cfg, settling_time_s: float, overshoot_pct: float, moved: bool
                       f"overshoot {q.overshoot_pct:.1f} %, settling {_fmt_s(q.settling_time_s)}, "
                       f"GM {q.gain_margin_db:.1f} dB, PM {q.phase_margin_deg:.0f} deg, "
                       f"quantisation limit cycle +-{q.limit_cycle_amplitude_m * 1e3:.2f} mm"))
-    return _with_moved_margin(cfg, d) if moved else d
+    return _with_moved_margin(cfg, d, lag_ratio) if moved else d
 
 
 def _fmt_s(v: float) -> str:
@@ -781,7 +784,7 @@ def format_design(d: GainDesign) -> str:
         lines += [
             "delay margins of the loop as the daemon runs it (loop_model: cell update, believed "
             "dead time fixed, PWM hold, servo lag/slew/angle/deadband, re-planner), unmodelled "
-            "dead time:",
+            f"dead time, servo lag x{mm.get('lag_ratio', 1.0):g}:",
             f"  held ball (nudged 2 mm, small signal): lost at +{mm['held_s'] * 1e3:.1f} ms",
             f"  at the move's amplitude: the planned 30 mm step is lost at "
             f"+{mm['step_s'] * 1e3:.1f} ms (median over start phases in the PWM frame; "
