@@ -233,8 +233,14 @@ class _Rig:
         self.fw_target = max(-self.angle_max, min(self.angle_max, phi))
 
     def _servo_step(self, j: int) -> float:
-        """Fine step ``j``: the register, the PWM edge, lag + slew; returns the servo's rate
-        over the step (rad/s)."""
+        """Fine step ``j`` (from ``(j - 1) h`` to ``j h``): the servo moves toward its target
+        (lag + slew), then the register writes and the PWM edge at the step's end; returns
+        the servo's rate over the step (rad/s)."""
+        # lag: phi -> target + (phi - target) e^{-h/tau}, the move limited to slew * h
+        dphi = (self.target - self.phi) * (1.0 - self.lag)
+        lim = self.slew * self.h
+        dphi = max(-lim, min(lim, dphi))
+        self.phi += dphi
         # a write strictly before the edge is taken by it; one at the edge's instant waits
         # a frame (sim.servo: the edge is processed first)
         if j in self.before:
@@ -243,11 +249,6 @@ class _Rig:
             self.target = self.register
         if j in self.after:
             self.register = self.after.pop(j)
-        # lag: phi -> target + (phi - target) e^{-h/tau}, the move limited to slew * h
-        dphi = (self.target - self.phi) * (1.0 - self.lag)
-        lim = self.slew * self.h
-        dphi = max(-lim, min(lim, dphi))
-        self.phi += dphi
         return dphi / self.h
 
     def _acc(self, xi: float, vxi: float, phi: float, phidot: float) -> tuple[float, float]:
