@@ -230,4 +230,4 @@ def test_the_model_margins_over_a_sweep_of_gain_sets(cfg, capsys):
                   f"{mm['released_s'] * 1e3:.1f} lock-step {sim['released_s'] * 1e3:.1f} | "
                   f"moved model {d.moved_delay_margin_s * 1e3:.1f} lock-step "
                   f"{sim['moved_s'] * 1e3:.1f} ratio {ratio:.2f}")
-    assert all(0.6 < r < 1.6 for r in ratios)
+    assert all(0.8 < r < 1.2 for r in ratios)

@@ -41,7 +41,7 @@ def test_the_rig_fed_the_lock_steps_commands_moves_the_ball_as_the_simulator_doe
     sel = (t > 0.9) & (t < 1.6)
     err = np.interp(t[sel], tm, xs) - x[sel]
     assert np.max(np.abs(x[sel])) > 0.029
-    assert np.sqrt(np.mean(err ** 2)) < 0.0003
+    assert np.sqrt(np.mean(err ** 2)) < 0.0001
 
 
 def test_the_closed_loop_model_follows_the_lock_step_step(cfg):
@@ -51,8 +51,8 @@ def test_the_closed_loop_model_follows_the_lock_step_step(cfg):
     run = LM.AxisLoop(cfg).run(0.0, trajectory=trajectory_of("step", cfg))
     assert run.lost_at_s is None
     err = np.interp(t, run.t, run.x) - x
-    assert np.sqrt(np.mean(err[t > 0.5] ** 2)) < 0.0006
-    assert run.peak_m == pytest.approx(np.max(np.abs(x)), abs=0.001)
+    assert np.sqrt(np.mean(err[t > 0.5] ** 2)) < 0.0003
+    assert run.peak_m == pytest.approx(np.max(np.abs(x)), abs=0.0003)
 
 
 def test_unmodelled_dead_time_loses_the_moved_ball_far_below_the_linear_margin(cfg):
