@@ -293,9 +293,10 @@ class KickRecovery:
             return                  # braking, then turning: the return starts in command()
         # from rest, and not a ball dithering on a boundary: brace
         quiet = not t_before - t_before == 0.0 or c.t_c - t_before > QUIET_S
-        if quiet and abs(v_est) < REST_SPEED_M_S and not self.gap:
+        if quiet and abs(v_est) < REST_SPEED_M_S:
             ax.state, ax.t1, ax.x1, ax.d = _BRACE, c.t_c, c.x_c, d
-            ax.accel = -d * self.brace_accel
+            # (no brake when readings were missing just before: the crossing may be old)
+            ax.accel = 0.0 if self.gap else -d * self.brace_accel
             self.braces += 1
 
     def _kick(self, est, i: int, v: float, var: float, x: float) -> None:

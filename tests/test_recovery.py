@@ -128,7 +128,7 @@ def test_no_brace_on_a_crossing_after_missing_readings():
     rec, est = R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), Est()
     # the reading at 2.005 is missing: when the ball crossed is not known to half a scan
     feed(rec, est, [(2.000, 0.00125), (2.010, 0.00375)])
-    assert rec.braces == 0 and not rec.active
+    assert rec.command(10.0, 0.02, (0.003, 0.0, 0.0, 0.0), (0.0,) * 6) is None
 
 
 def test_no_brace_on_a_grid_too_fine_to_confirm_a_kick():
