@@ -371,10 +371,13 @@ class Controller:
                 and ax - ax == 0.0 and ay - ay == 0.0):
             self.nonfinite += 1
             return self.level(dt)
-        step = self._bounds(dt)
-        dt_i = dt if dt < self.max_dt else self.max_dt
-        if not dt_i > 0.0:
-            dt_i = 0.0
+        # the integration step and the slew step (_bounds, inlined: per tick)
+        if dt > 0.0:
+            max_dt = self.max_dt
+            dt_i = dt if dt < max_dt else max_dt
+            step = self.phidot_max * dt_i
+        else:                   # also NaN
+            dt_i = step = 0.0
         m = self.model
         alpha = m.alpha
         fx, fy = friction_phi_2d(vx, vy, m)

@@ -140,6 +140,12 @@ def _sampler(trajectory):
     return sample
 
 
+def _fixed_reference(trajectory):
+    """The ``(x, y, vx, vy, ax, ay)`` of a :class:`~.trajectories.Hold` (the same at every
+    time: the loop reads it without a call per tick), else None."""
+    return trajectory.sample(0.0) if type(trajectory) is Hold else None
+
+
 def _move_end(trajectory):
     """``(x1, y1)`` where a planned single move (:class:`~.trajectories.Step` planned,
     :class:`~.trajectories.Move`) comes to rest, else None."""
@@ -202,6 +208,7 @@ class ControlLoop:
         self._last_now: float | None = None
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
+        self._hold_ref = _fixed_reference(self.trajectory)
         # beliefs about the rig: the sensor's axes are undone on every frame, the level pose
         # is added to every command (the controller and the estimator work from level)
         self.sensor_axes = parse_axes(cfg.sensor.axes)
@@ -275,6 +282,7 @@ class ControlLoop:
         self.t0 = float(t0)
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
+        self._hold_ref = _fixed_reference(self.trajectory)
         self._jerk = getattr(self.trajectory, "jerk", None)
         if self.recovery is not None:
             self.recovery.reset()
@@ -373,7 +381,8 @@ class ControlLoop:
             pred = est.predict_ahead(now)
             sample = self._sample
             t_ref = now - self.t0 + self.preview_s
-            rx, ry, rvx, rvy, ax, ay = sample(t_ref)
+            fixed = self._hold_ref
+            rx, ry, rvx, rvy, ax, ay = fixed if fixed is not None else sample(t_ref)
             if not self._is_hold:
                 t_ff = t_ref + self.ff_lead_s
                 fx, fy, _fvx, _fvy, ax, ay = sample(t_ff)
@@ -436,7 +445,9 @@ class ControlLoop:
         else:
             xe = vxe = ye = vye = _NAN
         try:
-            r = self._sample(now - self.t0)
+            r = self._hold_ref
+            if r is None:
+                r = self._sample(now - self.t0)
             xr, yr = r[0], r[1]
         except Exception:  # pragma: no cover - a broken user trajectory must not stop telemetry
             xr = yr = _NAN
