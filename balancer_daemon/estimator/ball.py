@@ -387,7 +387,8 @@ class BallEstimator:
             return (math.nan, math.nan, math.nan, math.nan)
         t = self.t_filter
         pm = self.process_model
-        pm.catch_up(t)
+        if pm.servo.t < t:          # pm.catch_up(t), without the call when it is not behind
+            pm.advance(t)
         kx, ky = self.kx, self.ky
         pr = self.predictor
         b = self.bias

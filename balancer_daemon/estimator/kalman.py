@@ -41,7 +41,8 @@ class AxisKalman:
         State ``(pos, vel)`` and covariance ``((P00, P01), (P01, P11))`` after the last
         predict.
     x_post, P_post : tuple
-        The same after the last update (or the prior when the frame was missing/gated).
+        The same after the last update (or the prior when the frame was missing/gated):
+        always the present state, which only these methods change.
     y : float
         Innovation (residual) of the last update, m.
     S : float
@@ -53,7 +54,7 @@ class AxisKalman:
         predict: ``F``, ``B`` and ``Q`` follow from them.
     """
 
-    __slots__ = ("pos", "vel", "P00", "P01", "P11", "R", "_pri", "_post", "y", "S", "K0", "K1",
+    __slots__ = ("pos", "vel", "P00", "P01", "P11", "R", "_pri", "y", "S", "K0", "K1",
                  "dt", "u", "accel_var")
 
     def __init__(self, R: float):
@@ -64,7 +65,7 @@ class AxisKalman:
         """Start from a state and a covariance (m, m/s; m^2, m^2/s^2, m^2/s)."""
         self.pos, self.vel = float(pos), float(vel)
         self.P00, self.P01, self.P11 = float(P00), float(P01), float(P11)
-        self._pri = self._post = (self.pos, self.vel, self.P00, self.P01, self.P11)
+        self._pri = (self.pos, self.vel, self.P00, self.P01, self.P11)
         self.y = 0.0
         self.S = 0.0
         self.K0 = self.K1 = 0.0
@@ -94,12 +95,11 @@ class AxisKalman:
 
     @property
     def x_post(self) -> tuple[float, float]:
-        return self._post[0], self._post[1]
+        return (self.pos, self.vel)
 
     @property
     def P_post(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        p = self._post
-        return ((p[2], p[3]), (p[3], p[4]))
+        return self.P
 
     @property
     def K(self) -> tuple[float, float]:
@@ -144,7 +144,7 @@ class AxisKalman:
         P01 = P01 + p11dt + 0.5 * dt2 * dt * accel_var
         P11 = P11 + dt2 * accel_var
         self.pos, self.vel, self.P00, self.P01, self.P11 = pos, vel, P00, P01, P11
-        self._pri = self._post = (pos, vel, P00, P01, P11)
+        self._pri = (pos, vel, P00, P01, P11)
 
     def update(self, z: float, R: float | None = None) -> None:
         """Measurement update with the position ``z`` (m); ``R`` overrides :attr:`R` for
@@ -170,7 +170,6 @@ class AxisKalman:
         n11 = P11 - K1 * P01 - K1 * (P01 - K1 * P00) + K1 * K1 * R
         self.pos, self.vel, self.P00, self.P01, self.P11 = pos, vel, n00, n01, n11
         self.y, self.S, self.K0, self.K1 = y, S, K0, K1
-        self._post = (pos, vel, n00, n01, n11)
 
     def add_noise(self, q00: float, q01: float, q11: float) -> None:
         """``P = P + Q``: a predict with ``F = I`` and this ``Q`` (no time passes).  Used for
@@ -179,12 +178,11 @@ class AxisKalman:
         self.P00 = self.P00 + q00
         self.P01 = self.P01 + q01
         self.P11 = self.P11 + q11
-        self._pri = self._post = (self.pos, self.vel, self.P00, self.P01, self.P11)
+        self._pri = (self.pos, self.vel, self.P00, self.P01, self.P11)
 
     def skip_update(self) -> None:
         """No measurement (missing or gated out): the posterior is the prior (filterpy's
-        ``update(None)``)."""
-        self._post = (self.pos, self.vel, self.P00, self.P01, self.P11)
+        ``update(None)``): nothing to do, the state stays as the predict left it."""
 
     def is_finite(self) -> bool:
         """State and covariance are finite and the covariance is positive."""

@@ -127,7 +127,14 @@ class ProcessModel:
         plate = self.plate
         if plate is not None:
             cx, cy = plate.accel(t0, s.px, s.py, xi_x - self.ox, xi_y - self.oy)
-        mx, my = self.advance(t1)
+        # mx, my = self.advance(t1), inlined (per tick): the mean angles over the step
+        h = t1 - s.t
+        if h > 0.0:
+            r = s.integrate(s.t, t1, True, False)
+            self.ox, self.oxd, self.oy, self.oyd = self.rolling.offsets(s.px, s.py, s.cx, s.cy)
+            mx, my = r[0] / h, r[1] / h
+        else:
+            mx, my = s.px, s.py
         # u = forward_model(mean angle, x') + plate_rate_accel: the acceleration of xi the
         # model expects (m/s^2)
         ainv = self._ainv

@@ -101,6 +101,7 @@ class ServoCommandModel:
         n = len(sched)
         i = 0
         tau = self.tau_s
+        ntau = -tau
         expm1 = math.expm1
         px, py, cx, cy = self.px, self.py, self.cx, self.cy
         i1x = i1y = i2x = i2y = 0.0
@@ -116,19 +117,22 @@ class ServoCommandModel:
             h = tb - t
             if h > 0.0:
                 if tau > 0.0:
-                    # int_0^h phi = c h + (p - c) tau (1 - e^{-h/tau})
-                    one_e = -expm1(-h / tau)
+                    # int_0^h phi = c h + (p - c) tau (1 - e^{-h/tau}), with
+                    # em = e^{-h/tau} - 1 = -(1 - e^{-h/tau}); written with em and -tau so
+                    # no negation is computed (the same floats: IEEE negation is exact)
+                    em = expm1(h / ntau)
                     dx, dy = px - cx, py - cy
                     if second:
                         # int_0^h (h - s) phi over this segment, plus what came before held
                         # over h:  c h^2/2 + (p - c) tau (h - tau (1 - e^{-h/tau}))
                         hh = 0.5 * h * h
-                        k2 = tau * (h - tau * one_e)
+                        k2 = tau * (h + tau * em)
                         i2x = i2x + i1x * h + (cx * hh + dx * k2)
                         i2y = i2y + i1y * h + (cy * hh + dy * k2)
-                    i1x += cx * h + dx * tau * one_e
-                    i1y += cy * h + dy * tau * one_e
-                    keep = 1.0 - one_e
+                    i1x += cx * h - dx * tau * em
+                    i1y += cy * h - dy * tau * em
+                    # phi(h) = c + (p - c) e^{-h/tau}
+                    keep = 1.0 + em
                     px, py = cx + dx * keep, cy + dy * keep
                 else:
                     if second:
