@@ -7,7 +7,8 @@ Lock-step runs are deterministic, so a change meant to be purely mechanical (a s
 refactor) must leave every line of this output unchanged: run it before and after, and
 ``diff`` the two.  A line that differs means behaviour changed (even by one rounding).  The
 variants cover the config switches the tick path branches on (features off, the older
-gains, the Gaussian update, dither, a level offset, swapped sensor axes).
+gains, the Gaussian update, dither, a level offset, swapped sensor axes, the online
+dead-time observer).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ VARIANTS = {
     "axes": {"sensor.axes": "y,-x", "controller.setpoint_weight": 0.6,
              "controller.integral_settled_speed_m_s": 0.01},
     "notau": {"servo.time_constant_s": [0.02, 0.0], "controller.feedforward": False},
+    "delay": {"estimator.dead_time_adapt": True},
 }
 
 
