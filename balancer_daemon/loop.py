@@ -416,7 +416,9 @@ class ControlLoop:
                                                    self.model)
             # the controller cancels the acceleration the model misses (estimator.bias)
             b = est.bias
-            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax - b.x, ay - b.y, pred)
+            if b.enabled:
+                ax, ay = ax - b.x, ay - b.y
+            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
             if self._deadband_on:
                 # what the servo takes: while the reference moves, its target centred on the
                 # wanted angle (deadband.py)

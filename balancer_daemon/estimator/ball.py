@@ -322,8 +322,9 @@ class BallEstimator:
             dl.updated(kx, ky, yx, yy, mx is not None, my is not None,
                        track.consistent_frames >= ACQUIRE_FRAMES and dx2 <= k2 and dy2 <= k2)
             self.actuator_delay_s = self.timing.actuator_delay_s + dl.applied
-        if track.consistent_frames >= ACQUIRE_FRAMES:
-            self.bias.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
+        b = self.bias
+        if b.enabled and track.consistent_frames >= ACQUIRE_FRAMES:
+            b.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
         track.accept()
         self.status = _ACCEPTED
         return _ACCEPTED
@@ -336,8 +337,9 @@ class BallEstimator:
         ux, uy = self.process_model.accel(t0, t1, kx.pos, kx.vel, ky.pos, ky.vel)
         # plus the slow acceleration the model misses (bias.py)
         b = self.bias
-        ux += b.x
-        uy += b.y
+        if b.enabled:           # (off: the bias is 0, nothing to add)
+            ux += b.x
+            uy += b.y
         kx.predict(dt, ux, self.accel_var)
         ky.predict(dt, uy, self.accel_var)
         self.t_filter = t1
@@ -408,8 +410,12 @@ class BallEstimator:
         kx, ky = self.kx, self.ky
         pr = self.predictor
         b = self.bias
-        ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                          kx.vel - pm.oxd, ky.vel - pm.oyd, b.x, b.y)
+        if b.enabled:
+            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
+                              kx.vel - pm.oxd, ky.vel - pm.oyd, b.x, b.y)
+        else:
+            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
+                              kx.vel - pm.oxd, ky.vel - pm.oyd)
         self.predicted_xi = pr.xi
         return ball
 

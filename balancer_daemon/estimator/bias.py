@@ -109,12 +109,15 @@ class AccelBias:
     ----------
     x, y : float
         The bias per axis, m/s^2 (added to the model's acceleration of the ball).
+    enabled : bool
+        The observer learns at all (``tau > 0``); when not, ``x`` and ``y`` stay 0 and the
+        per-tick readers skip them.
     still_updates, confirm_updates : int
         ``still_for_s`` and ``confirm_s`` in updates.
     """
 
-    __slots__ = ("tau_s", "limit", "_gain", "still_speed", "still_updates", "confirm_updates",
-                 "_ax", "_ay")
+    __slots__ = ("tau_s", "limit", "_gain", "enabled", "still_speed", "still_updates",
+                 "confirm_updates", "_ax", "_ay")
 
     def __init__(self, time_constant_s: float, limit_m_s2: float, period_s: float = 0.005,
                  still_speed_m_s: float = STILL_SPEED_M_S, still_for_s: float = STILL_FOR_S,
@@ -122,6 +125,7 @@ class AccelBias:
         self.tau_s = float(time_constant_s)
         self.limit = float(limit_m_s2)
         self._gain = 1.0 / self.tau_s if self.tau_s > 0.0 else 0.0
+        self.enabled = self._gain > 0.0
         self.still_speed = float(still_speed_m_s)
         per = float(period_s)
         self.still_updates = int(round(still_for_s / per)) if per > 0.0 else 0
@@ -135,11 +139,6 @@ class AccelBias:
         est = cfg.estimator
         return cls(getattr(est, "bias_time_constant_s", 0.0), getattr(est, "bias_limit_m_s2", 0.0),
                    1.0 / cfg.sensor.scan_rate_hz)
-
-    @property
-    def enabled(self) -> bool:
-        """The observer learns at all (``tau > 0``)."""
-        return self._gain > 0.0
 
     # the bias per axis, m/s^2 (C-level getters: read six times per tick)
     x = property(attrgetter("_ax.b"))
