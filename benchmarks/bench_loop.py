@@ -5,6 +5,13 @@ telemetry record, command message), on a ball the loop is actually balancing.
 
 ``--set`` overrides a config key (YAML value, e.g. ``--set estimator.plate_rate_model=false``),
 so the cost of a feature, or a run comparable with an older commit's config, is one A/B away.
+Against an older commit: check it out beside this one (``git worktree add --detach /tmp/old
+COMMIT``) and run both copies' ``benchmarks/bench_loop.py`` in alternation, several rounds,
+comparing medians (the machine's load moves absolute figures); with the older commit's
+settings passed as ``--set`` for a like-for-like figure.  A change meant to be purely
+mechanical must also leave ``benchmarks/lockstep_fingerprint.py`` unchanged.  Timings on a
+shared machine are noisy; ``valgrind --tool=cachegrind`` counts instructions
+deterministically (the difference of two runs of different lengths, per tick).
 
 Frames come from a minimal per-axis plant driven by the loop's own commands (servo lag,
 grid quantisation, one scan of latency) so the estimator and controller run their real
