@@ -152,8 +152,9 @@ class AxisKalman:
         P00, P01, P11 = self.P00, self.P01, self.P11
         if R is None:
             R = self.R
+        x0 = self.pos
         # y = z - H x
-        y = z - self.pos
+        y = z - x0
         # S = H P H' + R
         S = P00 + R
         # K = P H' inv(S)
@@ -161,13 +162,15 @@ class AxisKalman:
         K0 = P00 * SI
         K1 = P01 * SI
         # x = x + K y
-        pos = self.pos + K0 * y
+        pos = x0 + K0 * y
         vel = self.vel + K1 * y
-        # P = (I - K H) P (I - K H)' + K R K'      (Joseph form, as filterpy)
+        # P = (I - K H) P (I - K H)' + K R K'      (Joseph form, as filterpy; the shared
+        # P01 - K1 P00 computed once)
         a = 1.0 - K0
+        c = P01 - K1 * P00
         n00 = a * a * P00 + K0 * K0 * R
-        n01 = a * (P01 - K1 * P00) + K0 * K1 * R
-        n11 = P11 - K1 * P01 - K1 * (P01 - K1 * P00) + K1 * K1 * R
+        n01 = a * c + K0 * K1 * R
+        n11 = P11 - K1 * P01 - K1 * c + K1 * K1 * R
         self.pos, self.vel, self.P00, self.P01, self.P11 = pos, vel, n00, n01, n11
         self.y, self.S, self.K0, self.K1 = y, S, K0, K1
 

@@ -88,9 +88,10 @@ def cell_pseudo_measurement(mu: float, P00: float, z: float, half_width: float
     # truncation changes nothing worth the arithmetic
     sd = _sqrt(P00)
     e = 5.0 * sd
-    if z - half_width < mu - e and mu + e < z + half_width:
+    lo, hi = z - half_width, z + half_width
+    if lo < mu - e and mu + e < hi:
         return None
-    m, v = truncated_normal_moments(mu, P00, z - half_width, z + half_width, sd)
+    m, v = truncated_normal_moments(mu, P00, lo, hi, sd)
     k0 = 1.0 - v / P00
     if not k0 > 1e-9:
         return None
