@@ -387,14 +387,15 @@ class Controller:
         if not self.feedforward:
             ffx = ffy = 0.0
         pm = self.phi_max
+        npm = -pm
         last = self.phi_x
         lo, hi = last - step, last + step
         phx = self.pid_x.step(dt_i, rx, rvx, ffx, x, vx, alpha,
-                              lo if lo > -pm else -pm, hi if hi < pm else pm)
+                              lo if lo > npm else npm, hi if hi < pm else pm)
         last = self.phi_y
         lo, hi = last - step, last + step
         phy = self.pid_y.step(dt_i, ry, rvy, ffy, y, vy, alpha,
-                              lo if lo > -pm else -pm, hi if hi < pm else pm)
+                              lo if lo > npm else npm, hi if hi < pm else pm)
         if not (phx - phx == 0.0 and phy - phy == 0.0):      # not finite
             # e.g. a gain set to inf through the attributes: never let it reach the wire
             self.nonfinite += 1

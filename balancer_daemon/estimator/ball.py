@@ -297,8 +297,9 @@ class BallEstimator:
         ox, oy = pm.ox, pm.oy
         kx, ky = self.kx, self.ky
         R = self.R
-        yx, sx = zx + ox - kx.pos, kx.P00 + R
-        yy, sy = zy + oy - ky.pos, ky.P00 + R
+        zox, zoy = zx + ox, zy + oy          # the reading on the rolling centre
+        yx, sx = zox - kx.pos, kx.P00 + R
+        yy, sy = zoy - ky.pos, ky.P00 + R
         dx2, dy2 = yx * yx / sx, yy * yy / sy
         if track.gated_out(now, dx2 + dy2, zx, zy):
             return self._reject(now, t, zx, zy)
@@ -307,7 +308,7 @@ class BallEstimator:
             _mv.widen(kx, ky, yx, sx, yy, sy, dx2 > k2, dy2 > k2, self.trace)
             self.maneuvers += 1
         vx0, vy0 = kx.vel, ky.vel
-        mx, my = self.measurement.update(kx, ky, zx + ox, zy + oy)
+        mx, my = self.measurement.update(kx, ky, zox, zoy)
         dl = self.delay
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
