@@ -371,10 +371,13 @@ class Controller:
                 and ax - ax == 0.0 and ay - ay == 0.0):
             self.nonfinite += 1
             return self.level(dt)
-        step = self._bounds(dt)
-        dt_i = dt if dt < self.max_dt else self.max_dt
-        if not dt_i > 0.0:
-            dt_i = 0.0
+        # the integration step and the slew step (_bounds, inlined: per tick)
+        if dt > 0.0:
+            max_dt = self.max_dt
+            dt_i = dt if dt < max_dt else max_dt
+            step = self.phidot_max * dt_i
+        else:                   # also NaN
+            dt_i = step = 0.0
         m = self.model
         alpha = m.alpha
         fx, fy = friction_phi_2d(vx, vy, m)
@@ -384,14 +387,15 @@ class Controller:
         if not self.feedforward:
             ffx = ffy = 0.0
         pm = self.phi_max
+        npm = -pm
         last = self.phi_x
         lo, hi = last - step, last + step
         phx = self.pid_x.step(dt_i, rx, rvx, ffx, x, vx, alpha,
-                              lo if lo > -pm else -pm, hi if hi < pm else pm)
+                              lo if lo > npm else npm, hi if hi < pm else pm)
         last = self.phi_y
         lo, hi = last - step, last + step
         phy = self.pid_y.step(dt_i, ry, rvy, ffy, y, vy, alpha,
-                              lo if lo > -pm else -pm, hi if hi < pm else pm)
+                              lo if lo > npm else npm, hi if hi < pm else pm)
         if not (phx - phx == 0.0 and phy - phy == 0.0):      # not finite
             # e.g. a gain set to inf through the attributes: never let it reach the wire
             self.nonfinite += 1
