@@ -399,7 +399,9 @@ class ControlLoop:
                 if self._end is not None:
                     # a move the ball does not follow is re-planned from the ball, slower
                     over = self.replanner.command(t_ref, self.ff_lead_s, pred,
-                                                  (rx, ry, rvx, rvy, ax, ay), self._end)
+                                                  (rx, ry, rvx, rvy, ax, ay), self._end,
+                                                  (ctl.pid_x.p + ctl.pid_x.d,
+                                                   ctl.pid_y.p + ctl.pid_y.d))
                     if over is not None:
                         rx, ry, rvx, rvy, ax, ay, jx, jy = over
                         ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,

@@ -399,6 +399,14 @@ REPLAN_SHRINK = 0.3
 REPLAN_VELOCITY_ERROR_M_S = 0.05
 #: ... down to this scale at most (a move re-planned that slow is followed as it is).
 REPLAN_FLOOR = 0.1
+#: A move is re-planned already at this lag, m, when the feedback also asks for more than
+#: :data:`REPLAN_FEEDBACK_M_S2`: on a rig with much more dead time than its config says the
+#: feedback saturates the servo early in the move, and by the time the lag reaches
+#: :data:`REPLAN_LAG_M` the tilt already sent throws the ball past the move's end.
+REPLAN_EARLY_LAG_M = 0.0025
+#: ... the feedback's demand ``|p + d|`` of either axis, m/s^2: above what a planned move
+#: asks of it on a rig its config describes (about two thirds of this at most).
+REPLAN_FEEDBACK_M_S2 = 0.6
 
 
 class Replanner:
@@ -411,10 +419,18 @@ class Replanner:
 
         e = (r - x) . v_r / |v_r|,
 
-    exceeds :data:`REPLAN_LAG_M`, the rest of the move is planned afresh from the predicted
-    state ``(x, v)`` to the move's end, per axis (:func:`~.planner.plan_axis`), within the
-    limits times :data:`REPLAN_SHRINK` (again on each re-plan), and followed until it ends.
-    A rig that follows its moves never triggers it.
+    exceeds :data:`REPLAN_LAG_M` (or :data:`REPLAN_EARLY_LAG_M` while the feedback asks for
+    more than :data:`REPLAN_FEEDBACK_M_S2`, on the move as planned), the rest of the move is
+    planned afresh from rest at the predicted position ``x`` to the move's end, per axis
+    (:func:`~.planner.plan_axis`), within the limits times :data:`REPLAN_SHRINK` (again on
+    each re-plan), and followed until it ends.  A rig that follows its moves never triggers
+    it.
+
+    Why from rest: on such a rig the estimated velocity is wrong by about the acceleration
+    the estimator thinks has acted times the unmodelled delay, and the tilt already sent
+    still speeds the ball up.  A re-plan that starts at that velocity keeps the ball fast; one
+    that starts at rest makes the (clipped) velocity feedback brake the ball first, so it
+    reaches the end slowly instead of past the plate's edge.
 
     Parameters
     ----------
@@ -452,9 +468,11 @@ class Replanner:
     def active(self) -> bool:
         return self.profiles is not None
 
-    def command(self, t_ref: float, lead_s: float, pred, ref, end) -> tuple | None:
+    def command(self, t_ref: float, lead_s: float, pred, ref, end,
+                feedback=(0.0, 0.0)) -> tuple | None:
         """What to follow at ``t_ref`` instead of ``ref`` (as :meth:`KickRecovery.command`)
-        for a move ending at rest at ``end = (x1, y1)`` (m), or None to follow ``ref``."""
+        for a move ending at rest at ``end = (x1, y1)`` (m), or None to follow ``ref``;
+        ``feedback`` is the controller's last ``(p + d)`` per axis, m/s^2."""
         prof = self.profiles
         if prof is not None:
             tau = t_ref - self.t0
@@ -469,11 +487,14 @@ class Replanner:
         if speed > 0.0:
             # e = (r - x) . v_r / |v_r|
             e = ((out[0] - pred[0]) * vx + (out[1] - pred[2]) * vy) / speed
-            if e > REPLAN_LAG_M and self.scale > REPLAN_FLOOR:
+            if (e > REPLAN_LAG_M or (e > REPLAN_EARLY_LAG_M and prof is None and max(
+                    abs(feedback[0]), abs(feedback[1])) > REPLAN_FEEDBACK_M_S2)) \
+                    and self.scale > REPLAN_FLOOR:
                 self.scale *= REPLAN_SHRINK
                 lim = self.limits.scaled(self.scale)
-                prof = (plan_axis(pred[0], pred[1], 0.0, end[0], lim),
-                        plan_axis(pred[2], pred[3], 0.0, end[1], lim))
+                # from rest at the ball (see the class doc)
+                prof = (plan_axis(pred[0], 0.0, 0.0, end[0], lim),
+                        plan_axis(pred[2], 0.0, 0.0, end[1], lim))
                 self.profiles, self.t0, self.end = prof, t_ref, end
                 self.replans += 1
                 out = self._sample(prof, 0.0, lead_s)

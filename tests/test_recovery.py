@@ -239,10 +239,12 @@ def test_a_lagging_ball_gets_the_rest_of_the_move_from_where_it_is_slower():
     ref = (0.010, 0.0, 0.2, 0.0, 0.5, 0.0)
     pred = (0.004, 0.05, 0.001, 0.0)            # 6 mm behind
     out = rp.command(1.0, 0.02, pred, ref, (0.04, 0.0))
-    px = plan_axis(0.004, 0.05, 0.0, 0.04, LIM.scaled(R.REPLAN_SHRINK))
+    # from rest at the ball: its estimated velocity is not carried into the new move
+    px = plan_axis(0.004, 0.0, 0.0, 0.04, LIM.scaled(R.REPLAN_SHRINK))
     py = plan_axis(0.001, 0.0, 0.0, 0.0, LIM.scaled(R.REPLAN_SHRINK))
-    assert out == (px.x0, py.x0, px.v0, py.v0, px.at(0.02)[2], py.at(0.02)[2],
-                   px.jerk_at(0.02), py.jerk_at(0.02))
+    # (the velocity asked is the plan's 0, within REPLAN_VELOCITY_ERROR_M_S of the estimate)
+    assert out == (px.x0, py.x0, 0.05 - R.REPLAN_VELOCITY_ERROR_M_S, py.v0, px.at(0.02)[2],
+                   py.at(0.02)[2], px.jerk_at(0.02), py.jerk_at(0.02))
     assert (rp.replans, rp.scale) == (1, R.REPLAN_SHRINK)
     # followed from then on (the original reference no longer matters)
     later = rp.command(1.1, 0.02, (px.at(0.1)[0], px.at(0.1)[1], 0.0, 0.0), ref, (0.04, 0.0))
@@ -255,6 +257,42 @@ def test_a_lagging_ball_gets_the_rest_of_the_move_from_where_it_is_slower():
     assert rp.command(1.0 + T, 0.02, (0.04, 0.0, 0.0, 0.0), (0.04, 0.0, 0.0, 0.0, 0.0, 0.0),
                       (0.04, 0.0)) is None
     assert not rp.active
+
+
+def test_a_smaller_lag_is_replanned_when_the_feedback_already_pushes_hard():
+    ref = (0.010, 0.0, 0.2, 0.0, 0.5, 0.0)
+    pred = (0.007, 0.05, 0.0, 0.0)              # 3 mm behind: between the two lags
+    hard = (0.0, -1.1 * R.REPLAN_FEEDBACK_M_S2)
+    soft = (0.9 * R.REPLAN_FEEDBACK_M_S2, 0.0)
+    assert R.REPLAN_EARLY_LAG_M < 0.003 < R.REPLAN_LAG_M
+    rp = R.Replanner(LIM)
+    assert rp.command(1.0, 0.02, pred, ref, (0.04, 0.0), soft) is None
+    assert rp.command(1.0, 0.02, (0.008, 0.05, 0.0, 0.0), ref, (0.04, 0.0), hard) is None
+    out = rp.command(1.0, 0.02, pred, ref, (0.04, 0.0), hard)
+    assert out[0] == 0.007 and rp.replans == 1
+    # on the re-planned move only the full lag re-plans again (its feedback is the brake)
+    px = rp.profiles[0]
+    assert rp.command(1.05, 0.02, (px.at(0.05)[0] - 0.003, 0.0, 0.0, 0.0), ref, (0.04, 0.0),
+                      hard) is not None
+    assert rp.replans == 1
+
+
+@pytest.mark.parametrize("end", [(-0.03, 0.0), (0.0, -0.03)])
+def test_a_planned_move_from_the_centre_keeps_the_ball_with_60_ms_more_dead_time(end):
+    from balancer_daemon.sim.scenarios import Scenario, TrajectorySpec, World
+
+    # the ball at rest on a cell boundary; the lag reached REPLAN_LAG_M only after the
+    # saturated feedback had sent the tilt that threw it off the plate's edge
+    cfg = load_config()
+    plant = cfg.replace(**{"servo.dead_time_s": cfg.servo.dead_time_s + 0.06})
+    sc = Scenario(World("step", 3.0, initial=(0.0, 0.0, 0.0, 0.0)),
+                  TrajectorySpec("Step", dict(t_step_s=1.0, x0=0.0, y0=0.0, x1=end[0], y1=end[1],
+                                              limits="rig")), "step")
+    res = run_lockstep(cfg, sc, plant_cfg=plant)
+    assert not score(cfg, sc, res)["ball_lost"]
+    # ... and it gets there (slower)
+    t, x, y = res.truth[-1]
+    assert math.hypot(x - end[0], y - end[1]) < 0.005
 
 
 def test_replans_stop_at_the_floor():
