@@ -129,21 +129,31 @@ DEAD_TIME_MOVES = (((-0.04, 0.0), (0.04, 0.0)), ((0.04, 0.0), (-0.04, 0.0)),
                    ((0.0, 0.0), (0.03, 0.0)), ((0.0, 0.0), (-0.03, 0.0)))
 
 
-def dead_time_sweep_line(cfg) -> None:
-    """How many of :data:`DEAD_TIME_MOVES` keep the ball with ``EXTRA_DEAD_S`` of unmodelled
-    servo dead time."""
+#: More planned moves for the wider sweep: 80-90 mm in other directions, diagonals the other
+#: way, 30 mm from the centre along -y and the diagonal, 60 mm from off-centre, m.
+WIDER_MOVES = (((-0.04, -0.02), (0.04, 0.02)), ((0.04, -0.02), (-0.04, 0.02)),
+               ((0.02, 0.04), (-0.02, -0.04)), ((0.03, -0.03), (-0.03, 0.03)),
+               ((-0.03, 0.03), (0.03, -0.03)), ((0.03, 0.03), (-0.03, -0.03)),
+               ((-0.03, 0.0), (0.03, 0.0)), ((0.0, 0.03), (0.0, -0.03)),
+               ((0.0, 0.0), (0.0, -0.03)), ((0.0, 0.0), (0.0, 0.03)),
+               ((0.0, 0.0), (-0.025, -0.025)), ((0.02, 0.0), (-0.04, 0.0)),
+               ((-0.035, 0.02), (0.035, -0.02)))
+
+
+def dead_time_sweep_line(cfg, moves=DEAD_TIME_MOVES, extra_s: float = EXTRA_DEAD_S,
+                         label: str = "planned moves") -> None:
+    """How many of ``moves`` keep the ball with ``extra_s`` of unmodelled servo dead time."""
     from balancer_daemon.sim.scenarios import Scenario, TrajectorySpec, World
 
-    plant = cfg.replace(**{"servo.dead_time_s": cfg.servo.dead_time_s + EXTRA_DEAD_S})
+    plant = cfg.replace(**{"servo.dead_time_s": cfg.servo.dead_time_s + extra_s})
     kept = 0
-    for (x0, y0), (x1, y1) in DEAD_TIME_MOVES:
+    for (x0, y0), (x1, y1) in moves:
         sc = Scenario(World("step", 5.0, initial=(x0, y0, 0.0, 0.0)),
                       TrajectorySpec("Step", dict(t_step_s=1.0, x0=x0, y0=y0, x1=x1, y1=y1,
                                                   limits="rig")), "step")
         kept += not score(cfg, sc, run_lockstep(cfg, sc, plant_cfg=plant))["ball_lost"]
-    n = len(DEAD_TIME_MOVES)
-    line(f"  {n} planned moves, servo +{EXTRA_DEAD_S * 1e3:.0f} ms: ball kept", kept, f"{n}",
-         kept == n)
+    n = len(moves)
+    line(f"  {n} {label}, servo +{extra_s * 1e3:.0f} ms: ball kept", kept, f"{n}", kept == n)
 
 
 def main() -> int:
@@ -168,6 +178,10 @@ def main() -> int:
     kick_sweep_lines(cfg)
     dead_time_lines(cfg)
     dead_time_sweep_line(cfg)
+    if args.quick:
+        return 0
+    for extra in (0.030, EXTRA_DEAD_S):
+        dead_time_sweep_line(cfg, DEAD_TIME_MOVES + WIDER_MOVES, extra, "moves (wider)")
     if args.quick:
         return 0
     from balancer_daemon.design import propose_gains
