@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench bench-all robustness soak lint clean venv firmware-test firmware-lib firmware-avr firmware-simavr
+.PHONY: demo test test-slow bench bench-all robustness tradeoff soak lint clean venv firmware-test firmware-lib firmware-avr firmware-simavr
 
 venv: $(STAMP)
 
@@ -37,6 +37,11 @@ bench-all: $(STAMP)
 # the README's robustness table: the daemon on rigs that differ from its config (lock-step)
 robustness: $(STAMP)
 	nice -n 10 $(PY) benchmarks/bench_robustness.py
+
+# the trade-off curves: nominal targets against the robust rows along robustness knobs
+# (lock-step, ~10 min; table on stdout, out/tradeoff.png, out/tradeoff.json)
+tradeoff: $(STAMP)
+	nice -n 10 $(PY) benchmarks/bench_tradeoff.py
 
 # the daemon against the pty rig in real time with light faults; SOAK_S seconds (default 600)
 SOAK_S ?= 600
