@@ -15,8 +15,8 @@ them in a PNG (the targets as lines).
 Knobs: ``speed`` (the loop's bandwidth scale ``s``: ``kp s^2, kd s, ki s^3``, the scaling
 that keeps the closed loop's shape), ``process`` (``estimator.process_accel_std_m_s2``),
 ``horizon`` (extra dead time believed by the predictor, ``estimator.dead_time_s``),
-``observer`` (``estimator.dead_time_adapt``), ``speed_observer`` (the speed knob with the
-observer on).
+``observer`` (``estimator.dead_time_adapt``), ``process_observer`` and ``speed_observer``
+(those knobs with the observer on).
 """
 
 from __future__ import annotations
@@ -99,6 +99,9 @@ KNOBS = {k.name: k for k in (
          (0.0, 0.01, 0.02, 0.03, 0.045, 0.06), _horizon),
     Knob("observer", "estimator.dead_time_adapt", (False, True),
          lambda cfg, v: {"estimator.dead_time_adapt": v}),
+    Knob("process_observer", "process_accel_std_m_s2 with estimator.dead_time_adapt on",
+         (0.1, 0.2, 0.25, 0.3), lambda cfg, v: {"estimator.process_accel_std_m_s2": v,
+                                                "estimator.dead_time_adapt": True}),
     Knob("speed_observer", "bandwidth scale s with estimator.dead_time_adapt on",
          (1.0, 0.8, 0.6), _speed_observer),
 )}
@@ -134,6 +137,8 @@ def measure_rig(daemon, plant, n_targets: int, n_releases: int) -> dict:
             "step_median_s": statistics.median(s), "step_worst_s": max(s),
             "overshoot_worst_pct": max(r["overshoot_pct"] for r in steps),
             "steps_within": sum(v <= ROBUST_STEP_S for v in s), "steps": len(s),
+            "nominal_within": sum(r["settle_s"] <= NOMINAL_STEP_S
+                                  and r["overshoot_pct"] <= NOMINAL_OVERSHOOT_PCT for r in steps),
             "hold_median_mm": statistics.median(h), "hold_max_mm": max(h),
             "lost": sum(r["lost"] for r in steps + holds), "runs": len(steps) + len(holds)}
 
@@ -148,10 +153,29 @@ def measure_point(cfg, over: dict, n_targets: int, n_releases: int) -> dict:
     return out
 
 
+def declared_lines(cfg, n_targets: int, n_releases: int) -> list[str]:
+    """The same rigs with their difference in the daemon's config too (what ``balancer
+    identify --write`` gives; the play declared and compensated): one line per rig."""
+    by_name = {v.name: v for v in VARIANTS}
+    out = []
+    for name in ROBUST_ROWS:
+        v = by_name[name]
+        extra = ({"controller.backlash_compensation": 1.0} if "backlash_rad" in str(v.plant)
+                 else {})
+        v = dataclasses.replace(v, plant={**v.plant, **extra}, declared=True)
+        daemon, plant = v.configs(cfg)
+        x = measure_rig(daemon, plant, n_targets, n_releases)
+        out.append(f"  {name}, declared: step {_s(x['step_s'])} {x['overshoot_pct']:.1f} % "
+                   f"(median {_s(x['step_median_s'])}, {x['steps_within']}/{x['steps']} within "
+                   f"{ROBUST_STEP_S:g} s); hold {x['hold_mm']:.2f} mm (median "
+                   f"{x['hold_median_mm']:.2f}); lost {x['lost']} of {x['runs']}")
+    return out
+
+
 def nominal_met(ref: dict) -> bool:
     """The nominal targets on the reference rig's registry step and hold."""
     return (ref["step_s"] <= NOMINAL_STEP_S and ref["overshoot_pct"] <= NOMINAL_OVERSHOOT_PCT
-            and ref["hold_mm"] <= NOMINAL_HOLD_MM)
+            and ref["hold_mm"] <= NOMINAL_HOLD_MM and ref["lost"] == 0)
 
 
 def robust_met(rows: dict) -> bool:
@@ -168,7 +192,7 @@ def _s(v: float) -> str:
 def format_knob(knob: Knob, points: list[tuple]) -> str:
     """Markdown: one line per knob value; ``points`` are ``(value, rows)``."""
     head = ["| " + knob.name + " | reference: step / overshoot / hold (registry) | "
-            "reference: worst step, hold median | "
+            "reference: worst step, targets within 0.6 s and 3 %, hold median, lost | "
             + " | ".join(SHORT[n] + ": step median (within 1.5 s) / hold median / lost"
                          for n in ROBUST_ROWS) + " | nominal met | robust met |",
             "| --- " * (5 + len(ROBUST_ROWS)) + "|"]
@@ -177,7 +201,8 @@ def format_knob(knob: Knob, points: list[tuple]) -> str:
         cells = [f"{knob.fmt(value)}",
                  f"{_s(r['step_s'])} / {r['overshoot_pct']:.1f} % / {r['hold_mm']:.2f} mm",
                  f"{_s(r['step_worst_s'])} ({r['overshoot_worst_pct']:.0f} %), "
-                 f"{r['hold_median_mm']:.2f} mm"]
+                 f"{r['nominal_within']}/{r['steps']}, {r['hold_median_mm']:.2f} mm, "
+                 f"{r['lost']}"]
         for n in ROBUST_ROWS:
             x = rows[n]
             cells.append(f"{_s(x['step_median_s'])} ({x['steps_within']}/{x['steps']}) / "
@@ -227,9 +252,9 @@ def plot(results: dict, path: Path) -> None:
         ax.set_ylim(0.0, clip * 1.05)
         ax = axes[3][j]
         bottom = [0] * len(points)
-        for n in ROBUST_ROWS:
+        for n in ("the reference rig",) + ROBUST_ROWS:
             v = [p[1][n]["lost"] for p in points]
-            ax.bar(x, v, bottom=bottom, label=SHORT[n])
+            ax.bar(x, v, bottom=bottom, label=SHORT.get(n, "reference"))
             bottom = [a + b for a, b in zip(bottom, v)]
         ax.set_ylabel("balls lost (runs)")
         ax.set_ylim(bottom=0.0)
@@ -244,20 +269,47 @@ def plot(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def replay(path: Path, plot_path: str | None) -> int:
+    """Tables, verdict and plot of a run saved with ``--json``."""
+    saved = json.loads(path.read_text())
+    results = {n: [(v, rows) for v, rows in pts] for n, pts in saved.items() if n in KNOBS}
+    for name, points in results.items():
+        print(f"\n{KNOBS[name].label} (first value: shipped)\n")
+        print(format_knob(KNOBS[name], points))
+    _verdict(results)
+    if plot_path:
+        plot(results, Path(plot_path))
+        print(f"plot: {plot_path}")
+    return 0
+
+
+def _verdict(results: dict) -> None:
+    both = [f"{n} {KNOBS[n].fmt(v)}" for n, pts in results.items() for v, rows in pts
+            if nominal_met(rows["the reference rig"]) and robust_met(rows)]
+    print("\npoints meeting the nominal and the robust targets at once: "
+          + (", ".join(both) if both else "none"))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default=str(CONFIG))
-    ap.add_argument("--knobs", default="speed,process,horizon,observer,speed_observer")
-    ap.add_argument("--targets", type=int, default=4, help="step targets per rig (max 6)")
-    ap.add_argument("--releases", type=int, default=4, help="hold releases per rig (max 6)")
+    ap.add_argument("--knobs", default="speed,process,horizon,observer,process_observer,speed_observer")
+    ap.add_argument("--targets", type=int, default=6, help="step targets per rig (max 6)")
+    ap.add_argument("--releases", type=int, default=6, help="hold releases per rig (max 6)")
     ap.add_argument("--plot", default=str(ROOT / "out" / "tradeoff.png"))
     ap.add_argument("--json", default=str(ROOT / "out" / "tradeoff.json"))
+    ap.add_argument("--no-declared", dest="declared", action="store_false",
+                    help="skip the rigs with their difference declared")
+    ap.add_argument("--from-json", default=None, metavar="FILE",
+                    help="print the tables and draw the plot of a saved run, no new runs")
     args = ap.parse_args(argv)
     names = [n.strip() for n in args.knobs.split(",") if n.strip()]
     bad = [n for n in names if n not in KNOBS]
     if bad:
         print(f"unknown knob {bad[0]!r}; known: {', '.join(KNOBS)}")
         return 2
+    if args.from_json:
+        return replay(Path(args.from_json), args.plot)
     cfg = load_config(args.config)
     nt, nr = max(1, min(6, args.targets)), max(1, min(6, args.releases))
     print(f"trade-off, lock-step, daemon config {args.config}; {nt} step targets and {nr} "
@@ -273,10 +325,10 @@ def main(argv=None) -> int:
                          for v in knob.values]
         print(f"\n{knob.label} (first value: shipped)\n")
         print(format_knob(knob, results[name]), flush=True)
-    both = [(n, KNOBS[n].fmt(v)) for n in names for v, rows in results[n]
-            if nominal_met(rows["the reference rig"]) and robust_met(rows)]
-    print("\npoints meeting the nominal and the robust targets at once: "
-          + (", ".join(f"{n} {v}" for n, v in both) if both else "none"))
+    _verdict(results)
+    if args.declared:
+        print("\nthe shipped settings with each difference declared (identify's job):")
+        print("\n".join(declared_lines(cfg, nt, nr)))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(

@@ -35,7 +35,7 @@ def cfg():
 def _rig(step=0.35, over=1.0, hold=0.09, within=4, lost=0, hold_median=0.1):
     return {"step_s": step, "overshoot_pct": over, "hold_mm": hold, "step_median_s": step,
             "step_worst_s": step, "overshoot_worst_pct": over, "steps_within": within,
-            "steps": 4, "hold_median_mm": hold_median, "hold_max_mm": hold_median,
+            "steps": 4, "nominal_within": within, "hold_median_mm": hold_median, "hold_max_mm": hold_median,
             "lost": lost, "runs": 8}
 
 
@@ -71,6 +71,7 @@ def test_verdicts_follow_the_targets(bench):
     assert not bench.nominal_met(_rig(hold=0.41))
     assert not bench.nominal_met(_rig(over=3.5))
     assert not bench.nominal_met(_rig(step=math.inf))
+    assert not bench.nominal_met(_rig(lost=1))
     assert bench.robust_met(_rows(bench))
     assert not bench.robust_met(_rows(bench, **{"servo lag 2x": _rig(lost=1)}))
     assert not bench.robust_met(_rows(bench, **{"+60 ms dead time": _rig(within=3)}))
@@ -96,3 +97,16 @@ def test_a_tiny_measurement_on_the_reference_rig(bench, cfg):
     # settling is the plan's, so it is the hold that shows the slower loop)
     slow = cfg.replace(**bench.KNOBS["speed"].overrides(cfg, 0.5))
     assert bench.measure_rig(slow, cfg, 1, 1)["hold_mm"] > 2.0 * m["hold_mm"]
+
+
+def test_a_saved_run_replays_to_tables_and_a_plot(bench, tmp_path, capsys):
+    import json
+    saved = {"observer": [[False, _rows(bench)],
+                          [True, _rows(bench, **{"servo lag 2x": _rig(lost=1)})]]}
+    (tmp_path / "t.json").write_text(json.dumps(saved))
+    png = tmp_path / "t.png"
+    assert bench.main(["--from-json", str(tmp_path / "t.json"), "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "| off |" in out and "| on |" in out
+    assert "at once: observer off" in out          # the verdict names the point meeting both
+    assert png.stat().st_size > 10_000
