@@ -140,6 +140,12 @@ def _sampler(trajectory):
     return sample
 
 
+def _fixed_reference(trajectory):
+    """The ``(x, y, vx, vy, ax, ay)`` of a :class:`~.trajectories.Hold` (the same at every
+    time: the loop reads it without a call per tick), else None."""
+    return trajectory.sample(0.0) if type(trajectory) is Hold else None
+
+
 def _move_end(trajectory):
     """``(x1, y1)`` where a planned single move (:class:`~.trajectories.Step` planned,
     :class:`~.trajectories.Move`) comes to rest, else None."""
@@ -201,6 +207,7 @@ class ControlLoop:
         self._last_now: float | None = None
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
+        self._hold_ref = _fixed_reference(self.trajectory)
         # beliefs about the rig: the sensor's axes are undone on every frame, the level pose
         # is added to every command (the controller and the estimator work from level)
         self.sensor_axes = parse_axes(cfg.sensor.axes)
@@ -279,6 +286,7 @@ class ControlLoop:
         self.t0 = float(t0)
         self._is_hold = isinstance(self.trajectory, Hold)
         self._sample = _sampler(self.trajectory)
+        self._hold_ref = _fixed_reference(self.trajectory)
         self._jerk = getattr(self.trajectory, "jerk", None)
         if self.recovery is not None:
             self.recovery.reset()
@@ -378,7 +386,8 @@ class ControlLoop:
             sample = self._sample
             # (the estimator's actuator delay: it moves if the dead time is learnt online)
             t_ref = now - self.t0 + est.actuator_delay_s
-            rx, ry, rvx, rvy, ax, ay = sample(t_ref)
+            fixed = self._hold_ref
+            rx, ry, rvx, rvy, ax, ay = fixed if fixed is not None else sample(t_ref)
             if not self._is_hold:
                 t_ff = t_ref + self.ff_lead_s
                 fx, fy, _fvx, _fvy, ax, ay = sample(t_ff)
@@ -413,7 +422,9 @@ class ControlLoop:
                                                        self.model)
             # the controller cancels the acceleration the model misses (estimator.bias)
             b = est.bias
-            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax - b.x, ay - b.y, pred)
+            if b.enabled:
+                ax, ay = ax - b.x, ay - b.y
+            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
             if self._deadband_on:
                 # what the servo takes: while the reference moves, its target centred on the
                 # wanted angle (deadband.py)
@@ -447,7 +458,9 @@ class ControlLoop:
         else:
             xe = vxe = ye = vye = _NAN
         try:
-            r = self._sample(now - self.t0)
+            r = self._hold_ref
+            if r is None:
+                r = self._sample(now - self.t0)
             xr, yr = r[0], r[1]
         except Exception:  # pragma: no cover - a broken user trajectory must not stop telemetry
             xr = yr = _NAN

@@ -302,8 +302,9 @@ class BallEstimator:
         ox, oy = pm.ox, pm.oy
         kx, ky = self.kx, self.ky
         R = self.R
-        yx, sx = zx + ox - kx.pos, kx.P00 + R
-        yy, sy = zy + oy - ky.pos, ky.P00 + R
+        zox, zoy = zx + ox, zy + oy          # the reading on the rolling centre
+        yx, sx = zox - kx.pos, kx.P00 + R
+        yy, sy = zoy - ky.pos, ky.P00 + R
         dx2, dy2 = yx * yx / sx, yy * yy / sy
         if track.gated_out(now, dx2 + dy2, zx, zy):
             return self._reject(now, t, zx, zy)
@@ -312,7 +313,7 @@ class BallEstimator:
             _mv.widen(kx, ky, yx, sx, yy, sy, dx2 > k2, dy2 > k2, self.trace)
             self.maneuvers += 1
         vx0, vy0 = kx.vel, ky.vel
-        mx, my = self.measurement.update(kx, ky, zx + ox, zy + oy)
+        mx, my = self.measurement.update(kx, ky, zox, zoy)
         dl = self.delay
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
@@ -327,8 +328,9 @@ class BallEstimator:
             dl.updated(kx, ky, yx, yy, mx is not None, my is not None,
                        track.consistent_frames >= ACQUIRE_FRAMES and dx2 <= k2 and dy2 <= k2)
             self.actuator_delay_s = self.timing.actuator_delay_s + dl.applied
-        if track.consistent_frames >= ACQUIRE_FRAMES:
-            self.bias.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
+        b = self.bias
+        if b.enabled and track.consistent_frames >= ACQUIRE_FRAMES:
+            b.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
         track.accept()
         self.status = _ACCEPTED
         return _ACCEPTED
@@ -354,8 +356,9 @@ class BallEstimator:
         ux, uy = self.process_model.accel(t0, t1, kx.pos, kx.vel, ky.pos, ky.vel)
         # plus the slow acceleration the model misses (bias.py)
         b = self.bias
-        ux += b.x
-        uy += b.y
+        if b.enabled:           # (off: the bias is 0, nothing to add)
+            ux += b.x
+            uy += b.y
         kx.predict(dt, ux, self.accel_var)
         ky.predict(dt, uy, self.accel_var)
         self.t_filter = t1
@@ -421,12 +424,17 @@ class BallEstimator:
             return (math.nan, math.nan, math.nan, math.nan)
         t = self.t_filter
         pm = self.process_model
-        pm.catch_up(t)
+        if pm.servo.t < t:          # pm.catch_up(t), without the call when it is not behind
+            pm.advance(t)
         kx, ky = self.kx, self.ky
         pr = self.predictor
         b = self.bias
-        ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                          kx.vel - pm.oxd, ky.vel - pm.oyd, b.x, b.y)
+        if b.enabled:
+            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
+                              kx.vel - pm.oxd, ky.vel - pm.oyd, b.x, b.y)
+        else:
+            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
+                              kx.vel - pm.oxd, ky.vel - pm.oyd)
         self.predicted_xi = pr.xi
         return ball
 
