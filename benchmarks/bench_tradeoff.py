@@ -212,6 +212,30 @@ def format_knob(knob: Knob, points: list[tuple]) -> str:
     return "\n".join(head)
 
 
+def format_summary(results: dict) -> str:
+    """Markdown: one line per knob point, the figures that decide (the README's table)."""
+    out = ["| knob | value | reference: step / overshoot / hold (registry) | reference targets "
+           "within 0.6 s, 3 % | balls lost (all rigs) | robust steps within 1.5 s | +60 ms hold "
+           "(median) | 0.015 rad play hold (median) | nominal met |",
+           "| --- " * 9 + "|"]
+    for name, points in results.items():
+        knob = KNOBS[name]
+        for v, rows in points:
+            r = rows["the reference rig"]
+            rigs = ("the reference rig",) + ROBUST_ROWS
+            lost = sum(rows[n]["lost"] for n in rigs)
+            runs = sum(rows[n]["runs"] for n in rigs)
+            within = sum(rows[n]["steps_within"] for n in ROBUST_ROWS)
+            steps = sum(rows[n]["steps"] for n in ROBUST_ROWS)
+            out.append(
+                f"| {name} | {knob.fmt(v)} | {_s(r['step_s'])} / {r['overshoot_pct']:.1f} % / "
+                f"{r['hold_mm']:.2f} mm | {r['nominal_within']}/{r['steps']} | {lost}/{runs} | "
+                f"{within}/{steps} | {rows['+60 ms dead time']['hold_median_mm']:.2f} mm | "
+                f"{rows['0.015 rad backlash']['hold_median_mm']:.2f} mm | "
+                f"{'yes' if nominal_met(r) else 'no'} |")
+    return "\n".join(out)
+
+
 def plot(results: dict, path: Path) -> None:
     """One column per knob: nominal step, holds, robust rows' step medians, balls lost."""
     import matplotlib
@@ -221,6 +245,7 @@ def plot(results: dict, path: Path) -> None:
     names = list(results)
     fig, axes = plt.subplots(4, len(names), figsize=(4.2 * len(names), 12), squeeze=False)
     clip = 4.0   # "never settles" drawn at the scenario's length
+    color = {"the reference rig": "0.3", **{n: f"C{i}" for i, n in enumerate(ROBUST_ROWS)}}
     for j, name in enumerate(names):
         knob, points = KNOBS[name], results[name]
         x = list(range(len(points)))
@@ -246,7 +271,7 @@ def plot(results: dict, path: Path) -> None:
         ax.set_ylabel("hold RMS, mm")
         ax = axes[2][j]
         for n in ROBUST_ROWS:
-            ax.plot(x, col(n, "step_median_s"), "o-", label=SHORT[n])
+            ax.plot(x, col(n, "step_median_s"), "o-", color=color[n], label=SHORT[n])
         ax.axhline(ROBUST_STEP_S, color="k", ls=":", label="robust target 1.5 s")
         ax.set_ylabel(f"step settling median, s ({clip:g} = never)")
         ax.set_ylim(0.0, clip * 1.05)
@@ -254,7 +279,7 @@ def plot(results: dict, path: Path) -> None:
         bottom = [0] * len(points)
         for n in ("the reference rig",) + ROBUST_ROWS:
             v = [p[1][n]["lost"] for p in points]
-            ax.bar(x, v, bottom=bottom, label=SHORT.get(n, "reference"))
+            ax.bar(x, v, bottom=bottom, color=color[n], label=SHORT.get(n, "reference"))
             bottom = [a + b for a, b in zip(bottom, v)]
         ax.set_ylabel("balls lost (runs)")
         ax.set_ylim(bottom=0.0)
@@ -284,6 +309,8 @@ def replay(path: Path, plot_path: str | None) -> int:
 
 
 def _verdict(results: dict) -> None:
+    print("\nsummary\n")
+    print(format_summary(results))
     both = [f"{n} {KNOBS[n].fmt(v)}" for n, pts in results.items() for v, rows in pts
             if nominal_met(rows["the reference rig"]) and robust_met(rows)]
     print("\npoints meeting the nominal and the robust targets at once: "
