@@ -16,7 +16,7 @@ Knobs: ``speed`` (the loop's bandwidth scale ``s``: ``kp s^2, kd s, ki s^3``, th
 that keeps the closed loop's shape), ``process`` (``estimator.process_accel_std_m_s2``),
 ``horizon`` (extra dead time believed by the predictor, ``estimator.dead_time_s``),
 ``observer`` (``estimator.dead_time_adapt``), ``process_observer`` and ``speed_observer``
-(those knobs with the observer on).
+(those knobs with the observer on), ``combined`` (the best-looking points together).
 """
 
 from __future__ import annotations
@@ -72,6 +72,21 @@ def _horizon(cfg, extra_s):
     return {"estimator.dead_time_s": estimator_dead_time_s(cfg) + extra_s}
 
 
+#: Combinations of the knobs, by name: the shipped point first, then the points that looked
+#: best alone (a slower loop, more process noise, the observer, a longer horizon) together.
+COMBINED = {
+    "shipped": lambda cfg: {},
+    "x0.8 + process 0.2 + observer": lambda cfg: {
+        **_speed(cfg, 0.8), "estimator.process_accel_std_m_s2": 0.2,
+        "estimator.dead_time_adapt": True},
+    "x0.8 + process 0.25 + observer": lambda cfg: {
+        **_speed(cfg, 0.8), "estimator.process_accel_std_m_s2": 0.25,
+        "estimator.dead_time_adapt": True},
+    "x0.8 + horizon +10 ms": lambda cfg: {**_speed(cfg, 0.8), **_horizon(cfg, 0.01)},
+    "x1.15 (faster)": lambda cfg: _speed(cfg, 1.15),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class Knob:
     """A robustness knob: ``overrides(cfg, value)`` are the daemon's settings at ``value``;
@@ -85,6 +100,8 @@ class Knob:
     def fmt(self, v) -> str:
         if isinstance(v, bool):
             return "on" if v else "off"
+        if isinstance(v, str):
+            return v
         if self.name == "horizon":
             return f"+{v * 1e3:.0f} ms"
         return f"x{v:g}" if self.name.startswith("speed") else f"{v:g}"
@@ -104,6 +121,7 @@ KNOBS = {k.name: k for k in (
                                                 "estimator.dead_time_adapt": True}),
     Knob("speed_observer", "bandwidth scale s with estimator.dead_time_adapt on",
          (1.0, 0.8, 0.6), _speed_observer),
+    Knob("combined", "knobs together", tuple(COMBINED), lambda cfg, v: COMBINED[v](cfg)),
 )}
 
 
@@ -320,7 +338,8 @@ def _verdict(results: dict) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default=str(CONFIG))
-    ap.add_argument("--knobs", default="speed,process,horizon,observer,process_observer,speed_observer")
+    ap.add_argument("--knobs", default="speed,process,horizon,observer,process_observer,speed_observer,"
+                                  "combined")
     ap.add_argument("--targets", type=int, default=6, help="step targets per rig (max 6)")
     ap.add_argument("--releases", type=int, default=6, help="hold releases per rig (max 6)")
     ap.add_argument("--plot", default=str(ROOT / "out" / "tradeoff.png"))

@@ -61,6 +61,7 @@ def test_every_knob_starts_at_the_shipped_setting(bench, cfg):
     assert bench.KNOBS["observer"].values[0] is e.dead_time_adapt
     h = bench.KNOBS["horizon"].overrides(cfg, 0.02)["estimator.dead_time_s"]
     assert h == pytest.approx(estimator_dead_time_s(cfg) + 0.02)
+    assert bench.KNOBS["combined"].overrides(cfg, "shipped") == {}
     # the knob's settings are accepted by the config (declared keys, in bounds)
     for knob in bench.KNOBS.values():
         cfg.replace(**knob.overrides(cfg, knob.values[-1]))
