@@ -39,7 +39,7 @@ robustness: $(STAMP)
 	nice -n 10 $(PY) benchmarks/bench_robustness.py
 
 # the trade-off curves: nominal targets against the robust rows along robustness knobs
-# (lock-step, ~10 min; table on stdout, out/tradeoff.png, out/tradeoff.json)
+# (lock-step, ~6 min; table on stdout, out/tradeoff.png, out/tradeoff.json)
 tradeoff: $(STAMP)
 	nice -n 10 $(PY) benchmarks/bench_tradeoff.py
 
