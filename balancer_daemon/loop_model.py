@@ -482,8 +482,8 @@ def first_loss_s(lost, hi_s: float = 0.30, resolution_s: float = 0.0025) -> floa
     """The least dead time (s) at which ``lost(d)`` (0 if at 0; ``hi_s`` if never up to
     there): a scan upward in 10 ms steps finds the first loss (a loss is not monotonic in
     the dead time), then bisection between the last dead time kept and it, to
-    ``resolution_s`` -- the search :func:`~.robustness.simulated_delay_margin_s` runs on
-    the lock-step simulation, so the two figures are comparable."""
+    ``resolution_s``.  :mod:`~.robustness` runs the same search on the lock-step
+    simulation, so the two figures are comparable."""
     if lost(0.0):
         return 0.0
     lo, hi, d = 0.0, None, 0.01

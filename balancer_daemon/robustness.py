@@ -15,6 +15,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from .loop_model import first_loss_s
 from .model import per_axis
 from .sim.scenarios import get_scenario
 from .simulation import run_lockstep, score
@@ -159,30 +160,6 @@ def _keeps_ball(cfg, extra_dead_s: float, lag_ratio: float = 1.0) -> bool:
     return True
 
 
-def _first_failure(fails, hi_s: float, resolution_s: float) -> float:
-    """The least dead time (s) at which ``fails(d)`` (0 if at 0; ``hi_s`` if never up to
-    there): a scan upward in 10 ms steps finds the first failure (failure is not monotonic
-    in the dead time), then bisection between the last pass and it, to ``resolution_s``."""
-    if fails(0.0):
-        return 0.0
-    lo, hi, d = 0.0, None, 0.01
-    while d <= hi_s + 1e-12:
-        if fails(d):
-            hi = d
-            break
-        lo = d
-        d += 0.01
-    if hi is None:
-        return hi_s
-    while hi - lo > resolution_s:
-        mid = 0.5 * (lo + hi)
-        if fails(mid):
-            hi = mid
-        else:
-            lo = mid
-    return hi
-
-
 #: The small-signal test: the ball starts this far from the centre, at rest (m) ...
 NUDGE_M = 0.002
 #: ... and is held this long (s).
@@ -210,7 +187,7 @@ def small_signal_delay_margin_s(cfg, hi_s: float = 0.30, resolution_s: float = 0
     :func:`~.loop_model.moved_delay_margins_s`) are lost at far less: their first swing
     reaches the plate's edge while the loop is still stable.
     """
-    return _first_failure(lambda d: nudge_grows(cfg, d), hi_s, resolution_s)
+    return first_loss_s(lambda d: nudge_grows(cfg, d), hi_s, resolution_s)
 
 
 def simulated_delay_margin_s(cfg, lag_ratio: float = 1.0, hi_s: float = 0.30,
@@ -223,7 +200,7 @@ def simulated_delay_margin_s(cfg, lag_ratio: float = 1.0, hi_s: float = 0.30,
     dead time: a rig may lose the ball at 60 ms and keep it at 75), then bisection between
     the last dead time kept and that one, to ``resolution_s``.
     """
-    return _first_failure(lambda d: not _keeps_ball(cfg, d, lag_ratio), hi_s, resolution_s)
+    return first_loss_s(lambda d: not _keeps_ball(cfg, d, lag_ratio), hi_s, resolution_s)
 
 
 def check_range(cfg, dead_range_s=(0.0, 0.06), lag_range=(1.0, 2.0), n: int = 3) -> list[dict]:
