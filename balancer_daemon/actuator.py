@@ -42,13 +42,15 @@ from __future__ import annotations
 
 import math
 
-from firmware_protocol import servo_command
+from firmware_protocol import Servo
 
 __all__ = ["BacklashInverse", "DeadbandDither", "ServoOutput", "DITHER_CHOICES"]
 
 #: ``controller.deadband_dither``: always, never, or when the sensor resolves the dead zone
 #: (not on/off: YAML reads those as booleans).
 DITHER_CHOICES = ("auto", "always", "never")
+_new = object.__new__
+_set_x, _set_y, _set_seq = Servo.phi_x_rad.__set__, Servo.phi_y_rad.__set__, Servo.seq.__set__
 
 
 class _Axis:
@@ -201,9 +203,19 @@ class ServoOutput:
         (rad from level; servo angles within ``+-limit`` before the level pose) at host
         time ``now`` (s); ``at_rest``: the ball is balanced on a reference at rest (dither)."""
         backlash = self._backlash
-        sx, sy = (phi_x, phi_y) if backlash is None else backlash(phi_x, phi_y, limit)
+        if backlash is None:
+            sx = phi_x
+            sy = phi_y
+        else:
+            sx, sy = backlash(phi_x, phi_y, limit)
         if at_rest and self._dither is not None:
             dz = self._dither(now)
             sx += dz
             sy += dz
-        return servo_command(sx + self.zero_x, sy + self.zero_y)
+        # firmware_protocol.servo_command, inlined (one call fewer per tick): the frozen
+        # message's slots set directly
+        m = _new(Servo)
+        _set_x(m, sx + self.zero_x)
+        _set_y(m, sy + self.zero_y)
+        _set_seq(m, 0)
+        return m

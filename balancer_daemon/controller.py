@@ -54,6 +54,15 @@ def _finite(v: float) -> bool:
     return v - v == 0.0
 
 
+def _clip(phi: float, lo: float, hi: float) -> tuple[float, int]:
+    """``(phi within [lo, hi], +1 / -1 / 0 as the upper / lower / no limit cut it)``."""
+    if phi > hi:
+        return hi, 1
+    if phi < lo:
+        return lo, -1
+    return phi, 0
+
+
 def weight_time_constant(kp: float, ki: float) -> float:
     """``T_w = kp / ki`` (s) of the setpoint-weight prefilter of :class:`AxisPID`
     (``1/sqrt(kp)`` if ``ki = 0``, 0 without gains)."""
@@ -171,11 +180,12 @@ class AxisPID:
         i_old = self.i
         # integrate near the target, or when the ball sits still off it with the reference
         # at rest: a kick or a move must not wind it up
-        z, vs = self.integral_zone, self.settled_speed
-        if -z <= e <= z or (rd == 0.0 and -vs < v < vs):
+        z = self.integral_zone
+        if -z <= e <= z:
             i_new = i_old + self.ki * e * dt
         else:
-            i_new = i_old
+            vs = self.settled_speed
+            i_new = i_old + self.ki * e * dt if rd == 0.0 and -vs < v < vs else i_old
         lim = self.integral_limit
         # clamp; an integral already beyond the clamp (bumpless transfer) may only shrink
         if i_new > lim:
@@ -183,23 +193,35 @@ class AxisPID:
         elif i_new < -lim:
             i_new = -lim if i_old >= -lim else (i_new if i_new > i_old else i_old)
         phi = alpha * (p + i_new + d + ff)
-        # conditional integration: no integration that pushes deeper into saturation
+        # conditional integration: no integration that pushes deeper into saturation.
+        # (Nested so that the unsaturated tick, nearly every one, compares twice.)
         if phi > hi:
             if i_new > i_old:
                 i_new = i_old
                 phi = alpha * (p + i_new + d + ff)
+                phi, sat = _clip(phi, lo, hi)
+            else:
+                phi, sat = hi, 1
         elif phi < lo:
             if i_new < i_old:
                 i_new = i_old
                 phi = alpha * (p + i_new + d + ff)
-        if phi > hi:
-            phi, self.saturated = hi, 1
-        elif phi < lo:
-            phi, self.saturated = lo, -1
+                phi, sat = _clip(phi, lo, hi)
+            else:
+                phi, sat = lo, -1
         else:
-            self.saturated = 0
-        self.p, self.i, self.d, self.ff, self.r_w = p, i_new, d, ff, rw
-        self._r, self._rd, self._x, self._v = r, rd, x, v
+            sat = 0
+        # (one store each, no tuple packed: per tick)
+        self.saturated = sat
+        self.p = p
+        self.i = i_new
+        self.d = d
+        self.ff = ff
+        self.r_w = rw
+        self._r = r
+        self._rd = rd
+        self._x = x
+        self._v = v
         return phi
 
     def _pd(self) -> float:
@@ -275,7 +297,7 @@ class Controller:
         self.pid_y = AxisPID(c.kp, c.ki, c.kd, c.setpoint_weight, c.integral_limit_m_s2, zone, vs)
         self.nonfinite = 0
         self.phi_x = self.phi_y = 0.0
-        self._ff_pot = (0.0, 0.0)          # the FF of the last inputs (even while it is off)
+        self._ffx_pot = self._ffy_pot = 0.0  # the FF of the last inputs (even while it is off)
 
     # ------------------------------------------------------------------ state
     def reset(self, phi_x: float | None = None, phi_y: float | None = None) -> None:
@@ -308,7 +330,7 @@ class Controller:
         on = bool(on)
         if on == self.feedforward:
             return
-        for pid, pot in ((self.pid_x, self._ff_pot[0]), (self.pid_y, self._ff_pot[1])):
+        for pid, pot in ((self.pid_x, self._ffx_pot), (self.pid_y, self._ffy_pot)):
             if on:
                 pid.i -= pot      # the FF the last inputs would have given reappears next update
             else:
@@ -383,7 +405,8 @@ class Controller:
         fx, fy = friction_phi_2d(vx, vy, m)
         ffx = ax + fx / alpha
         ffy = ay + fy / alpha
-        self._ff_pot = (ffx, ffy)
+        self._ffx_pot = ffx
+        self._ffy_pot = ffy
         if not self.feedforward:
             ffx = ffy = 0.0
         pm = self.phi_max

@@ -199,15 +199,10 @@ class ControlLoop:
         self.estimator = BallEstimator(cfg, self.model)
         self.controller = Controller(cfg, self.model)
         self.supervisor = Supervisor(State.DISCONNECTED)
-        self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
-        self.t0 = float(t0)
         self.ff_lead_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0 + FF_EXTRA_LEAD_S
         self.ticks = 0
         self.last_error = ""
         self._last_now: float | None = None
-        self._is_hold = isinstance(self.trajectory, Hold)
-        self._sample = _sampler(self.trajectory)
-        self._hold_ref = _fixed_reference(self.trajectory)
         # beliefs about the rig: the sensor's axes are undone on every frame, the level pose
         # is added to every command (the controller and the estimator work from level)
         self.sensor_axes = parse_axes(cfg.sensor.axes)
@@ -215,15 +210,14 @@ class ControlLoop:
         # ... and the believed gear play is taken out of every command reversal (actuator.py)
         self.output = ServoOutput.from_config(cfg, self.model.alpha,
                                               per_axis(cfg.servo.zero_offset_rad))
-        self._jerk = getattr(self.trajectory, "jerk", None)
         # a kicked ball: met by its crossing times, brought back by a planned move
         self.recovery = KickRecovery.from_config(cfg) if cfg.controller.kick_recovery else None
         # a move the rig does not follow is re-planned, not chased
         self.replanner = Replanner(planning_limits(cfg))
-        self._end = _move_end(self.trajectory)
         self.deadband = DeadbandCompensator(cfg.servo.deadband_rad)
         # (no servo deadband: nothing to compensate, the call is skipped)
         self._deadband_on = DEADBAND_COMPENSATION and self.deadband.db > 0.0
+        self.set_trajectory(trajectory, t0)
 
     @property
     def preview_s(self) -> float:
@@ -288,6 +282,9 @@ class ControlLoop:
         self._sample = _sampler(self.trajectory)
         self._hold_ref = _fixed_reference(self.trajectory)
         self._jerk = getattr(self.trajectory, "jerk", None)
+        # the kick recovery hears the reference of every tick, a Hold's only once: it is the
+        # same at every time, so telling it again changes nothing
+        self._tell_reference = True
         if self.recovery is not None:
             self.recovery.reset()
         self.replanner.reset()
@@ -314,140 +311,158 @@ class ControlLoop:
             What to send (None: nothing, the link is not up).
         record : TelemetryRecord
         """
+        # the whole tick in this one try (no further call layer per tick)
         try:
-            return self._step(now, frame)
-        except Exception as exc:  # pragma: no cover - last resort, tests assert it never fires
-            self.last_error = f"{type(exc).__name__}: {exc}"
-            try:
-                t = now if now - now == 0.0 else (self._last_now or 0.0)
-                self.fault(t, f"internal error: {self.last_error}")
-            except Exception:
-                sup = self.supervisor
-                sup.state, sup.state_name, sup.reason = _S_FAULT, _S_FAULT.name, "internal error"
-            n = _NAN
-            return _LEVEL_CMD, TelemetryRecord(n, self.supervisor.state_name, False, n, n, n, n,
-                                               n, n, n, n, 0.0, 0.0, n, n, n, n, n, n, n, n,
-                                               -1, -1)
-
-    def _step(self, now: float, frame):
-        self.ticks += 1
-        last = self._last_now
-        if now - now == 0.0:                       # finite
-            dt = now - last if last is not None else 0.0
-            if not dt > 0.0:
+            self.ticks += 1
+            last = self._last_now
+            if now - now == 0.0:                       # finite
+                dt = now - last if last is not None else 0.0
+                if not dt > 0.0:
+                    dt = 0.0
+                self._last_now = now
+            else:
                 dt = 0.0
-            self._last_now = now
-        else:
-            dt = 0.0
-            now = last if last is not None else 0.0   # a NaN clock reading: hold still
-        sup = self.supervisor
-        state = sup.state
-        if state is _S_DISC or state is _S_HAND:
-            return None, self._record(now, False, _NAN, _NAN, None)
-        if state is _S_FAULT:
-            self.controller.reset(0.0, 0.0)
-            return _LEVEL_CMD, self._record(now, False, 0.0, 0.0, None)
+                now = last if last is not None else 0.0   # a NaN clock reading: hold still
+            sup = self.supervisor
+            state = sup.state
+            if state is _S_DISC or state is _S_HAND:
+                return None, self._record(now, False, _NAN, _NAN, None)
+            if state is _S_FAULT:
+                self.controller.reset(0.0, 0.0)
+                return _LEVEL_CMD, self._record(now, False, 0.0, 0.0, None)
 
-        est = self.estimator
-        if self._remap and frame is not None:
-            frame = _in_plate_axes(self.sensor_axes, frame)
-        status = est.process(now, frame)
-        present = status in _BALL_SEEN
-        ctl = self.controller
-        track = est.track
-        if state is _S_BAL:
-            if track.lost:
-                reason = f"ball lost: {track.lost_reason}"
-                est.reset(reason)
-                ctl.reset()
-                sup.to(now, _S_LOST, reason)
-                state = _S_LOST
-        elif state is _S_LEVEL:
-            if track.lost:
-                est.reset(track.lost_reason)
-            elif est.acquired:
-                ctl.reset()         # integral from 0; output continues from the last angle
-                sup.to(now, _S_BAL, f"ball acquired ({ACQUIRE_FRAMES} consistent frames)")
-                state = _S_BAL
-        else:  # BALL_LOST
-            if track.lost:
-                est.reset(track.lost_reason)
-            elif est.initialized:
-                sup.to(now, _S_LEVEL, "ball seen again")
-                state = _S_LEVEL
+            est = self.estimator
+            if self._remap and frame is not None:
+                frame = _in_plate_axes(self.sensor_axes, frame)
+            status = est.process(now, frame)
+            ctl = self.controller
+            track = est.track
+            if state is _S_BAL:
+                if track.lost:
+                    reason = f"ball lost: {track.lost_reason}"
+                    est.reset(reason)
+                    ctl.reset()
+                    sup.to(now, _S_LOST, reason)
+                    state = _S_LOST
+            elif state is _S_LEVEL:
+                if track.lost:
+                    est.reset(track.lost_reason)
+                elif est.acquired:
+                    ctl.reset()     # integral from 0; output continues from the last angle
+                    sup.to(now, _S_BAL, f"ball acquired ({ACQUIRE_FRAMES} consistent frames)")
+                    state = _S_BAL
+            else:  # BALL_LOST
+                if track.lost:
+                    est.reset(track.lost_reason)
+                elif est.initialized:
+                    sup.to(now, _S_LEVEL, "ball seen again")
+                    state = _S_LEVEL
 
-        pred = None
-        moving = False
-        if state is _S_BAL:
-            if status is _ACCEPTED and self.recovery is not None:
-                # a kick corrects the estimator's velocity before the prediction
-                self.recovery.observe(est, est.t_filter, est.z_x, est.z_y)
-            pred = est.predict_ahead(now)
-            sample = self._sample
-            # (the estimator's actuator delay: it moves if the dead time is learnt online)
-            t_ref = now - self.t0 + est.actuator_delay_s
-            fixed = self._hold_ref
-            rx, ry, rvx, rvy, ax, ay = fixed if fixed is not None else sample(t_ref)
-            if not self._is_hold:
-                t_ff = t_ref + self.ff_lead_s
-                fx, fy, _fvx, _fvy, ax, ay = sample(t_ff)
-                if self._jerk is not None:
-                    # the plate turns along the reference: ask for what the rotation takes
-                    # away, through the exact (large-angle) inverse (model.feedforward_accel)
-                    jx, jy = self._jerk(t_ff)
-                    ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
-                if self._end is not None:
-                    # a move the ball does not follow is re-planned from the ball, slower
-                    over = self.replanner.command(t_ref, self.ff_lead_s, pred,
-                                                  (rx, ry, rvx, rvy, ax, ay), self._end,
-                                                  (ctl.pid_x.p + ctl.pid_x.d,
-                                                   ctl.pid_y.p + ctl.pid_y.d))
-                    if over is not None:
-                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
-                        ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
-                                                   self.model)
-            moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
             rec = self.recovery
-            if rec is not None:
-                # (a kick is braced for only on a reference that has rested a while)
-                rec.reference(t_ref, rx, ry, moving)
-                if rec.active:
-                    # a kicked ball's brace or return move (recovery.py); a return starts
-                    # from the acceleration last commanded, phi / alpha
-                    a = self.model.alpha
-                    over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay),
-                                       (ctl.phi_x / a, ctl.phi_y / a))
-                    if over is not None:
-                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
-                        if jx != 0.0 or jy != 0.0:
-                            ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
-                                                       self.model)
-            # the controller cancels the acceleration the model misses (estimator.bias)
-            b = est.bias
-            if b.enabled:
-                ax, ay = ax - b.x, ay - b.y
-            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
-            if self._deadband_on:
-                # what the servo takes: while the reference moves, its target centred on the
-                # wanted angle (deadband.py)
-                phx, phy = self.deadband.command(phx, phy, ctl.phi_max, moving)
-        else:
-            self.deadband.reset()
-            phx, phy = ctl.level(dt)
-            if self.recovery is not None:
-                self.recovery.reset()
-        if state is _S_BAL and INTEGRAL_AS_LEVEL:
-            # the integral trims what the believed level pose misses: the plate's true level
-            # is (about) where the integral has put it, so the estimator's servo model is told
-            # the command less the integral's share -- its model of the tilt stays right
-            a = self.model.alpha
-            est.command(now, phx - a * ctl.pid_x.i, phy - a * ctl.pid_y.i)
-        else:
-            est.command(now, phx, phy)
-        # the servo train's play and, at rest, its deadband (actuator.py; while the reference
-        # moves the deadband compensator has it); the estimator has the plate's angle
-        servo = self.output.command(now, phx, phy, ctl.phi_max, state is _S_BAL and not moving)
-        return servo, self._record(now, present, phx, phy, pred)
+            if state is _S_BAL:
+                if status is _ACCEPTED and rec is not None:
+                    # a kick corrects the estimator's velocity before the prediction
+                    rec.observe(est, est.t_filter, est.z_x, est.z_y)
+                pred = est.predict_ahead(now)
+                # (the estimator's actuator delay: it moves if the dead time is learnt online)
+                t_ref = now - self.t0 + est.actuator_delay_s
+                fixed = self._hold_ref
+                if fixed is not None:
+                    rx, ry, rvx, rvy, ax, ay = fixed      # a Hold: the same, at rest, always
+                    moving = False
+                else:
+                    rx, ry, rvx, rvy, ax, ay = self._moving_reference(t_ref, pred, ctl)
+                    moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
+                if rec is not None:
+                    if self._tell_reference:
+                        # (a kick is braced for only on a reference that has rested a while)
+                        rec.reference(t_ref, rx, ry, moving)
+                        self._tell_reference = fixed is None
+                    if rec.busy:
+                        # a kicked ball's brace or return move (recovery.py); a return starts
+                        # from the acceleration last commanded, phi / alpha
+                        a = self.model.alpha
+                        over = rec.command(t_ref, self.ff_lead_s, pred,
+                                           (rx, ry, rvx, rvy, ax, ay),
+                                           (ctl.phi_x / a, ctl.phi_y / a))
+                        if over is not None:
+                            rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                            if jx != 0.0 or jy != 0.0:
+                                ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                           self.model)
+                # the controller cancels the acceleration the model misses (estimator.bias)
+                b = est.bias
+                if b.enabled:
+                    ax, ay = ax - b.x, ay - b.y
+                phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
+                if self._deadband_on:
+                    # what the servo takes: while the reference moves, its target centred on
+                    # the wanted angle (deadband.py)
+                    phx, phy = self.deadband.command(phx, phy, ctl.phi_max, moving)
+                at_rest = not moving
+            else:
+                pred = None
+                at_rest = False
+                self.deadband.reset()
+                phx, phy = ctl.level(dt)
+                if rec is not None:
+                    rec.reset()
+            if INTEGRAL_AS_LEVEL and state is _S_BAL:
+                # the integral trims what the believed level pose misses: the plate's true
+                # level is (about) where the integral has put it, so the estimator's servo
+                # model is told the command less the integral's share -- its model of the
+                # tilt stays right
+                a = self.model.alpha
+                est.command(now, phx - a * ctl.pid_x.i, phy - a * ctl.pid_y.i)
+            else:
+                est.command(now, phx, phy)
+            # the servo train's play and, balanced at rest, its deadband (actuator.py; while the
+            # reference moves the deadband compensator has it); the estimator has the angle
+            servo = self.output.command(now, phx, phy, ctl.phi_max, at_rest)
+            return servo, self._record(now, status in _BALL_SEEN, phx, phy, pred)
+        except Exception as exc:  # pragma: no cover - last resort, tests assert it never fires
+            return self._internal_error(now, exc)
+
+    def _moving_reference(self, t_ref: float, pred, ctl) -> tuple:
+        """``(x, y, vx, vy, ax, ay)`` to follow at trajectory time ``t_ref`` on a trajectory
+        that is not a plain Hold: the feedforward acceleration one servo lag later, through
+        the large-angle inverse along a turning plate, and a move the ball does not follow
+        re-planned."""
+        sample = self._sample
+        rx, ry, rvx, rvy, ax, ay = sample(t_ref)
+        if self._is_hold:
+            return rx, ry, rvx, rvy, ax, ay
+        t_ff = t_ref + self.ff_lead_s
+        fx, fy, _fvx, _fvy, ax, ay = sample(t_ff)
+        if self._jerk is not None:
+            # the plate turns along the reference: ask for what the rotation takes away,
+            # through the exact (large-angle) inverse (model.feedforward_accel)
+            jx, jy = self._jerk(t_ff)
+            ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
+        if self._end is not None:
+            # a move the ball does not follow is re-planned from the ball, slower
+            over = self.replanner.command(t_ref, self.ff_lead_s, pred,
+                                          (rx, ry, rvx, rvy, ax, ay), self._end,
+                                          (ctl.pid_x.p + ctl.pid_x.d,
+                                           ctl.pid_y.p + ctl.pid_y.d))
+            if over is not None:
+                rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params, self.model)
+        return rx, ry, rvx, rvy, ax, ay
+
+    def _internal_error(self, now: float, exc: Exception):
+        """The last resort: latch FAULT, command ``Level()``."""
+        self.last_error = f"{type(exc).__name__}: {exc}"
+        try:
+            t = now if now - now == 0.0 else (self._last_now or 0.0)
+            self.fault(t, f"internal error: {self.last_error}")
+        except Exception:
+            sup = self.supervisor
+            sup.state, sup.state_name, sup.reason = _S_FAULT, _S_FAULT.name, "internal error"
+        n = _NAN
+        return _LEVEL_CMD, TelemetryRecord(n, self.supervisor.state_name, False, n, n, n, n,
+                                           n, n, n, n, 0.0, 0.0, n, n, n, n, n, n, n, n,
+                                           -1, -1)
 
     def _record(self, now: float, present: bool, phx: float, phy: float, pred) -> TelemetryRecord:
         est = self.estimator

@@ -201,6 +201,11 @@ class KickRecovery:
     ----------
     kicks, braces, returns : int
         Kicks confirmed, braces started, return moves planned (totals).
+    busy : bool
+        :meth:`command` has something to do: an axis kicked or returning, or bracing with a
+        brake (kept up to date by :meth:`observe`, :meth:`command` and :meth:`reset`, so the
+        loop reads a plain attribute per tick; with no brace a bracing axis only waits for
+        its second crossing, which :meth:`observe` sees).
     """
 
     def __init__(self, pitch_m: float, scan_s: float, limits: MoveLimits,
@@ -213,6 +218,10 @@ class KickRecovery:
         coarse = pitch_m >= KICK_SPEED_M_S * MIN_SPAN_SCANS * scan_s
         self.brace_accel = float(brace_accel_m_s2) if coarse else 0.0
         self.axes = (_Axis(pitch_m), _Axis(pitch_m))
+        self._cx, self._cy = self.axes[0].cross, self.axes[1].cross
+        # the first axis state command() acts on: the brace's, if there is a brace
+        self._busy_from = _BRACE if self.brace_accel != 0.0 else _KICK
+        self.busy = self._waiting = False
         self.kicks = self.braces = self.returns = 0
         self.t_moved = -math.inf
         self.t_last, self.gap = -math.inf, False
@@ -234,6 +243,15 @@ class KickRecovery:
         """Forget both axes (ball lost, new ball, a new trajectory)."""
         for ax in self.axes:
             ax.reset()
+        self.busy = self._waiting = False
+
+    def _sync(self) -> None:
+        """``busy`` and ``_waiting`` (an axis whose state moves on with time alone: bracing
+        or kicked) from the axes' states, after they may have changed."""
+        sx, sy = self.axes[0].state, self.axes[1].state
+        b = self._busy_from
+        self.busy = sx >= b or sy >= b
+        self._waiting = sx == _BRACE or sx == _KICK or sy == _BRACE or sy == _KICK
 
     def reference(self, t_ref: float, x: float, y: float, moving: bool) -> None:
         """The reference at trajectory time ``t_ref`` (s) is at ``(x, y)`` (m), ``moving`` or
@@ -253,13 +271,12 @@ class KickRecovery:
         the estimator (its velocity is corrected on a kick)."""
         # readings missing just before: a crossing's time is not known to half a scan
         self.gap, self.t_last = t_s - self.t_last > 1.5 * self.scan_s, t_s
-        a, b = self.axes
-        if (zx == a.cross.z and zy == b.cross.z and a.state != _BRACE and a.state != _KICK
-                and b.state != _BRACE and b.state != _KICK):
+        if zx == self._cx.z and zy == self._cy.z and not self._waiting:
             return              # nothing crossed and nothing waits on time: most frames
         s = est.state
         self._axis(est, 0, t_s, zx, s[1])
         self._axis(est, 1, t_s, zy, s[3])
+        self._sync()
 
     def _axis(self, est, i: int, t: float, z: float, v_est: float) -> None:
         ax = self.axes[i]
@@ -386,6 +403,7 @@ class KickRecovery:
             pa = p.at(tau + lead_s)[2]
             out[i], out[2 + i], out[4 + i], out[6 + i] = px, pv, pa, p.jerk_at(tau + lead_s)
             changed = True
+        self._sync()
         return tuple(out) if changed else None
 
 
