@@ -105,6 +105,9 @@ class TelemetryRecord:
     y_pred: float = _NAN
 
 
+_new = object.__new__
+_init_record = TelemetryRecord.__init__
+
 #: Tell the estimator the command less the integral term (the integral as the level-offset
 #: estimate), so an undeclared level offset does not bias the estimator's tilt model.  Off:
 #: it only pays with a fast integral (ki 15-30, zone 10-15 mm: a 0.03 rad offset trimmed in
@@ -481,14 +484,20 @@ class ControlLoop:
             xr, yr = r[0], r[1]
         except Exception:  # pragma: no cover - a broken user trajectory must not stop telemetry
             xr = yr = _NAN
+        # TelemetryRecord(...), built as its __init__ on a bare instance: a Python-level
+        # call the interpreter runs inline, where calling the class goes through C
+        # (type_call, slot_tp_init) into a new interpreter frame -- the same record, cheaper
+        r = _new(TelemetryRecord)
         if pred is not None:
             ctl = self.controller
             px, py = ctl.pid_x, ctl.pid_y
-            return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
-                                   xe, ye, vxe, vye, xr, yr, phx, phy,
-                                   px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
-                                   tr.outliers, tr.missing, pred[0], pred[2])
+            _init_record(r, now, self.supervisor.state_name, present, est.z_x, est.z_y,
+                         xe, ye, vxe, vye, xr, yr, phx, phy,
+                         px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
+                         tr.outliers, tr.missing, pred[0], pred[2])
+            return r
         n = _NAN
-        return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
-                               xe, ye, vxe, vye, xr, yr, phx, phy, n, n, n, n, n, n, n, n,
-                               tr.outliers, tr.missing, n, n)
+        _init_record(r, now, self.supervisor.state_name, present, est.z_x, est.z_y,
+                     xe, ye, vxe, vye, xr, yr, phx, phy, n, n, n, n, n, n, n, n,
+                     tr.outliers, tr.missing, n, n)
+        return r
