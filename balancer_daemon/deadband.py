@@ -72,6 +72,16 @@ class DeadbandCompensator:
             return t - self.step
         return t
 
+    def follow(self, phi_x: float, phi_y: float) -> None:
+        """The wanted angles ``phi_x, phi_y`` (rad) are sent unchanged: only follow the
+        servos' targets (a change of at least the deadband moves them).  :meth:`command`
+        with ``on`` False, without its result (the loop's tick at rest)."""
+        db = self.db
+        if not -db < phi_x - self.tx < db:        # also NaN: unknown until a command moves it
+            self.tx = phi_x
+        if not -db < phi_y - self.ty < db:
+            self.ty = phi_y
+
     def command(self, phi_x: float, phi_y: float, limit: float, on: bool = True
                 ) -> tuple[float, float]:
         """The commands to send for the wanted angles ``phi_x, phi_y`` (rad), within
@@ -81,11 +91,7 @@ class DeadbandCompensator:
         if db <= 0.0:
             return phi_x, phi_y
         if not on:
-            tx, ty = self.tx, self.ty
-            if not -db < phi_x - tx < db:         # also NaN: unknown until a command moves it
-                self.tx = phi_x
-            if not -db < phi_y - ty < db:
-                self.ty = phi_y
+            self.follow(phi_x, phi_y)
             return phi_x, phi_y
         cx = max(-limit, min(limit, self._axis(phi_x, self.tx)))
         cy = max(-limit, min(limit, self._axis(phi_y, self.ty)))

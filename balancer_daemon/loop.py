@@ -329,10 +329,10 @@ class ControlLoop:
             sup = self.supervisor
             state = sup.state
             if state is _S_DISC or state is _S_HAND:
-                return None, self._record(now, False, _NAN, _NAN, None)
+                return None, self._record(now, False, _NAN, _NAN)
             if state is _S_FAULT:
                 self.controller.reset(0.0, 0.0)
-                return _LEVEL_CMD, self._record(now, False, 0.0, 0.0, None)
+                return _LEVEL_CMD, self._record(now, False, 0.0, 0.0)
 
             est = self.estimator
             if self._remap and frame is not None:
@@ -400,8 +400,11 @@ class ControlLoop:
                 phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
                 if self._deadband_on:
                     # what the servo takes: while the reference moves, its target centred on
-                    # the wanted angle (deadband.py)
-                    phx, phy = self.deadband.command(phx, phy, ctl.phi_max, moving)
+                    # the wanted angle; at rest the commands pass, followed (deadband.py)
+                    if moving:
+                        phx, phy = self.deadband.command(phx, phy, ctl.phi_max)
+                    else:
+                        self.deadband.follow(phx, phy)
                 at_rest = not moving
             else:
                 pred = None
@@ -422,7 +425,34 @@ class ControlLoop:
             # the servo train's play and, balanced at rest, its deadband (actuator.py; while the
             # reference moves the deadband compensator has it); the estimator has the angle
             servo = self.output.command(now, phx, phy, ctl.phi_max, at_rest)
-            return servo, self._record(now, status in _BALL_SEEN, phx, phy, pred)
+            # the record (as _record, inlined: per tick)
+            if est.initialized:
+                # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
+                kx, ky, pm = est.kx, est.ky, est.process_model
+                xe, vxe = kx.pos - pm.ox, kx.vel - pm.oxd
+                ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
+            else:
+                xe = vxe = ye = vye = _NAN
+            r = self._hold_ref
+            if r is not None:
+                xr = r[0]
+                yr = r[1]
+            else:
+                xr, yr = self._reference_xy(now)
+            tr = est.track
+            record = _new(TelemetryRecord)
+            if pred is not None:
+                px, py = ctl.pid_x, ctl.pid_y
+                _init_record(record, now, sup.state_name, status in _BALL_SEEN, est.z_x,
+                             est.z_y, xe, ye, vxe, vye, xr, yr, phx, phy,
+                             px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
+                             tr.outliers, tr.missing, pred[0], pred[2])
+            else:
+                n = _NAN
+                _init_record(record, now, sup.state_name, status in _BALL_SEEN, est.z_x,
+                             est.z_y, xe, ye, vxe, vye, xr, yr, phx, phy,
+                             n, n, n, n, n, n, n, n, tr.outliers, tr.missing, n, n)
+            return servo, record
         except Exception as exc:  # pragma: no cover - last resort, tests assert it never fires
             return self._internal_error(now, exc)
 
@@ -467,7 +497,18 @@ class ControlLoop:
                                            n, n, n, n, 0.0, 0.0, n, n, n, n, n, n, n, n,
                                            -1, -1)
 
-    def _record(self, now: float, present: bool, phx: float, phy: float, pred) -> TelemetryRecord:
+    def _reference_xy(self, now: float) -> tuple[float, float]:
+        """The reference position at loop time ``now`` (not previewed), m (NaN, NaN if the
+        trajectory fails: a broken user trajectory must not stop telemetry)."""
+        try:
+            r = self._sample(now - self.t0)
+            return r[0], r[1]
+        except Exception:  # pragma: no cover - a user trajectory's bug
+            return _NAN, _NAN
+
+    def _record(self, now: float, present: bool, phx: float, phy: float) -> TelemetryRecord:
+        """The record of a tick the estimator did not run (no link, FAULT): no controller
+        terms, no prediction (the balancing tick builds its own, in :meth:`step`)."""
         est = self.estimator
         tr = est.track
         if est.initialized:
@@ -477,27 +518,9 @@ class ControlLoop:
             ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
         else:
             xe = vxe = ye = vye = _NAN
-        try:
-            r = self._hold_ref
-            if r is None:
-                r = self._sample(now - self.t0)
-            xr, yr = r[0], r[1]
-        except Exception:  # pragma: no cover - a broken user trajectory must not stop telemetry
-            xr = yr = _NAN
-        # TelemetryRecord(...), built as its __init__ on a bare instance: a Python-level
-        # call the interpreter runs inline, where calling the class goes through C
-        # (type_call, slot_tp_init) into a new interpreter frame -- the same record, cheaper
-        r = _new(TelemetryRecord)
-        if pred is not None:
-            ctl = self.controller
-            px, py = ctl.pid_x, ctl.pid_y
-            _init_record(r, now, self.supervisor.state_name, present, est.z_x, est.z_y,
-                         xe, ye, vxe, vye, xr, yr, phx, phy,
-                         px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
-                         tr.outliers, tr.missing, pred[0], pred[2])
-            return r
+        r = self._hold_ref
+        xr, yr = (r[0], r[1]) if r is not None else self._reference_xy(now)
         n = _NAN
-        _init_record(r, now, self.supervisor.state_name, present, est.z_x, est.z_y,
-                     xe, ye, vxe, vye, xr, yr, phx, phy, n, n, n, n, n, n, n, n,
-                     tr.outliers, tr.missing, n, n)
-        return r
+        return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
+                               xe, ye, vxe, vye, xr, yr, phx, phy, n, n, n, n, n, n, n, n,
+                               tr.outliers, tr.missing, n, n)

@@ -103,7 +103,7 @@ def parts(loop, n: int = 20000) -> dict[str, float]:
 
     return {"predict_ahead": us(lambda: est.predict_ahead(now)),
             "controller.update": us(lambda: ctl.update(0.005, ref, pred, ref)),
-            "telemetry record": us(lambda: loop._record(now, True, 0.0, 0.0, pred)),
+            "telemetry record": us(lambda: loop._record(now, True, 0.0, 0.0)),
             "Servo message": us(lambda: servo_command(0.01, -0.01))}
 
 

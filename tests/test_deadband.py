@@ -67,3 +67,16 @@ def test_the_angle_limit_holds_and_off_only_follows():
     assert DeadbandCompensator(0.0).command(0.1, 0.2, 0.25) == (0.1, 0.2)
     c.reset()
     assert math.isnan(c.tx)
+
+
+def test_follow_tracks_the_targets_like_command_off():
+    # the loop's tick at rest: the same beliefs as command(..., on=False), nothing returned
+    seq = [(0.0, 0.0), (0.0015, 0.0025), (0.0031, 0.0026), (-0.001, math.nan), (-0.0005, 0.0)]
+    a, b = DeadbandCompensator(DB), DeadbandCompensator(DB)
+    for px, py in seq:
+        a.command(px, py, 0.25, on=False)
+        assert b.follow(px, py) is None
+        assert (repr(a.tx), repr(a.ty)) == (repr(b.tx), repr(b.ty))
+    b.reset()
+    b.follow(0.0012, -0.0011)              # unknown targets: the first commands become them
+    assert (b.tx, b.ty) == (0.0012, -0.0011)

@@ -348,3 +348,29 @@ def test_a_second_crossing_the_estimator_expected_is_no_kick():
     assert R._surprise(est, 0, 0.005) >= R.KICK_SURPRISE_SIGMA
     feed(rec, est, [(2.030, 0.00625)])
     assert rec.kicks == 1
+
+
+def test_busy_says_when_command_has_anything_to_do():
+    # with a brace: a bracing axis is busy (its brake goes into the command)
+    rec, est = R.KickRecovery(P, SCAN, LIM, brace_accel_m_s2=0.3), Est()
+    assert not rec.busy
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375)])
+    assert rec.busy and rec.active
+    feed(rec, est, [(2.005 + R.BRACE_S + 0.001, 0.00375)])      # no second crossing: a drift
+    assert not rec.busy and not rec.active
+    # without one, a bracing axis only waits for its second crossing: command() would
+    # return None, so it is not busy (but active); the kick is
+    rec, est = R.KickRecovery(P, SCAN, LIM), Est()
+    feed(rec, est, [(2.000, 0.00125), (2.005, 0.00375)])
+    assert rec.active and not rec.busy
+    assert rec.command(10.0, 0.02, (0.003, 0.0, 0.0, 0.0), (0.0,) * 6) is None
+    feed(rec, est, [(2.030, 0.00625)])
+    assert rec.busy and rec.kicks == 1
+    ref = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert rec.command(1.1, 0.02, (0.009, -0.001, 0.0, 0.0), ref) is not None    # returning
+    assert rec.busy
+    assert rec.command(1.15, 0.02, (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)) is None
+    assert not rec.busy                                          # the reference moved: over
+    feed(rec, est, [(2.035, 0.00375), (2.040, 0.00125)])
+    rec.reset()
+    assert not rec.busy and not rec.active
