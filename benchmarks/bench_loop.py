@@ -1,7 +1,7 @@
 """Microseconds per ControlLoop.step (the whole tick: estimator, controller, supervisor,
 telemetry record, command message), on a ball the loop is actually balancing.
 
-    python benchmarks/bench_loop.py [--ticks N] [--set KEY=VALUE ...]
+    python benchmarks/bench_loop.py [--ticks N] [--replay] [--set KEY=VALUE ...]
 
 ``--set`` overrides a config key (YAML value, e.g. ``--set estimator.plate_rate_model=false``),
 so the cost of a feature, or a run comparable with an older commit's config, is one A/B away.
@@ -15,7 +15,11 @@ deterministically (the difference of two runs of different lengths, per tick).
 
 Frames come from a minimal per-axis plant driven by the loop's own commands (servo lag,
 grid quantisation, one scan of latency) so the estimator and controller run their real
-paths; the plant is stepped outside the timed region.  Also prints where the time goes
+paths; the plant is stepped outside the timed region.  ``--replay`` records such a run's
+frames first and times a fresh loop fed those frames, with nothing run between two ticks
+(no plant: its memory traffic does not evict the loop's), for a steadier figure of the
+tick alone; the default figure is the closed-loop one, comparable with older commits' runs
+of this benchmark.  Also prints where the time goes
 (the parts timed separately, at the state the run ended in).  The budget is ~20 us per
 tick: the lock-step simulator must run the whole rig at >= 100x real time (< 50 us per
 tick for everything).
@@ -87,6 +91,60 @@ def run(cfg, traj, n: int):
     return loop, costs
 
 
+def record_frames(cfg, traj, n: int) -> list:
+    """The frames of an n-tick closed-loop run (None before the first), in tick order."""
+    loop = ControlLoop(cfg, traj, t0=0.0)
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+    plant = TinyPlant(cfg)
+    frame, frames = None, []
+    for k in range(n):
+        frames.append(frame)
+        cmd, _rec = loop.step(k * plant.period + 0.0005, frame)
+        if isinstance(cmd, Servo):
+            plant.cmd[0], plant.cmd[1] = cmd.phi_x_rad, cmd.phi_y_rad
+        frame = plant.step(k)
+    return frames
+
+
+def replay(cfg, traj, frames: list):
+    """A fresh loop fed ``frames`` (same ticks as the run that recorded them); returns the
+    loop and the per-step costs in ns, nothing but ``step`` run between the timings."""
+    loop = ControlLoop(cfg, traj, t0=0.0)
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+    period = 1.0 / cfg.controller.rate_hz
+    costs = []
+    pc = time.perf_counter_ns
+    step = loop.step
+    for k, frame in enumerate(frames):
+        now = k * period + 0.0005
+        t0 = pc()
+        step(now, frame)
+        costs.append(pc() - t0)
+    return loop, costs
+
+
+def loop_side(loop, n: int = 20000) -> float:
+    """Microseconds of a balancing tick without the estimator: ``process``,
+    ``predict_ahead`` and ``command`` replaced by stubs returning what they returned last
+    (the supervisor, kick recovery, controller, deadband, Servo message and record run).
+    Leaves the loop's estimator stubbed: call it last."""
+    est = loop.estimator
+    now = loop._last_now
+    status, pred = est.status, est.predict_ahead(now)
+    est.process = lambda _now, _frame: status
+    est.predict_ahead = lambda _now: pred
+    est.command = lambda _now, _x, _y: None
+    period = 1.0 / loop.cfg.controller.rate_hz
+    step = loop.step
+    pc = time.perf_counter_ns
+    t0 = pc()
+    for k in range(1, n + 1):
+        step(now + k * period, None)
+    return (pc() - t0) / n / 1e3
+
+
 def parts(loop, n: int = 20000) -> dict[str, float]:
     """Microseconds of the tick's parts, each repeated at the loop's present state."""
     est, ctl = loop.estimator, loop.controller
@@ -101,15 +159,18 @@ def parts(loop, n: int = 20000) -> dict[str, float]:
             f()
         return (pc() - t0) / n / 1e3
 
-    return {"predict_ahead": us(lambda: est.predict_ahead(now)),
-            "controller.update": us(lambda: ctl.update(0.005, ref, pred, ref)),
-            "telemetry record": us(lambda: loop._record(now, True, 0.0, 0.0)),
-            "Servo message": us(lambda: servo_command(0.01, -0.01))}
+    out = {"predict_ahead": us(lambda: est.predict_ahead(now)),
+           "controller.update": us(lambda: ctl.update(0.005, ref, pred, ref)),
+           "Servo message": us(lambda: servo_command(0.01, -0.01))}
+    out["loop side (estimator stubbed)"] = loop_side(loop, n)
+    return out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ticks", type=int, default=20000)
+    ap.add_argument("--replay", action="store_true",
+                    help="time a replay of a recorded run's frames (no plant between ticks)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config key (dotted, YAML value); repeatable")
     args = ap.parse_args()
@@ -126,20 +187,24 @@ def main() -> int:
         print("config overrides: " + ", ".join(args.set))
     for traj in (Hold(0.0, 0.0), Circle(0.02, 3.0)):
         best = None
+        frames = record_frames(cfg, traj, args.ticks) if args.replay else None
         for _ in range(3):
-            loop, costs = run(cfg, traj, args.ticks)
+            loop, costs = run(cfg, traj, args.ticks) if frames is None else replay(cfg, traj, frames)
             steady = sorted(costs[200:])
             med = statistics.median(steady) / 1e3
             if best is None or med < best[0]:
                 best = (med, statistics.fmean(steady) / 1e3, steady[int(0.99 * len(steady))] / 1e3,
                         loop)
         med, mean, p99, loop = best
-        print(f"ControlLoop.step, {type(traj).__name__:<6} ({loop.supervisor.state_name}): "
+        if type(traj) is Hold:
+            hold_loop = loop
+        print(f"ControlLoop.step{' (replay)' if args.replay else ''}, "
+              f"{type(traj).__name__:<6} ({loop.supervisor.state_name}): "
               f"median {med:6.2f} us, mean {mean:6.2f} us, p99 {p99:6.2f} us per tick "
               f"(best of 3 x {args.ticks})")
-    print("  of which (repeated alone): " + ", ".join(
-        f"{k} {v:.1f} us" for k, v in parts(loop).items())
-        + "; the rest is the estimator's frame update (two filters) and the loop")
+    print("  of which (Hold, repeated alone): " + ", ".join(
+        f"{k} {v:.1f} us" for k, v in parts(hold_loop).items())
+        + "; the rest of a tick is the estimator's frame update")
     return 0
 
 
