@@ -387,8 +387,12 @@ class Controller:
         """:meth:`update` with the reference as plain floats (position, velocity, and the
         feedforward acceleration): the loop's per-tick path, no :class:`Reference` built."""
         x, vx, y, vy = state
-        # v - v == 0.0: False for NaN and +-inf (_finite, inlined: 10 calls per tick)
-        if not (x - x == 0.0 and vx - vx == 0.0 and y - y == 0.0 and vy - vy == 0.0
+        # all ten finite (v - v == 0.0: False for NaN and +-inf)?  A NaN or an inf among them
+        # makes their sum NaN or inf; finite values give a finite sum unless it overflows,
+        # which the value-by-value test below tells apart (per tick: one test, not ten)
+        s = x + vx + y + vy + rx + ry + rvx + rvy + ax + ay
+        if not s - s == 0.0 and not (
+                x - x == 0.0 and vx - vx == 0.0 and y - y == 0.0 and vy - vy == 0.0
                 and rx - rx == 0.0 and ry - ry == 0.0 and rvx - rvx == 0.0 and rvy - rvy == 0.0
                 and ax - ax == 0.0 and ay - ay == 0.0):
             self.nonfinite += 1

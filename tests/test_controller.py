@@ -162,6 +162,18 @@ def test_non_finite_anything_gives_the_level_move(plain, bad):
     assert math.isfinite(phx) and c.nonfinite == 5
 
 
+def test_huge_finite_values_are_not_taken_for_non_finite_ones(plain):
+    # their sum overflows to inf (the quick test fails), each one is finite: a real update
+    # (the angle limit holds), not the level move
+    c = Controller(plain)
+    phx, phy = c.update(DT, ref(x=1e308, y=1e308), (0.0, 0.0, 0.0, 0.0))
+    assert c.nonfinite == 0
+    assert phx == phy == plain.limits.phidot_max * DT          # towards them, slew-limited
+    # a NaN among them still is caught
+    c.update(DT, ref(x=1e308, y=1e308, vx=math.nan), (0.0, 0.0, 0.0, 0.0))
+    assert c.nonfinite == 1
+
+
 def test_feedforward_is_the_inverse_model(cfg):
     """With zero error the output is exactly inverse_model(r'', x') (one axis moving)."""
     cfg = cfg.replace(**{"controller.feedforward": True})
