@@ -64,11 +64,12 @@ class DeadbandCompensator:
 
     def _axis(self, phi: float, t: float) -> float:
         e = phi - t
-        if not (-self.db < e < self.db):          # also NaN (t unknown): take phi
+        db = self.db
+        if not (-db < e < db):                    # also NaN (t unknown): take phi
             return phi
-        if e >= 0.5 * self.db:
+        if e >= 0.5 * db:
             return t + self.step
-        if e <= -0.5 * self.db:
+        if e <= -0.5 * db:
             return t - self.step
         return t
 
@@ -93,7 +94,14 @@ class DeadbandCompensator:
         if not on:
             self.follow(phi_x, phi_y)
             return phi_x, phi_y
-        cx = max(-limit, min(limit, self._axis(phi_x, self.tx)))
-        cy = max(-limit, min(limit, self._axis(phi_y, self.ty)))
-        self.tx, self.ty = cx, cy
+        # max(-limit, min(limit, c)) without the builtins' calls (per tick; NaN -> limit alike)
+        nl = -limit
+        cx = self._axis(phi_x, self.tx)
+        cx = cx if cx < limit else limit
+        cx = cx if cx > nl else nl
+        cy = self._axis(phi_y, self.ty)
+        cy = cy if cy < limit else limit
+        cy = cy if cy > nl else nl
+        self.tx = cx
+        self.ty = cy
         return cx, cy

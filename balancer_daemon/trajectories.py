@@ -151,9 +151,14 @@ def min_jerk(u: float) -> tuple[float, float, float]:
     return s, ds, dds
 
 
+_INF = math.inf
+_sin, _cos = math.sin, math.cos
+
+
 def _clean_time(t: float) -> float:
-    # before the start, and garbage (NaN, +-inf), -> the t = 0 value
-    return t if 0.0 < t < math.inf else 0.0
+    # before the start, and garbage (NaN, +-inf), -> the t = 0 value (inlined, as
+    # ``t if 0.0 < t < _INF else 0.0``, in the per-tick ``sample`` and ``jerk``)
+    return t if 0.0 < t < _INF else 0.0
 
 
 def _check_positive(name: str, value: float) -> float:
@@ -266,7 +271,7 @@ class Step(Trajectory):
         return Reference(*self.sample(t))
 
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
-        tau = _clean_time(t) - self.t_step_s
+        tau = (t if 0.0 < t < _INF else 0.0) - self.t_step_s
         if tau < 0.0:
             return self._before_s
         T = self.shape_s
@@ -287,33 +292,33 @@ class Step(Trajectory):
 class Circle(Trajectory):
     """Circle of ``radius_m`` (m) around ``(cx, cy)``, one turn per ``period_s`` (s)."""
 
-    __slots__ = ("radius_m", "period_s", "cx", "cy", "_w")
+    __slots__ = ("radius_m", "period_s", "cx", "cy", "_w", "_rw", "_rw2", "_rw3")
 
     def __init__(self, radius_m: float, period_s: float, cx: float = 0.0, cy: float = 0.0):
         self.radius_m = _check_finite("radius_m", radius_m)
         self.period_s = _check_positive("period_s", period_s)
         self.cx = _check_finite("cx", cx)
         self.cy = _check_finite("cy", cy)
-        self._w = _TWO_PI / self.period_s
+        w = self._w = _TWO_PI / self.period_s
+        # R w, R w^2, R w^3 (the same products the formulas below would form per call)
+        r = self.radius_m
+        self._rw, self._rw2, self._rw3 = r * w, r * w * w, r * w * w * w
 
     def at(self, t: float) -> Reference:
         return Reference(*self.sample(t))
 
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
-        w = self._w
-        th = w * _clean_time(t)
-        c, s = math.cos(th), math.sin(th)
-        r = self.radius_m
-        rw, rw2 = r * w, r * w * w
+        th = self._w * (t if 0.0 < t < _INF else 0.0)
+        c, s = _cos(th), _sin(th)
+        r, rw, rw2 = self.radius_m, self._rw, self._rw2
         # r = c + R (cos wt, sin wt); r' = R w (-sin, cos); r'' = -R w^2 (cos, sin)
         return (self.cx + r * c, self.cy + r * s, -rw * s, rw * c, -rw2 * c, -rw2 * s)
 
     def jerk(self, t: float) -> tuple[float, float]:
-        w = self._w
-        th = w * _clean_time(t)
-        rw3 = self.radius_m * w * w * w
+        th = self._w * (t if 0.0 < t < _INF else 0.0)
+        rw3 = self._rw3
         # jerk = R w^3 (sin wt, -cos wt)
-        return (rw3 * math.sin(th), -rw3 * math.cos(th))
+        return (rw3 * _sin(th), -rw3 * _cos(th))
 
     def __repr__(self) -> str:
         return f"Circle({self.radius_m!r}, {self.period_s!r}, cx={self.cx!r}, cy={self.cy!r})"
@@ -334,7 +339,7 @@ class Figure8(Trajectory):
 
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
         w = self._w
-        th = w * _clean_time(t)
+        th = w * (t if 0.0 < t < _INF else 0.0)
         a = self.size_m
         s1, c1 = math.sin(th), math.cos(th)
         s2, c2 = math.sin(2.0 * th), math.cos(2.0 * th)
@@ -378,7 +383,7 @@ class Square(Trajectory):
         return Reference(*self.sample(t))
 
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
-        t = _clean_time(t)
+        t = t if 0.0 < t < _INF else 0.0
         T = self._edge_s
         # position within the lap; floor keeps the edge index exact at the corners
         n = math.floor(t / T)
@@ -502,7 +507,7 @@ class Move(Trajectory):
         return Reference(*self.sample(t))
 
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
-        tau = _clean_time(t) - self.t_start_s
+        tau = (t if 0.0 < t < _INF else 0.0) - self.t_start_s
         if tau >= self.duration_s:
             return self._after_s
         x, vx, ax = self.px.at(tau)
@@ -510,7 +515,7 @@ class Move(Trajectory):
         return (x, y, vx, vy, ax, ay)
 
     def jerk(self, t: float) -> tuple[float, float]:
-        tau = _clean_time(t) - self.t_start_s
+        tau = (t if 0.0 < t < _INF else 0.0) - self.t_start_s
         return (self.px.jerk_at(tau), self.py.jerk_at(tau))
 
     def __repr__(self) -> str:
@@ -596,7 +601,7 @@ class Waypoints(Trajectory):
         return Reference(*self.sample(t))
 
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
-        tau = _clean_time(t) - self.t_start_s
+        tau = (t if 0.0 < t < _INF else 0.0) - self.t_start_s
         if tau < 0.0:
             return self.moves[0].sample(0.0)
         if self.loop and tau >= self.duration_s:
@@ -608,7 +613,7 @@ class Waypoints(Trajectory):
         return self.moves[max(0, k)].sample(tau)
 
     def jerk(self, t: float) -> tuple[float, float]:
-        tau = _clean_time(t) - self.t_start_s
+        tau = (t if 0.0 < t < _INF else 0.0) - self.t_start_s
         if tau < 0.0 or (tau >= self.duration_s and not self.loop):
             return (0.0, 0.0)
         if self.loop and tau >= self.duration_s:
