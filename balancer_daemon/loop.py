@@ -38,8 +38,9 @@ from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_
                     sensor_to_plate)
 from .deadband import DeadbandCompensator
 from .recovery import KickRecovery, Replanner
+from .reference import LoopReference
 from .supervisor import State, Supervisor
-from .trajectories import Hold, Move, Step, planning_limits
+from .trajectories import Hold, planning_limits
 
 __all__ = ["ControlLoop", "TelemetryRecord"]
 
@@ -131,32 +132,6 @@ _BALL_SEEN = (FrameStatus.ACCEPTED, FrameStatus.INITIALIZED, FrameStatus.REJECTE
               FrameStatus.REACQUIRED)
 
 
-def _sampler(trajectory):
-    """``t -> (x, y, vx, vy, ax, ay)`` of ``trajectory``: its ``sample`` (every built-in
-    :class:`~.trajectories.Trajectory`), or its ``at`` unpacked for a duck-typed one."""
-    sample = getattr(trajectory, "sample", None)
-    if sample is not None:
-        return sample
-    def sample(t):
-        r = trajectory.at(t)
-        return (r.x, r.y, r.vx, r.vy, r.ax, r.ay)
-    return sample
-
-
-def _fixed_reference(trajectory):
-    """The ``(x, y, vx, vy, ax, ay)`` of a :class:`~.trajectories.Hold` (the same at every
-    time: the loop reads it without a call per tick), else None."""
-    return trajectory.sample(0.0) if type(trajectory) is Hold else None
-
-
-def _move_end(trajectory):
-    """``(x1, y1)`` where a planned single move (:class:`~.trajectories.Step` planned,
-    :class:`~.trajectories.Move`) comes to rest, else None."""
-    if isinstance(trajectory, Move) or (isinstance(trajectory, Step) and trajectory.planned):
-        return (trajectory.x1, trajectory.y1)
-    return None
-
-
 def _in_plate_axes(axes, frame):
     """A BALL frame in the plate's axes (``sensor.axes``, parsed, undone)."""
     try:
@@ -164,6 +139,24 @@ def _in_plate_axes(axes, frame):
     except (TypeError, ValueError, AttributeError):
         return frame             # unreadable: the estimator counts it as missing
     return Ball(frame.sensor_time_us, x, y, frame.ball_present, frame.beam_count, frame.seq)
+
+
+def _record_without_control(est, now: float, state_name: str, present: bool, ref_xy,
+                            phx: float, phy: float) -> TelemetryRecord:
+    """The record of a tick without controller terms or prediction: ``ref_xy`` is the
+    reference position (m), ``phx, phy`` the command (rad)."""
+    tr = est.track
+    if est.initialized:
+        # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
+        kx, ky, pm = est.kx, est.ky, est.process_model
+        xe, vxe = kx.pos - pm.ox, kx.vel - pm.oxd
+        ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
+    else:
+        xe = vxe = ye = vye = _NAN
+    n = _NAN
+    return TelemetryRecord(now, state_name, present, est.z_x, est.z_y, xe, ye, vxe, vye,
+                           ref_xy[0], ref_xy[1], phx, phy, n, n, n, n, n, n, n, n,
+                           tr.outliers, tr.missing, n, n)
 
 
 class ControlLoop:
@@ -281,17 +274,16 @@ class ControlLoop:
         """Follow ``trajectory`` from loop time ``t0`` on (the slew limit smooths any jump)."""
         self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
         self.t0 = float(t0)
-        self._is_hold = isinstance(self.trajectory, Hold)
-        self._sample = _sampler(self.trajectory)
-        self._hold_ref = _fixed_reference(self.trajectory)
-        self._jerk = getattr(self.trajectory, "jerk", None)
+        self.reference = LoopReference(self.trajectory, self.ff_lead_s, self.params,
+                                       self.model, self.replanner)
+        self._sample = self.reference.sample
+        self._hold_ref = self.reference.fixed
         # the kick recovery hears the reference of every tick, a Hold's only once: it is the
         # same at every time, so telling it again changes nothing
         self._tell_reference = True
         if self.recovery is not None:
             self.recovery.reset()
         self.replanner.reset()
-        self._end = _move_end(self.trajectory)
 
     def set_gains(self, kp=None, ki=None, kd=None, setpoint_weight=None) -> None:
         """Change PID gains (physical units), bumplessly."""
@@ -374,7 +366,8 @@ class ControlLoop:
                     rx, ry, rvx, rvy, ax, ay = fixed      # a Hold: the same, at rest, always
                     moving = False
                 else:
-                    rx, ry, rvx, rvy, ax, ay = self._moving_reference(t_ref, pred, ctl)
+                    rx, ry, rvx, rvy, ax, ay = self.reference.at(
+                        t_ref, pred, (ctl.pid_x.p + ctl.pid_x.d, ctl.pid_y.p + ctl.pid_y.d))
                     moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
                 if rec is not None:
                     if self._tell_reference:
@@ -425,7 +418,13 @@ class ControlLoop:
             # the servo train's play and, balanced at rest, its deadband (actuator.py; while the
             # reference moves the deadband compensator has it); the estimator has the angle
             servo = self.output.command(now, phx, phy, ctl.phi_max, at_rest)
-            # the record (as _record, inlined: per tick)
+            if pred is None:                # LEVEL, BALL_LOST
+                return servo, _record_without_control(est, now, sup.state_name,
+                                                      status in _BALL_SEEN,
+                                                      self.reference.position(now - self.t0),
+                                                      phx, phy)
+            # the balancing tick's record (_record_without_control with the controller's
+            # terms, inlined: per tick)
             if est.initialized:
                 # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
                 kx, ky, pm = est.kx, est.ky, est.process_model
@@ -438,50 +437,17 @@ class ControlLoop:
                 xr = r[0]
                 yr = r[1]
             else:
-                xr, yr = self._reference_xy(now)
+                xr, yr = self.reference.position(now - self.t0)
             tr = est.track
+            px, py = ctl.pid_x, ctl.pid_y
             record = _new(TelemetryRecord)
-            if pred is not None:
-                px, py = ctl.pid_x, ctl.pid_y
-                _init_record(record, now, sup.state_name, status in _BALL_SEEN, est.z_x,
-                             est.z_y, xe, ye, vxe, vye, xr, yr, phx, phy,
-                             px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
-                             tr.outliers, tr.missing, pred[0], pred[2])
-            else:
-                n = _NAN
-                _init_record(record, now, sup.state_name, status in _BALL_SEEN, est.z_x,
-                             est.z_y, xe, ye, vxe, vye, xr, yr, phx, phy,
-                             n, n, n, n, n, n, n, n, tr.outliers, tr.missing, n, n)
+            _init_record(record, now, sup.state_name, status in _BALL_SEEN, est.z_x, est.z_y,
+                         xe, ye, vxe, vye, xr, yr, phx, phy,
+                         px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
+                         tr.outliers, tr.missing, pred[0], pred[2])
             return servo, record
         except Exception as exc:  # pragma: no cover - last resort, tests assert it never fires
             return self._internal_error(now, exc)
-
-    def _moving_reference(self, t_ref: float, pred, ctl) -> tuple:
-        """``(x, y, vx, vy, ax, ay)`` to follow at trajectory time ``t_ref`` on a trajectory
-        that is not a plain Hold: the feedforward acceleration one servo lag later, through
-        the large-angle inverse along a turning plate, and a move the ball does not follow
-        re-planned."""
-        sample = self._sample
-        rx, ry, rvx, rvy, ax, ay = sample(t_ref)
-        if self._is_hold:
-            return rx, ry, rvx, rvy, ax, ay
-        t_ff = t_ref + self.ff_lead_s
-        fx, fy, _fvx, _fvy, ax, ay = sample(t_ff)
-        if self._jerk is not None:
-            # the plate turns along the reference: ask for what the rotation takes away,
-            # through the exact (large-angle) inverse (model.feedforward_accel)
-            jx, jy = self._jerk(t_ff)
-            ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
-        if self._end is not None:
-            # a move the ball does not follow is re-planned from the ball, slower
-            over = self.replanner.command(t_ref, self.ff_lead_s, pred,
-                                          (rx, ry, rvx, rvy, ax, ay), self._end,
-                                          (ctl.pid_x.p + ctl.pid_x.d,
-                                           ctl.pid_y.p + ctl.pid_y.d))
-            if over is not None:
-                rx, ry, rvx, rvy, ax, ay, jx, jy = over
-                ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params, self.model)
-        return rx, ry, rvx, rvy, ax, ay
 
     def _internal_error(self, now: float, exc: Exception):
         """The last resort: latch FAULT, command ``Level()``."""
@@ -497,30 +463,7 @@ class ControlLoop:
                                            n, n, n, n, 0.0, 0.0, n, n, n, n, n, n, n, n,
                                            -1, -1)
 
-    def _reference_xy(self, now: float) -> tuple[float, float]:
-        """The reference position at loop time ``now`` (not previewed), m (NaN, NaN if the
-        trajectory fails: a broken user trajectory must not stop telemetry)."""
-        try:
-            r = self._sample(now - self.t0)
-            return r[0], r[1]
-        except Exception:  # pragma: no cover - a user trajectory's bug
-            return _NAN, _NAN
-
     def _record(self, now: float, present: bool, phx: float, phy: float) -> TelemetryRecord:
-        """The record of a tick the estimator did not run (no link, FAULT): no controller
-        terms, no prediction (the balancing tick builds its own, in :meth:`step`)."""
-        est = self.estimator
-        tr = est.track
-        if est.initialized:
-            # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
-            kx, ky, pm = est.kx, est.ky, est.process_model
-            xe, vxe = kx.pos - pm.ox, kx.vel - pm.oxd
-            ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
-        else:
-            xe = vxe = ye = vye = _NAN
-        r = self._hold_ref
-        xr, yr = (r[0], r[1]) if r is not None else self._reference_xy(now)
-        n = _NAN
-        return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
-                               xe, ye, vxe, vye, xr, yr, phx, phy, n, n, n, n, n, n, n, n,
-                               tr.outliers, tr.missing, n, n)
+        # a tick the estimator did not run (no link, FAULT); the balancing tick builds its own
+        return _record_without_control(self.estimator, now, self.supervisor.state_name, present,
+                                       self.reference.position(now - self.t0), phx, phy)

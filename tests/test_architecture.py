@@ -88,7 +88,7 @@ def test_estimator_and_controller_build_on_the_model_only(name):
 
 
 @pytest.mark.parametrize("name", ["estimator", "controller", "trajectories", "supervisor",
-                                  "loop", "clock", "runner", "link", "link_port", "link_counters",
+                                  "loop", "reference", "clock", "runner", "link", "link_port", "link_counters",
                                   "reconnect", "link_connection", "link_events", "handshake",
                                   "link_tx", "link_session"])
 def test_no_numpy_on_the_per_tick_path(name):
@@ -150,6 +150,7 @@ def test_only_the_clock_reads_time(path):
                       "balancer_daemon.link_events", "balancer_daemon.link_tx",
                       "balancer_daemon.reconnect"}),
     ("sim/scenarios", set()),
+    ("reference", {"balancer_daemon.model", "balancer_daemon.trajectories"}),
     ("control_clients", set()),
     ("control_recording", {"balancer_daemon.tuning", "balancer_daemon.loop",
                            "balancer_daemon.telemetry"}),
