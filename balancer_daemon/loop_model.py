@@ -55,7 +55,7 @@ import statistics
 from dataclasses import dataclass
 
 from .controller import AxisPID
-from .loop import _move_end
+from .reference import move_end
 from .recovery import Replanner
 from .trajectories import planning_limits
 from .estimator import EstimatorTiming, make_measurement_model, measurement_variance
@@ -302,7 +302,7 @@ class _Run:
         self.lat_steps = int(round(tm.latency_s / self.h))
         self.model_steps = int(round(tm.actuator_delay_s / self.h))
         self.traj, self.axis = trajectory, axis
-        end = _move_end(trajectory) if trajectory is not None else None
+        end = move_end(trajectory) if trajectory is not None else None
         # the move's end on this axis (the other axis at 0, where the model holds it)
         self.end = None if end is None else (end[axis], 0.0)
         self.replanner = Replanner(planning_limits(cfg))

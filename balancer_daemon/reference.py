@@ -18,7 +18,7 @@ import math
 from .model import feedforward_accel
 from .trajectories import Hold, Move, Step
 
-__all__ = ["LoopReference"]
+__all__ = ["LoopReference", "move_end"]
 
 _NAN = math.nan
 
@@ -36,7 +36,7 @@ def _sampler(trajectory):
     return sample
 
 
-def _move_end(trajectory):
+def move_end(trajectory):
     """``(x1, y1)`` where a planned single move (:class:`~.trajectories.Step` planned,
     :class:`~.trajectories.Move`) comes to rest, else None."""
     if isinstance(trajectory, Move) or (isinstance(trajectory, Step) and trajectory.planned):
@@ -82,7 +82,7 @@ class LoopReference:
         # (a Hold's subclass: sampled per tick, but at rest: no feedforward to read later)
         self._is_hold = isinstance(trajectory, Hold)
         self._jerk = getattr(trajectory, "jerk", None)
-        self._end = _move_end(trajectory)
+        self._end = move_end(trajectory)
 
     def at(self, t_ref: float, pred, feedback) -> tuple:
         """``(x, y, vx, vy, ax, ay)`` to follow at trajectory time ``t_ref`` (s): position
