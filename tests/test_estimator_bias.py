@@ -100,7 +100,7 @@ def test_the_estimator_composes_it_and_a_ball_loss_keeps_it(cfg):
     from balancer_daemon.estimator import BallEstimator
     est = BallEstimator(cfg)
     assert est.bias.enabled and est.bias.tau_s == cfg.estimator.bias_time_constant_s
-    est.bias._ax.b = 0.1                 # as if learnt
+    est.bias.x = 0.1                     # as if learnt
     est.reset("ball lost")
     assert est.bias.x == 0.1             # the plate is still off level
     assert not BallEstimator(cfg.replace(**{"estimator.bias_time_constant_s": 0.0})).bias.enabled

@@ -67,7 +67,7 @@ from .noise import LatticeNoise, cell_for_noise
 from .plate_rate import PLATE_RATE_WINDOW_S
 from .predictor import DeadTimePredictor
 from .process_model import ProcessModel
-from .sensor_clock import SensorClock, frame_fields
+from .sensor_clock import SensorClock
 from .timing import EstimatorTiming
 from .track import ACQUIRE_FRAMES, FrameStatus, TrackPolicy
 
@@ -168,6 +168,9 @@ class BallEstimator:
         self.bias = AccelBias.from_config(cfg)
         # noise on the readings that the config does not declare (noise.py)
         self.noise = LatticeNoise.from_config(cfg)
+        # the observers' per-tick entries, bound once; None when off (nothing runs per tick)
+        self._bias_on = self.bias if self.bias.enabled else None
+        self._observe_noise = self.noise.observe if self.noise.enabled else None
         # the dead time beyond the believed one, learnt online (None: off); it moves
         # actuator_delay_s (delay.py)
         self.delay = DeadTimeObserver.from_config(cfg, self.model.alpha, tm.actuator_delay_s,
@@ -247,27 +250,28 @@ class BallEstimator:
             self.track.silence(now, self.initialized)
             self.status = _NONE
             return _NONE
-        fields = frame_fields(frame)
-        if fields is None:
-            return self._missing("unreadable frame")
-        raw, zx, zy, present = fields
-        track = self.track
         # ---- sensor timeline
         clock = self.clock
         first = clock.offset_s is None
-        t_new = clock.receive(now, raw)
+        got = clock.receive(now, frame)
+        if got is None:
+            return self._missing("unreadable frame")
+        t_new, zx, zy, present = got
+        track = self.track
         if t_new is None:
             track.late_frame()
             self.status = _LATE
             self.z_x = self.z_y = math.nan
-            return self.status
-        gap_frames = int((t_new - clock.prev_t_s) / self.scan_period_s + 0.5) - 1
+            return _LATE
         if clock.restarted:             # first frame, or the host clock stepped
             self.process_model.clock_restarted(t_new, first)
-        if gap_frames > 0:
-            track.gap(gap_frames)
+        # scans missing from the timeline: int(g) - 1 of them, int() only when there are some
+        g = (t_new - clock.prev_t_s) / self.scan_period_s + 0.5
+        if g >= 2.0:
+            track.gap(int(g) - 1)
         usable = present and zx - zx == 0.0 and zy - zy == 0.0
-        if usable and self.noise.observe(zx, zy):
+        observe = self._observe_noise           # None: the noise observer is off
+        if usable and observe is not None and observe(zx, zy):
             self._measurement_std(self.noise.std_m)
         if self.initialized and t_new - self.t_filter > MAX_GAP_S:
             # too long without a frame to trust the prediction: start afresh (or wait)
@@ -280,7 +284,7 @@ class BallEstimator:
             self.z_x, self.z_y = zx, zy
             self._start(now, t_new, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
             self.status = _INITIALIZED
-            return self.status
+            return _INITIALIZED
         # ---- predict across missing scans one at a time, then to this frame
         period = self.scan_period_s
         while t_new - self.t_filter > 1.5 * period:
@@ -296,42 +300,41 @@ class BallEstimator:
                 return self._missing("ball absent (the grid sees no ball)", absent=True)
             return self._missing("NaN position")
         self.z_x, self.z_y = zx, zy
-        t = t_new
         # ---- gate:  y = z - H x,  S = H P H' + R  (on the rolling centre xi = x + r theta)
         pm = self.process_model
-        ox, oy = pm.ox, pm.oy
         kx, ky = self.kx, self.ky
         R = self.R
-        zox, zoy = zx + ox, zy + oy          # the reading on the rolling centre
+        zox, zoy = zx + pm.ox, zy + pm.oy          # the reading on the rolling centre
         yx, sx = zox - kx.pos, kx.P00 + R
         yy, sy = zoy - ky.pos, ky.P00 + R
         dx2, dy2 = yx * yx / sx, yy * yy / sy
-        if track.gated_out(now, dx2 + dy2, zx, zy):
-            return self._reject(now, t, zx, zy)
+        # (admitted: counted as accepted, so the run before this frame is one shorter)
+        if not track.admit(now, dx2 + dy2, zx, zy):
+            return self._reject(now, t_new, zx, zy)
         k2 = _mv.MANEUVER_SIGMA * _mv.MANEUVER_SIGMA      # (read through the module: patchable)
         if dx2 > k2 or dy2 > k2:
             _mv.widen(kx, ky, yx, sx, yy, sy, dx2 > k2, dy2 > k2, self.trace)
             self.maneuvers += 1
         vx0, vy0 = kx.vel, ky.vel
         mx, my = self.measurement.update(kx, ky, zox, zoy)
-        dl = self.delay
         if self.trace is not None:
             self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
                                _snapshot(ky, my is not None)))
         if not both_finite(kx, ky):
             # numerically broken (cannot happen with sane config, but never propagate NaN)
-            self._start(now, t, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
+            track.retract()
+            self._start(now, t_new, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
             self.status = _INITIALIZED
-            return self.status
+            return _INITIALIZED
+        dl = self.delay
         if dl is not None:
             # learn from a tracked ball's innovations, not from a manoeuvre's
             dl.updated(kx, ky, yx, yy, mx is not None, my is not None,
-                       track.consistent_frames >= ACQUIRE_FRAMES and dx2 <= k2 and dy2 <= k2)
+                       track.consistent_frames > ACQUIRE_FRAMES and dx2 <= k2 and dy2 <= k2)
             self.actuator_delay_s = self.timing.actuator_delay_s + dl.applied
-        b = self.bias
-        if b.enabled and track.consistent_frames >= ACQUIRE_FRAMES:
+        b = self._bias_on                       # None: the bias observer is off
+        if b is not None and track.consistent_frames > ACQUIRE_FRAMES:
             b.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
-        track.accept()
         self.status = _ACCEPTED
         return _ACCEPTED
 
@@ -355,8 +358,8 @@ class BallEstimator:
         kx, ky = self.kx, self.ky
         ux, uy = self.process_model.accel(t0, t1, kx.pos, kx.vel, ky.pos, ky.vel)
         # plus the slow acceleration the model misses (bias.py)
-        b = self.bias
-        if b.enabled:           # (off: the bias is 0, nothing to add)
+        b = self._bias_on
+        if b is not None:       # (off: the bias is 0, nothing to add)
             ux += b.x
             uy += b.y
         kx.predict(dt, ux, self.accel_var)

@@ -27,8 +27,6 @@ acquired.  The bias is a property of the rig, not of the ball: it survives a bal
 
 from __future__ import annotations
 
-from operator import attrgetter
-
 __all__ = ["AccelBias", "STILL_SPEED_M_S", "STILL_FOR_S", "CONFIRM_S"]
 
 #: An axis learns only while its ball has been slower than this (m/s) ...
@@ -40,18 +38,18 @@ CONFIRM_S = 0.1
 
 
 class _AxisLearner:
-    """One axis: stillness count, the corrections waiting for confirmation, the bias (the
-    settings of its :class:`AccelBias` copied in: :meth:`learn` is per update and axis)."""
+    """One axis: stillness count and the corrections waiting for confirmation (the settings
+    of its :class:`AccelBias` copied in: :meth:`learn` is per update and axis)."""
 
-    __slots__ = ("b", "still", "wait", "n_wait", "i", "still_speed", "still_updates", "gain",
-                 "limit")
+    __slots__ = ("still", "wait", "n_confirm", "n_wait", "i", "still_speed", "still_updates",
+                 "gain", "limit")
 
     def __init__(self, n_confirm: int, still_speed: float = STILL_SPEED_M_S,
                  still_updates: int = 0, gain: float = 0.0, limit: float = 0.0):
         self.still_speed, self.still_updates = still_speed, still_updates
         self.gain, self.limit = gain, limit
-        self.b = 0.0
         self.still = 0
+        self.n_confirm = n_confirm
         self.wait = [0.0] * n_confirm
         self.n_wait = 0
         self.i = 0
@@ -59,25 +57,25 @@ class _AxisLearner:
     def forget_pending(self) -> None:
         self.still = 0
         if self.n_wait:
-            self.wait = [0.0] * len(self.wait)
+            self.wait = [0.0] * self.n_confirm
             self.n_wait = self.i = 0
 
-    def learn(self, dv: float, v: float) -> None:
+    def learn(self, dv: float, v: float, b: float) -> float:
         """One update: the velocity correction ``x'_post - x'_prior`` and the velocity after
-        it (m/s)."""
+        it (m/s), the bias so far (m/s^2); returns the bias after it."""
         sp = self.still_speed
         if not (-sp < v < sp and dv - dv == 0.0):     # moving (or non-finite): start again
             self.forget_pending()
-            return
+            return b
         self.still += 1
         if self.still <= self.still_updates:
-            return
+            return b
         # queue dv; the correction that has now waited long enough (or 0) counts
-        w = self.wait
-        m = len(w)
+        m = self.n_confirm
         if m == 0:
             old = dv
         else:
+            w = self.wait
             i = self.i
             old = w[i] if self.n_wait >= m else 0.0
             w[i] = dv
@@ -85,9 +83,9 @@ class _AxisLearner:
             if self.n_wait < m:
                 self.n_wait += 1
         # b += dv / tau (the correction made confirm_updates ago), clipped to +-limit
-        b = self.b + old * self.gain
+        b = b + old * self.gain
         lim = self.limit
-        self.b = lim if b > lim else (-lim if b < -lim else b)
+        return lim if b > lim else (-lim if b < -lim else b)
 
 
 class AccelBias:
@@ -117,7 +115,7 @@ class AccelBias:
     """
 
     __slots__ = ("tau_s", "limit", "_gain", "enabled", "still_speed", "still_updates",
-                 "confirm_updates", "_ax", "_ay")
+                 "confirm_updates", "_ax", "_ay", "x", "y")
 
     def __init__(self, time_constant_s: float, limit_m_s2: float, period_s: float = 0.005,
                  still_speed_m_s: float = STILL_SPEED_M_S, still_for_s: float = STILL_FOR_S,
@@ -140,21 +138,19 @@ class AccelBias:
         return cls(getattr(est, "bias_time_constant_s", 0.0), getattr(est, "bias_limit_m_s2", 0.0),
                    1.0 / cfg.sensor.scan_rate_hz)
 
-    # the bias per axis, m/s^2 (C-level getters: read six times per tick)
-    x = property(attrgetter("_ax.b"))
-    y = property(attrgetter("_ay.b"))
-
     def reset(self) -> None:
         """Forget the bias (a new rig), how long the ball has been still, what is pending."""
         args = (self.confirm_updates, self.still_speed, self.still_updates, self._gain,
                 self.limit)
         self._ax = _AxisLearner(*args)
         self._ay = _AxisLearner(*args)
+        # plain attributes, not views of the learners: read several times per tick
+        self.x = self.y = 0.0
 
     def learn(self, dvx: float, dvy: float, vx: float, vy: float) -> None:
         """One update: the velocity corrections ``x'_post - x'_prior`` and the velocities
         after it (m/s) per axis."""
         if self._gain == 0.0:
             return
-        self._ax.learn(dvx, vx)
-        self._ay.learn(dvy, vy)
+        self.x = self._ax.learn(dvx, vx, self.x)
+        self.y = self._ay.learn(dvy, vy, self.y)

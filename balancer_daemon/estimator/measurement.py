@@ -187,13 +187,10 @@ class CellMeasurement(MeasurementModel):
         else:
             mx = cell_pseudo_measurement(kx.pos, kx.P00, zx, w)
             my = cell_pseudo_measurement(ky.pos, ky.P00, zy, w)
-        if mx is None:
-            kx.skip_update()
-        else:
+        # None: that axis' posterior is the prior (skip_update, a no-op: not called)
+        if mx is not None:
             kx.update(mx[0], mx[1])
-        if my is None:
-            ky.skip_update()
-        else:
+        if my is not None:
             ky.update(my[0], my[1])
         return mx, my
 

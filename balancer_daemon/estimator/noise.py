@@ -104,8 +104,8 @@ class LatticeNoise:
         Readings taken in.
     """
 
-    __slots__ = ("period_T", "declared", "max_std", "_alpha", "_c", "_s", "_w", "std_m",
-                 "noise_m", "readings")
+    __slots__ = ("period_T", "declared", "max_std", "_alpha", "_beta", "_k", "_c", "_s", "_w",
+                 "std_m", "noise_m", "readings")
 
     def __init__(self, pitch_m: float, declared_std_m: float, window_s: float,
                  max_std_m: float, period_s: float = 0.005):
@@ -115,6 +115,9 @@ class LatticeNoise:
         w, per = float(window_s), float(period_s)
         # one pooled reading per axis per scan: 2 readings per scan period
         self._alpha = (1.0 - math.exp(-per / (2.0 * w))) if (w > 0.0 and per > 0.0) else 0.0
+        # what observe() needs, computed once (per-tick path)
+        self._beta = 1.0 - self._alpha
+        self._k = _TWO_PI / self.period_T if self.period_T > 0.0 else 0.0
         self.reset()
 
     @classmethod
@@ -143,9 +146,9 @@ class LatticeNoise:
         a = self._alpha
         if a == 0.0:
             return False
-        k = _TWO_PI / self.period_T
+        k = self._k
         px, py = k * zx, k * zy
-        b = 1.0 - a
+        b = self._beta
         # exponentially weighted sums of the phasors and of the weights (unbiased early on)
         self._c = b * (b * self._c + a * _cos(px)) + a * _cos(py)
         self._s = b * (b * self._s + a * _sin(px)) + a * _sin(py)

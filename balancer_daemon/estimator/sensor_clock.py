@@ -14,7 +14,7 @@ Units: s (µs for the raw u32).
 
 from __future__ import annotations
 
-__all__ = ["SensorClock", "CLOCK_DRIFT_PPM", "CLOCK_RESYNC_S", "frame_fields"]
+__all__ = ["SensorClock", "CLOCK_DRIFT_PPM", "CLOCK_RESYNC_S"]
 
 #: The offset estimate decays at this rate (ppm) so it can follow a clock drifting slower.
 CLOCK_DRIFT_PPM = 200.0
@@ -59,15 +59,32 @@ class SensorClock:
         self.prev_t_s = 0.0
         self.restarted = False
 
-    def receive(self, now: float, raw_us: int) -> float | None:
-        """A frame stamped ``raw_us`` (a u32, already masked) received at host time ``now``.
+    def receive(self, now: float, frame) -> tuple[float | None, float, float, bool] | None:
+        """A BALL frame received at host time ``now``: read it and advance the timeline.
 
-        Returns its sensor time (s), or None when it is not newer than the last frame (late:
-        out of order or a duplicate; nothing changes).  Otherwise :attr:`prev_t_s` is the
-        previous frame's sensor time and :attr:`restarted` tells whether the offset
+        Returns ``(t_s, x_m, y_m, ball_present)`` with ``t_s`` the frame's sensor time (s),
+        or None in place of ``t_s`` when the frame is not newer than the last one (late: out
+        of order or a duplicate; nothing changes).  None when a field cannot be read as a
+        number (a duck-typed frame from a test or another link): the estimator counts that
+        as an unreadable frame and never raises.  After a newer frame :attr:`prev_t_s` is
+        the previous frame's sensor time and :attr:`restarted` tells whether the offset
         restarted (first frame or a clock step: anything planned on the old mapping is
-        void).  One method, not two, because it is on the per-tick path.
+        void).  Reading and timeline in one method, not two: this is the per-tick path.
         """
+        # ---- read the fields (the link's Ball has them as int/float/bool already)
+        try:
+            raw_us = frame.sensor_time_us
+            if raw_us.__class__ is not int:
+                raw_us = int(raw_us)
+            zx, zy = frame.x_m, frame.y_m
+            if zx.__class__ is not float:
+                zx = float(zx)
+            if zy.__class__ is not float:
+                zy = float(zy)
+            present = frame.ball_present is True or bool(frame.ball_present)
+        except (TypeError, ValueError, AttributeError, OverflowError):
+            return None
+        raw_us &= 0xFFFF_FFFF
         # ---- unwrap the u32 timestamp
         t_prev = self.t_s
         if self._raw_us is None:
@@ -79,7 +96,7 @@ class SensorClock:
             if delta >= 0x8000_0000:
                 delta -= 0x1_0000_0000          # an older timestamp (wrap-aware)
             if delta <= 0:
-                return None
+                return None, zx, zy, present
             self._raw_us = raw_us
             self._t_us += delta
             t = self._t_us * 1e-6
@@ -88,7 +105,7 @@ class SensorClock:
         # ---- refine the offset
         self.restarted = False
         if not now - now == 0.0:      # not finite
-            return t
+            return t, zx, zy, present
         # a frame arrives no earlier than `latency` after its scan: this is a lower bound
         sample = t + self.latency_s - now
         off = self.offset_s
@@ -100,23 +117,4 @@ class SensorClock:
             decayed = off - CLOCK_DRIFT_PPM * 1e-6 * (since if since > 0.0 else 0.0)
             self.offset_s = sample if sample > decayed else decayed
         self._offset_host_t = now
-        return t
-
-
-def frame_fields(frame) -> tuple[int, float, float, bool] | None:
-    """``(sensor_time_us & 0xFFFFFFFF, x_m, y_m, ball_present)`` of a BALL frame, or None when
-    a field cannot be read as a number (a duck-typed frame from a test or another link): the
-    estimator counts that as an unreadable frame and never raises."""
-    try:
-        raw = frame.sensor_time_us
-        if raw.__class__ is not int:
-            raw = int(raw)
-        zx, zy = frame.x_m, frame.y_m
-        if zx.__class__ is not float:
-            zx = float(zx)
-        if zy.__class__ is not float:
-            zy = float(zy)
-        present = frame.ball_present is True or bool(frame.ball_present)
-    except (TypeError, ValueError, AttributeError, OverflowError):
-        return None
-    return raw & 0xFFFF_FFFF, zx, zy, present
+        return t, zx, zy, present

@@ -121,6 +121,23 @@ class TrackPolicy:
         g, lim = self.gate_sigma, self.position_limit_m
         return d2 > g * g or not (-lim <= zx <= lim and -lim <= zy <= lim) or not d2 >= 0.0
 
+    def admit(self, now: float, d2: float, zx: float, zy: float) -> bool:
+        """:meth:`gated_out` and, for a reading that passes, :meth:`accept`, in one call (the
+        per-tick path): True when the frame may update the filter, already counted as
+        accepted (:meth:`retract` takes that back if the update then fails)."""
+        self._host_valid = now
+        self.consecutive_missing = 0
+        g, lim = self.gate_sigma, self.position_limit_m
+        if d2 > g * g or not (-lim <= zx <= lim and -lim <= zy <= lim) or not d2 >= 0.0:
+            return False
+        # accept(), inlined
+        self.accepted += 1
+        self.consecutive_rejected = 0
+        self.consistent_frames += 1
+        if self._rejected:
+            self._rejected.clear()
+        return True
+
     # ------------------------------------------------------------------ outcomes
     def accept(self) -> None:
         """The frame updated the filter."""
@@ -129,6 +146,11 @@ class TrackPolicy:
         self.consistent_frames += 1
         if self._rejected:
             self._rejected.clear()
+
+    def retract(self) -> None:
+        """The frame :meth:`admit` accepted did not update the filter after all (a
+        numerically broken update: the filter restarts, :meth:`started`)."""
+        self.accepted -= 1
 
     def gap(self, frames: int) -> None:
         """``frames`` scans are missing from the sensor timeline."""
