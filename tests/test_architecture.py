@@ -67,7 +67,7 @@ def module_imports(name: str) -> set[str]:
 #: The estimator package's modules (one concern each, see its ``__init__``).
 ESTIMATOR_MODULES = {"ball", "sensor_clock", "servo_model", "kalman", "measurement", "track",
                      "predictor", "rolling", "timing", "plate_rate", "maneuver",
-                     "process_model", "bias", "noise", "delay"}
+                     "process_model", "bias", "noise", "delay", "filters", "learners"}
 
 
 def test_the_estimator_package_holds_its_modules():

@@ -12,7 +12,6 @@ from filterpy.kalman import predict as fp_predict
 from filterpy.kalman import update as fp_update
 
 from balancer_daemon.estimator import AxisKalman, measurement_variance
-from balancer_daemon.estimator.kalman import both_finite
 
 
 def close(a, b, what="", scale=0.0):
@@ -90,10 +89,10 @@ def test_axis_kalman_matches_filterpy_step_by_step(cfg):
         close(mine.P, P, f"procedural P_post {k}")
 
 
-def test_finiteness_of_one_and_of_both_filters():
-    a, b = AxisKalman(1e-6), AxisKalman(1e-6)
-    assert a.is_finite() and both_finite(a, b)
-    b.initialize(0.0, float("nan"), 1e-6, 1.0)
-    assert not b.is_finite() and not both_finite(a, b) and not both_finite(b, a)
-    b.initialize(0.0, 0.0, 0.0, 1.0)              # a covariance that is not positive
-    assert not b.is_finite() and not both_finite(a, b)
+def test_finiteness_of_a_filter():
+    a = AxisKalman(1e-6)
+    assert a.is_finite()
+    a.initialize(0.0, float("nan"), 1e-6, 1.0)
+    assert not a.is_finite()
+    a.initialize(0.0, 0.0, 0.0, 1.0)              # a covariance that is not positive
+    assert not a.is_finite()

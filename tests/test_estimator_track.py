@@ -72,3 +72,21 @@ def test_acceptance_counts_and_status_is_an_enum():
     tr.gap(3)
     assert tr.late == 1 and tr.missing == 4 and tr.consecutive_missing == 3
     assert FrameStatus("accepted") is FrameStatus.ACCEPTED and len(FrameStatus) == 7
+
+
+def test_admit_is_the_gate_and_accept_in_one_call():
+    tr, ref = policy(), policy()
+    tr.started(0.0)
+    ref.started(0.0)
+    ref.reject(0.0, 0.5, 0.0)                # off the plate: counted, not a candidate
+    tr.reject(0.0, 0.5, 0.0)
+    assert tr.admit(0.01, 24.9, 0.0, 0.0)
+    assert not ref.gated_out(0.01, 24.9, 0.0, 0.0)
+    ref.accept()
+    figures = ("accepted", "consecutive_rejected", "consistent_frames", "consecutive_missing")
+    assert [getattr(tr, f) for f in figures] == [getattr(ref, f) for f in figures]
+    for d2, z in ((25.1, 0.0), (0.0, 0.2), (float("nan"), 0.0)):
+        assert not tr.admit(0.02, d2, z, 0.0)
+    assert tr.accepted == 1
+    tr.retract()                              # the update failed after all
+    assert tr.accepted == 0

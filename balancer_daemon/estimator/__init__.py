@@ -8,6 +8,7 @@ module                 concern
 :mod:`.servo_model`    the servo angle in effect from the commands sent (delay, lag)
 :mod:`.process_model`  the rolling centre's acceleration over a step; the rolling offsets
 :mod:`.kalman`         :class:`AxisKalman`, the per-axis filter (filterpy's algebra)
+:mod:`.filters`        :class:`FilterPair`, both axes' filters in step; the replay trace
 :mod:`.measurement`    measurement update strategies by name (``cell``, ``gaussian``)
 :mod:`.track`          gating, re-acquisition, ball loss; :class:`FrameStatus`
 :mod:`.predictor`      the dead-time predictor (state when a command takes effect)
@@ -16,6 +17,7 @@ module                 concern
 :mod:`.maneuver`       optional covariance widening when the model missed a kick
 :mod:`.bias`           a slow acceleration bias the model misses (plate off level)
 :mod:`.delay`          the dead time the config does not know, learnt online
+:mod:`.learners`       which of noise, bias and delay learn; what a noise figure retunes
 =====================  ==================================================================
 """
 

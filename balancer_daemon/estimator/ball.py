@@ -28,7 +28,7 @@ The parts, composed here
 * :class:`~.sensor_clock.SensorClock`: frame timestamps and the host/firmware offset;
 * :class:`~.servo_model.ServoCommandModel`: the servo angle from the commands sent;
 * :class:`~.process_model.ProcessModel`: ``u_k`` above, and the rolling offsets ``xi - x``;
-* two :class:`~.kalman.AxisKalman` filters;
+* two :class:`~.kalman.AxisKalman` filters, run in step by a :class:`~.filters.FilterPair`;
 * the measurement update, a strategy named by ``estimator.measurement_model``
   (:mod:`.measurement`);
 * :class:`~.track.TrackPolicy`: gating, re-acquisition, ball loss;
@@ -40,13 +40,8 @@ Optional manoeuvre noise (:data:`MANEUVER_SIGMA`, off by default) widens the cov
 for a velocity jump when an innovation is large but inside the gate.
 
 Trace: when :attr:`BallEstimator.trace` is a list, every filter operation is appended to
-it, with what it produced, so a test can replay it through filterpy: ``("predict", dt, ux,
-uy, accel_var, prior_x, prior_y)``, ``("update", (zx, Rx) | None, (zy, Ry) | None, post_x,
-post_y)`` (the measurement and variance actually used per axis, None when the cell told
-nothing), ``("skip",)`` (gated out / missing: posterior = prior), ``("noise", Qx, Qy,
-prior_x, prior_y)`` (a manoeuvre: predict with ``F = I`` and ``Q = [[q00, q01], [q01,
-q11]]``) and ``("init", xi_x, xi_y, xi_vx, xi_vy, R, v_var)`` (the state the filter
-started from).
+it, with what it produced, so a test can replay it through filterpy (the entries:
+:mod:`.filters`).
 
 Units: SI (m, m/s, m/s^2, s, rad).  No numpy on this path.
 """
@@ -58,12 +53,11 @@ from operator import attrgetter
 
 from ..model import InverseModel, RigParams
 from . import maneuver as _mv
-from .bias import AccelBias
-from .delay import DeadTimeObserver
-from .kalman import AxisKalman, both_finite, measurement_variance
+from .filters import FilterPair
+from .kalman import measurement_variance
+from .learners import OnlineLearners
 from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
 from .measurement import MEASUREMENT_MODEL, make_measurement_model
-from .noise import LatticeNoise, cell_for_noise
 from .plate_rate import PLATE_RATE_WINDOW_S
 from .predictor import DeadTimePredictor
 from .process_model import ProcessModel
@@ -96,13 +90,6 @@ _TRACK_FIGURES = ("gate_sigma", "lost_after_missing", "lost_after_rejected", "ou
                   "consecutive_rejected", "consistent_frames", "lost", "lost_reason")
 
 
-def _snapshot(kf: AxisKalman, updated: bool):
-    """What a test compares with filterpy after an update (None: the axis was skipped)."""
-    if not updated:
-        return None
-    return (kf.x_post, kf.P_post, kf.K, kf.S, kf.y)
-
-
 class BallEstimator:
     r"""Both axes' Kalman filters, the servo-angle model feeding them, timing and ball loss.
 
@@ -127,14 +114,14 @@ class BallEstimator:
         (when a command takes effect after it is issued) and ``servo_tau_s``.
     outliers, missing, late, reacquisitions, accepted, lost, lost_reason, ...
         The track's counters and runs, read-only (:class:`~.track.TrackPolicy`).
-    maneuvers : int
-        Covariance inflations on a large innovation.
     status : FrameStatus
         What the last processed frame did.
     z_x, z_y : float
         Last measurement (m), NaN when the last frame had none.
-    trace : list or None
-        When a list, every filter operation is appended to it (see the module doc).
+    filters : FilterPair
+        Runs ``kx`` and ``ky`` in step; its ``trace`` (a list: every filter operation is
+        appended, see the module doc) and ``maneuvers`` (covariance inflations on a large
+        innovation) also as attributes of the estimator.
     """
 
     def __init__(self, cfg, model: InverseModel | None = None):
@@ -158,33 +145,28 @@ class BallEstimator:
         self.measurement = make_measurement_model(
             str(getattr(est, "measurement_model", MEASUREMENT_MODEL)), self.R,
             0.5 * sen.pitch_m + 2.0 * est.measurement_std_m)
-        # a reading this far outside the plate cannot be the ball: an outlier whatever P says
-        self.track = TrackPolicy(est.gate_sigma, 0.5 * cfg.rig.L + 2.0 * sen.pitch_m, sen.pitch_m,
-                                 est.lost_after_missing, est.lost_after_rejected,
-                                 self.scan_period_s)
+        self.track = TrackPolicy.from_config(cfg)
         self.clock = SensorClock(tm.latency_s)
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
-        # a slow acceleration the model misses (plate off level, more rolling resistance)
-        self.bias = AccelBias.from_config(cfg)
-        # noise on the readings that the config does not declare (noise.py)
-        self.noise = LatticeNoise.from_config(cfg)
-        # the observers' per-tick entries, bound once; None when off (nothing runs per tick)
-        self._bias_on = self.bias if self.bias.enabled else None
-        self._observe_noise = self.noise.observe if self.noise.enabled else None
-        # the dead time beyond the believed one, learnt online (None: off); it moves
-        # actuator_delay_s (delay.py)
-        self.delay = DeadTimeObserver.from_config(cfg, self.model.alpha, tm.actuator_delay_s,
-                                                  self.R)
-        self.kx = AxisKalman(self.R)
-        self.ky = AxisKalman(self.R)
-        self.trace: list | None = None
-        self.maneuvers = 0
+        # what is learnt online (learners.py): undeclared sensor noise, a slow acceleration
+        # the model misses, the dead time beyond the believed one (it moves actuator_delay_s)
+        self.learners = lr = OnlineLearners.from_config(cfg, self.model.alpha,
+                                                        tm.actuator_delay_s, self.R)
+        self.noise, self.bias, self.delay = lr.noise, lr.bias, lr.delay
+        # their per-tick entries (None: off)
+        self._observe_noise, self._bias_on = lr.observe, lr.bias_on
+        self.filters = fl = FilterPair(self.R)
+        self.kx, self.ky = fl.kx, fl.ky
         self.reset_all()
 
     latency_s = property(attrgetter("timing.latency_s"))
     dead_time_s = property(attrgetter("timing.dead_time_s"))
     servo_tau_s = property(attrgetter("timing.servo_tau_s"))
     measurement_model = property(attrgetter("measurement.name"))
+    maneuvers = property(attrgetter("filters.maneuvers"))
+    trace = property(attrgetter("filters.trace"),
+                     lambda self, log: setattr(self.filters, "trace", log))
+    offset_s = property(attrgetter("clock.offset_s"), doc="``sensor - host`` time (s) or None")
 
     # ------------------------------------------------------------------ lifecycle
     def reset_all(self) -> None:
@@ -217,11 +199,6 @@ class BallEstimator:
             return (math.nan, math.nan, math.nan, math.nan)
         kx, ky, pm = self.kx, self.ky, self.process_model
         return (kx.pos - pm.ox, kx.vel - pm.oxd, ky.pos - pm.oy, ky.vel - pm.oyd)
-
-    @property
-    def offset_s(self) -> float | None:
-        """Estimated ``sensor_time - host_time`` (s), None before the first frame."""
-        return self.clock.offset_s
 
     # ------------------------------------------------------------------ commands
     def command(self, now: float, phi_x: float, phi_y: float) -> None:
@@ -272,7 +249,8 @@ class BallEstimator:
         usable = present and zx - zx == 0.0 and zy - zy == 0.0
         observe = self._observe_noise           # None: the noise observer is off
         if usable and observe is not None and observe(zx, zy):
-            self._measurement_std(self.noise.std_m)
+            # a new noise figure: R and the cell follow it
+            self.R = self.learners.retune(self.kx, self.ky, self.measurement)
         if self.initialized and t_new - self.t_filter > MAX_GAP_S:
             # too long without a frame to trust the prediction: start afresh (or wait)
             self.initialized = False
@@ -289,11 +267,11 @@ class BallEstimator:
         period = self.scan_period_s
         while t_new - self.t_filter > 1.5 * period:
             self._predict(self.t_filter + period)
-            self._skip()
+            self.filters.skip()
         self._predict(t_new)
         if not usable:
             # a frame without a ball: predict-only
-            self._skip()
+            self.filters.skip()
             if not present:
                 # the grid sees no ball at all while tracking (lifted off, fallen off): lost
                 # at once, not after a run of such frames
@@ -311,16 +289,13 @@ class BallEstimator:
         # (admitted: counted as accepted, so the run before this frame is one shorter)
         if not track.admit(now, dx2 + dy2, zx, zy):
             return self._reject(now, t_new, zx, zy)
+        fl = self.filters
         k2 = _mv.MANEUVER_SIGMA * _mv.MANEUVER_SIGMA      # (read through the module: patchable)
         if dx2 > k2 or dy2 > k2:
-            _mv.widen(kx, ky, yx, sx, yy, sy, dx2 > k2, dy2 > k2, self.trace)
-            self.maneuvers += 1
+            fl.widen(yx, sx, yy, sy, dx2 > k2, dy2 > k2)
         vx0, vy0 = kx.vel, ky.vel
-        mx, my = self.measurement.update(kx, ky, zox, zoy)
-        if self.trace is not None:
-            self.trace.append(("update", mx, my, _snapshot(kx, mx is not None),
-                               _snapshot(ky, my is not None)))
-        if not both_finite(kx, ky):
+        used = fl.update(self.measurement, zox, zoy)
+        if used is None:
             # numerically broken (cannot happen with sane config, but never propagate NaN)
             track.retract()
             self._start(now, t_new, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
@@ -329,6 +304,7 @@ class BallEstimator:
         dl = self.delay
         if dl is not None:
             # learn from a tracked ball's innovations, not from a manoeuvre's
+            mx, my = used
             dl.updated(kx, ky, yx, yy, mx is not None, my is not None,
                        track.consistent_frames > ACQUIRE_FRAMES and dx2 <= k2 and dy2 <= k2)
             self.actuator_delay_s = self.timing.actuator_delay_s + dl.applied
@@ -337,19 +313,6 @@ class BallEstimator:
             b.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
         self.status = _ACCEPTED
         return _ACCEPTED
-
-    def _measurement_std(self, std_m: float) -> None:
-        """Use ``std_m`` (m) as the noise beyond quantisation from now on: the variance
-        ``R`` (gate, start, the filters), and the cell model's cell for the noise ``s``
-        beyond the declared (:func:`~.noise.cell_for_noise`)."""
-        pitch = self.track.pitch_m
-        self.R = R = measurement_variance(pitch, std_m)
-        self.kx.R = self.ky.R = R
-        if self.delay is not None:
-            self.delay.var = R
-        d = self.noise.declared
-        half, soft_var = cell_for_noise(pitch, d, math.sqrt(max(std_m * std_m - d * d, 0.0)))
-        self.measurement.retune(R, half, soft_var)
 
     def _predict(self, t1: float) -> None:
         """Predict both filters from ``t_filter`` to ``t1`` through the process model."""
@@ -362,44 +325,30 @@ class BallEstimator:
         if b is not None:       # (off: the bias is 0, nothing to add)
             ux += b.x
             uy += b.y
-        kx.predict(dt, ux, self.accel_var)
-        ky.predict(dt, uy, self.accel_var)
+        self.filters.predict(dt, ux, uy, self.accel_var)
         self.t_filter = t1
         if self.delay is not None:
             s = self.servo
             self.delay.predicted(dt, s.px, s.py, kx.vel, ky.vel)
-        if self.trace is not None:
-            self.trace.append(("predict", dt, ux, uy, self.accel_var,
-                               (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
 
     @property
     def plate_rate_model(self) -> bool:
         """The process model includes the plate's rotation (``estimator.plate_rate_model``)."""
         return self.process_model.plate is not None
 
-    def _skip(self) -> None:
-        self.kx.skip_update()
-        self.ky.skip_update()
-        if self.trace is not None:
-            self.trace.append(("skip",))
-
     def _start(self, now: float, t: float, zx: float, zy: float, vx: float, vy: float,
                v_var: float) -> None:
         pm = self.process_model
         pm.catch_up(t)
-        self.kx.initialize(zx + pm.ox, vx + pm.oxd, self.R, v_var)
-        self.ky.initialize(zy + pm.oy, vy + pm.oyd, self.R, v_var)
+        self.filters.start(zx + pm.ox, vx + pm.oxd, zy + pm.oy, vy + pm.oyd, self.R, v_var)
         self.t_filter = t
         self.initialized = True
         self.track.started(now)
         if self.delay is not None:
             self.delay.restart()
-        if self.trace is not None:
-            self.trace.append(("init", self.kx.pos, self.ky.pos, self.kx.vel, self.ky.vel,
-                               self.R, v_var))
 
     def _reject(self, now: float, t: float, zx: float, zy: float) -> FrameStatus:
-        self._skip()
+        self.filters.skip()
         again = self.track.reject(t, zx, zy)
         if again is not None:
             vx, vy, span = again

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["AxisKalman", "measurement_variance", "both_finite"]
+__all__ = ["AxisKalman", "measurement_variance"]
 
 
 def measurement_variance(pitch_m: float, measurement_std_m: float = 0.0) -> float:
@@ -192,9 +192,3 @@ class AxisKalman:
         s = self.pos + self.vel + self.P00 + self.P01 + self.P11
         return s - s == 0.0 and self.P00 > 0.0 and self.P11 > 0.0
 
-
-def both_finite(kx: AxisKalman, ky: AxisKalman) -> bool:
-    """:meth:`AxisKalman.is_finite` of two filters in one call (the per-tick path)."""
-    s = (kx.pos + kx.vel + kx.P00 + kx.P01 + kx.P11
-         + ky.pos + ky.vel + ky.P00 + ky.P01 + ky.P11)
-    return s - s == 0.0 and kx.P00 > 0.0 and kx.P11 > 0.0 and ky.P00 > 0.0 and ky.P11 > 0.0

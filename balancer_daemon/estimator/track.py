@@ -107,6 +107,15 @@ class TrackPolicy:
         self._rejected = []
         self._host_valid = now
 
+    @classmethod
+    def from_config(cls, cfg) -> "TrackPolicy":
+        """From ``estimator`` (gate, loss runs), ``sensor`` (pitch, scan rate) and the plate
+        size ``rig.L``."""
+        est, sen = cfg.estimator, cfg.sensor
+        # a reading this far outside the plate cannot be the ball: an outlier whatever P says
+        return cls(est.gate_sigma, 0.5 * cfg.rig.L + 2.0 * sen.pitch_m, sen.pitch_m,
+                   est.lost_after_missing, est.lost_after_rejected, 1.0 / sen.scan_rate_hz)
+
     # ------------------------------------------------------------------ gate
     def within_plate(self, zx: float, zy: float) -> bool:
         """Could a reading (m) be the ball at all?"""
