@@ -107,6 +107,15 @@ class TrackPolicy:
         self._rejected = []
         self._host_valid = now
 
+    @classmethod
+    def from_config(cls, cfg) -> "TrackPolicy":
+        """From ``estimator`` (gate, loss runs), ``sensor`` (pitch, scan rate) and the plate
+        size ``rig.L``."""
+        est, sen = cfg.estimator, cfg.sensor
+        # a reading this far outside the plate cannot be the ball: an outlier whatever P says
+        return cls(est.gate_sigma, 0.5 * cfg.rig.L + 2.0 * sen.pitch_m, sen.pitch_m,
+                   est.lost_after_missing, est.lost_after_rejected, 1.0 / sen.scan_rate_hz)
+
     # ------------------------------------------------------------------ gate
     def within_plate(self, zx: float, zy: float) -> bool:
         """Could a reading (m) be the ball at all?"""
@@ -121,6 +130,23 @@ class TrackPolicy:
         g, lim = self.gate_sigma, self.position_limit_m
         return d2 > g * g or not (-lim <= zx <= lim and -lim <= zy <= lim) or not d2 >= 0.0
 
+    def admit(self, now: float, d2: float, zx: float, zy: float) -> bool:
+        """:meth:`gated_out` and, for a reading that passes, :meth:`accept`, in one call (the
+        per-tick path): True when the frame may update the filter, already counted as
+        accepted (:meth:`retract` takes that back if the update then fails)."""
+        self._host_valid = now
+        self.consecutive_missing = 0
+        g, lim = self.gate_sigma, self.position_limit_m
+        if d2 > g * g or not (-lim <= zx <= lim and -lim <= zy <= lim) or not d2 >= 0.0:
+            return False
+        # accept(), inlined
+        self.accepted += 1
+        self.consecutive_rejected = 0
+        self.consistent_frames += 1
+        if self._rejected:
+            self._rejected.clear()
+        return True
+
     # ------------------------------------------------------------------ outcomes
     def accept(self) -> None:
         """The frame updated the filter."""
@@ -129,6 +155,11 @@ class TrackPolicy:
         self.consistent_frames += 1
         if self._rejected:
             self._rejected.clear()
+
+    def retract(self) -> None:
+        """The frame :meth:`admit` accepted did not update the filter after all (a
+        numerically broken update: the filter restarts, :meth:`started`)."""
+        self.accepted -= 1
 
     def gap(self, frames: int) -> None:
         """``frames`` scans are missing from the sensor timeline."""
