@@ -208,7 +208,7 @@ class ServoOutput:
             sy = phi_y
         else:
             sx, sy = backlash(phi_x, phi_y, limit)
-        if at_rest and self._dither is not None:
+        if self._dither is not None and at_rest:
             dz = self._dither(now)
             sx += dz
             sy += dz

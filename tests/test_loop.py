@@ -406,6 +406,26 @@ def test_set_trajectory_restarts_the_reference_clock(cfg):
     assert isinstance(loop.trajectory, Hold)
 
 
+def test_the_kick_recovery_hears_each_new_hold_once_when_balancing_starts(cfg, period):
+    # its brace waits until the reference has rested a while: a Hold rests from the first
+    # balancing tick on, a new Hold (a jump) from the first tick after it was set
+    loop = ControlLoop(cfg, Hold(0.0, 0.0))
+    loop.link_handshaking(0.0)
+    loop.link_up(0.0)
+    rec = loop.recovery
+    out = feed(loop, 0.0, 40, x=0.0)
+    first = next(r.t for _c, r in out if r.state == "BALANCING")
+    assert (rec.ref_x, rec.ref_y) == (0.0, 0.0)
+    assert rec.t_moved == pytest.approx(first + loop.preview_s, abs=1e-12)
+    t_rested = rec.t_moved
+    feed(loop, 40 * period, 20, x=0.0)
+    assert rec.t_moved == t_rested                   # still resting since then
+    loop.set_trajectory(Hold(0.002, 0.0), t0=60 * period)
+    out = feed(loop, 60 * period, 3, x=0.0)
+    assert rec.ref_x == 0.002 and out[0][1].state == "BALANCING"
+    assert rec.t_moved == pytest.approx(loop.preview_s, abs=1e-12)    # trajectory time 0
+
+
 def test_feedforward_follows_the_plate_rotation_along_a_planned_move(cfg):
     """Along a planned move the FF term is model.feedforward_accel of the reference read one
     servo lag after the preview (plus the friction feedforward): the rotation's fling and
