@@ -27,6 +27,8 @@ acquired.  The bias is a property of the rig, not of the ball: it survives a bal
 
 from __future__ import annotations
 
+from collections import deque
+
 __all__ = ["AccelBias", "STILL_SPEED_M_S", "STILL_FOR_S", "CONFIRM_S"]
 
 #: An axis learns only while its ball has been slower than this (m/s) ...
@@ -41,31 +43,29 @@ class _AxisLearner:
     """One axis: stillness count and the corrections waiting for confirmation (the settings
     of its :class:`AccelBias` copied in: :meth:`learn` is per update and axis)."""
 
-    __slots__ = ("still", "wait", "n_confirm", "n_wait", "i", "still_speed", "still_updates",
+    __slots__ = ("still", "wait", "n_confirm", "still_speed", "_neg_speed", "still_updates",
                  "gain", "limit")
 
     def __init__(self, n_confirm: int, still_speed: float = STILL_SPEED_M_S,
                  still_updates: int = 0, gain: float = 0.0, limit: float = 0.0):
         self.still_speed, self.still_updates = still_speed, still_updates
+        self._neg_speed = -still_speed
         self.gain, self.limit = gain, limit
         self.still = 0
         self.n_confirm = n_confirm
-        self.wait = [0.0] * n_confirm
-        self.n_wait = 0
-        self.i = 0
+        # the corrections waiting, oldest first (full: the next one in pushes out the one
+        # made n_confirm updates ago)
+        self.wait: deque = deque(maxlen=n_confirm)
 
     def forget_pending(self) -> None:
         self.still = 0
-        if self.n_wait:
-            self.wait = [0.0] * self.n_confirm
-            self.n_wait = self.i = 0
+        self.wait.clear()
 
     def learn(self, dv: float, v: float, b: float) -> float:
         """One update: the velocity correction ``x'_post - x'_prior`` and the velocity after
         it (m/s), the bias so far (m/s^2); returns the bias after it."""
-        sp = self.still_speed
-        if not (-sp < v < sp and dv - dv == 0.0):     # moving (or non-finite): start again
-            self.forget_pending()
+        if not (self._neg_speed < v < self.still_speed and dv - dv == 0.0):
+            self.forget_pending()               # moving (or non-finite): start again
             return b
         self.still += 1
         if self.still <= self.still_updates:
@@ -76,12 +76,8 @@ class _AxisLearner:
             old = dv
         else:
             w = self.wait
-            i = self.i
-            old = w[i] if self.n_wait >= m else 0.0
-            w[i] = dv
-            self.i = i + 1 if i + 1 < m else 0
-            if self.n_wait < m:
-                self.n_wait += 1
+            old = w[0] if len(w) == m else 0.0
+            w.append(dv)
         # b += dv / tau (the correction made confirm_updates ago), clipped to +-limit
         b = b + old * self.gain
         lim = self.limit
