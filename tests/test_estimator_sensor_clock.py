@@ -65,3 +65,14 @@ def test_receive_reads_numbers_and_refuses_what_is_not():
         assert c.receive(1.01, bad) is None
     assert c.t_s == t                     # an unreadable frame leaves the timeline alone
     assert c.receive(1.02, Ball(10000, 0.0, 0.0, False, 0)) == (None, 0.0, 0.0, False)   # late
+
+
+def test_first_tells_the_first_restart_from_a_clock_step():
+    c = SensorClock(latency_s=0.005)
+    stamp(c, 10.0, 0)
+    assert c.restarted and c.first
+    stamp(c, 10.0 + 0.005 + 2 * CLOCK_RESYNC_S, 5000)     # a clock step
+    assert c.restarted and not c.first
+    c.reset()
+    stamp(c, 20.0, 70000)
+    assert c.restarted and c.first

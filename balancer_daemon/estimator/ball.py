@@ -229,7 +229,6 @@ class BallEstimator:
             return _NONE
         # ---- sensor timeline
         clock = self.clock
-        first = clock.offset_s is None
         got = clock.receive(now, frame)
         if got is None:
             return self._missing("unreadable frame")
@@ -241,7 +240,7 @@ class BallEstimator:
             self.z_x = self.z_y = math.nan
             return _LATE
         if clock.restarted:             # first frame, or the host clock stepped
-            self.process_model.clock_restarted(t_new, first)
+            self.process_model.clock_restarted(t_new, clock.first)
         # scans missing from the timeline: int(g) - 1 of them, int() only when there are some
         g = (t_new - clock.prev_t_s) / self.scan_period_s + 0.5
         if g >= 2.0:

@@ -59,6 +59,7 @@ SOFT_SHARE = 0.5
 MIN_RESULTANT = 1e-6
 
 _TWO_PI = 2.0 * math.pi
+_RETUNE_READINGS = 2 * RETUNE_EVERY          # two readings (x, y) per scan
 _cos, _sin, _sqrt, _log = math.cos, math.sin, math.sqrt, math.log
 
 
@@ -154,7 +155,7 @@ class LatticeNoise:
         self._s = b * (b * self._s + a * _sin(px)) + a * _sin(py)
         self._w = b * (b * self._w + a) + a
         n = self.readings = self.readings + 2
-        if n % (2 * RETUNE_EVERY):
+        if n % _RETUNE_READINGS:
             return False
         return self._retune()
 

@@ -21,6 +21,9 @@ CLOCK_DRIFT_PPM = 200.0
 #: An arrival this much earlier than the offset allows means a clock step: re-synchronise.
 CLOCK_RESYNC_S = 0.05
 
+# the drift as a rate, s/s (the product computed once: the same float as written inline)
+_DRIFT_S_PER_S = CLOCK_DRIFT_PPM * 1e-6
+
 
 class SensorClock:
     """Sensor time of each frame (s since the first frame) and ``sensor - host`` offset.
@@ -40,10 +43,12 @@ class SensorClock:
         Sensor time of the frame before it (set by :meth:`receive`).
     restarted : bool
         The last :meth:`receive` restarted the offset (first frame or a clock step).
+    first : bool
+        That restart was the first frame since :meth:`reset` (there was no offset yet).
     """
 
     __slots__ = ("latency_s", "offset_s", "_offset_host_t", "_raw_us", "_t_us", "t_s",
-                 "prev_t_s", "restarted")
+                 "prev_t_s", "restarted", "first")
 
     def __init__(self, latency_s: float):
         self.latency_s = float(latency_s)
@@ -58,6 +63,7 @@ class SensorClock:
         self.t_s = 0.0
         self.prev_t_s = 0.0
         self.restarted = False
+        self.first = False
 
     def receive(self, now: float, frame) -> tuple[float | None, float, float, bool] | None:
         """A BALL frame received at host time ``now``: read it and advance the timeline.
@@ -112,9 +118,10 @@ class SensorClock:
         if off is None or sample < off - CLOCK_RESYNC_S:
             self.offset_s = sample
             self.restarted = True
+            self.first = off is None
         else:
             since = now - self._offset_host_t
-            decayed = off - CLOCK_DRIFT_PPM * 1e-6 * (since if since > 0.0 else 0.0)
+            decayed = off - _DRIFT_S_PER_S * (since if since > 0.0 else 0.0)
             self.offset_s = sample if sample > decayed else decayed
         self._offset_host_t = now
         return t, zx, zy, present
