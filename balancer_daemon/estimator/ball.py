@@ -242,7 +242,8 @@ class BallEstimator:
         if clock.restarted:             # first frame, or the host clock stepped
             self.process_model.clock_restarted(t_new, clock.first)
         # scans missing from the timeline: int(g) - 1 of them, int() only when there are some
-        g = (t_new - clock.prev_t_s) / self.scan_period_s + 0.5
+        period = self.scan_period_s
+        g = (t_new - clock.prev_t_s) / period + 0.5
         if g >= 2.0:
             track.gap(int(g) - 1)
         usable = present and zx - zx == 0.0 and zy - zy == 0.0
@@ -250,7 +251,8 @@ class BallEstimator:
         if usable and observe is not None and observe(zx, zy):
             # a new noise figure: R and the cell follow it
             self.R = self.learners.retune(self.kx, self.ky, self.measurement)
-        if self.initialized and t_new - self.t_filter > MAX_GAP_S:
+        since_s = t_new - self.t_filter          # since the filter's last frame
+        if self.initialized and since_s > MAX_GAP_S:
             # too long without a frame to trust the prediction: start afresh (or wait)
             self.initialized = False
             track.consistent_frames = 0
@@ -263,10 +265,10 @@ class BallEstimator:
             self.status = _INITIALIZED
             return _INITIALIZED
         # ---- predict across missing scans one at a time, then to this frame
-        period = self.scan_period_s
-        while t_new - self.t_filter > 1.5 * period:
-            self._predict(self.t_filter + period)
-            self.filters.skip()
+        if since_s > 1.5 * period:
+            while t_new - self.t_filter > 1.5 * period:
+                self._predict(self.t_filter + period)
+                self.filters.skip()
         self._predict(t_new)
         if not usable:
             # a frame without a ball: predict-only

@@ -71,28 +71,39 @@ class FilterPair:
         q00 = 0.25 * dt2 * dt2 * accel_var
         q01 = hdt2 * dt * accel_var
         q11 = dt2 * accel_var
-        # per axis (unrolled: a loop over the two costs as much as the call it saves)
+        # per axis (unrolled: a loop over the two costs as much as the call it saves; one
+        # store a line: a 4+ target assignment builds and unpacks a tuple)
         kx.dt, kx.u, kx.accel_var = dt, ux, accel_var
         P01, P11 = kx.P01, kx.P11
         # x = F x + B u
-        pos = kx.pos + dt * kx.vel + hdt2 * ux
-        vel = kx.vel + dt * ux
+        v = kx.vel
+        pos = kx.pos + dt * v + hdt2 * ux
+        vel = v + dt * ux
         # P = F P F' + Q
         p11dt = dt * P11
         P00 = kx.P00 + dt * P01 + dt * (P01 + p11dt) + q00
         P01 = P01 + p11dt + q01
         P11 = P11 + q11
-        kx.pos, kx.vel, kx.P00, kx.P01, kx.P11 = pos, vel, P00, P01, P11
+        kx.pos = pos
+        kx.vel = vel
+        kx.P00 = P00
+        kx.P01 = P01
+        kx.P11 = P11
         kx._pri = (pos, vel, P00, P01, P11)
         ky.dt, ky.u, ky.accel_var = dt, uy, accel_var
         P01, P11 = ky.P01, ky.P11
-        pos = ky.pos + dt * ky.vel + hdt2 * uy
-        vel = ky.vel + dt * uy
+        v = ky.vel
+        pos = ky.pos + dt * v + hdt2 * uy
+        vel = v + dt * uy
         p11dt = dt * P11
         P00 = ky.P00 + dt * P01 + dt * (P01 + p11dt) + q00
         P01 = P01 + p11dt + q01
         P11 = P11 + q11
-        ky.pos, ky.vel, ky.P00, ky.P01, ky.P11 = pos, vel, P00, P01, P11
+        ky.pos = pos
+        ky.vel = vel
+        ky.P00 = P00
+        ky.P01 = P01
+        ky.P11 = P11
         ky._pri = (pos, vel, P00, P01, P11)
         if self.trace is not None:
             self.trace.append(("predict", dt, ux, uy, accel_var,

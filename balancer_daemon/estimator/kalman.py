@@ -143,7 +143,12 @@ class AxisKalman:
         P00 = self.P00 + dt * P01 + dt * (P01 + p11dt) + 0.25 * dt2 * dt2 * accel_var
         P01 = P01 + p11dt + 0.5 * dt2 * dt * accel_var
         P11 = P11 + dt2 * accel_var
-        self.pos, self.vel, self.P00, self.P01, self.P11 = pos, vel, P00, P01, P11
+        # (one store a line: a 4+ target assignment builds and unpacks a tuple)
+        self.pos = pos
+        self.vel = vel
+        self.P00 = P00
+        self.P01 = P01
+        self.P11 = P11
         self._pri = (pos, vel, P00, P01, P11)
 
     def update(self, z: float, R: float | None = None) -> None:
@@ -171,8 +176,16 @@ class AxisKalman:
         n00 = a * a * P00 + K0 * K0 * R
         n01 = a * c + K0 * K1 * R
         n11 = P11 - K1 * P01 - K1 * c + K1 * K1 * R
-        self.pos, self.vel, self.P00, self.P01, self.P11 = pos, vel, n00, n01, n11
-        self.y, self.S, self.K0, self.K1 = y, S, K0, K1
+        # (one store a line: a 4+ target assignment builds and unpacks a tuple)
+        self.pos = pos
+        self.vel = vel
+        self.P00 = n00
+        self.P01 = n01
+        self.P11 = n11
+        self.y = y
+        self.S = S
+        self.K0 = K0
+        self.K1 = K1
 
     def add_noise(self, q00: float, q01: float, q11: float) -> None:
         """``P = P + Q``: a predict with ``F = I`` and this ``Q`` (no time passes).  Used for
