@@ -265,10 +265,9 @@ class BallEstimator:
             self.status = _INITIALIZED
             return _INITIALIZED
         # ---- predict across missing scans one at a time, then to this frame
-        if since_s > 1.5 * period:
-            while t_new - self.t_filter > 1.5 * period:
-                self._predict(self.t_filter + period)
-                self.filters.skip()
+        while t_new - self.t_filter > 1.5 * period:
+            self._predict(self.t_filter + period)
+            self.filters.skip()
         self._predict(t_new)
         if not usable:
             # a frame without a ball: predict-only
