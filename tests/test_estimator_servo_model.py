@@ -74,3 +74,22 @@ def test_planning_rules():
     assert s.cx == pytest.approx(0.004)                   # the oldest were taken as in effect
     s.clear_plan()
     assert s.integrate(s.t, s.t + 10.0)[6] == s.cx
+
+
+@pytest.mark.parametrize("tau", [TAU, 0.0])
+def test_advance_runs_the_same_floats_as_integrate(tau):
+    """advance (the filter's step) and integrate (the predictor's horizon) are two loops over
+    the same segment formulas: the mean angle and the end state agree to the last bit, with
+    a command planned before the start, one inside, one at the end and one beyond."""
+    s = ServoCommandModel(tau)
+    s.assume(0.01, -0.02)
+    s.t = 0.001
+    s._sched.append((0.0005, 0.02, 0.01))          # planned before the model's time
+    for te, c in ((0.003, -0.03), (0.006, 0.05), (0.0061, 0.07)):
+        assert not s.plan(te, c, -c)
+    i1x, i1y, _i2x, _i2y, px, py, cx, cy = s.integrate(0.001, 0.006)
+    mx, my = s.advance(0.006)
+    T = 0.006 - 0.001
+    assert (mx, my) == (i1x / T, i1y / T)
+    assert (s.t, s.px, s.py, s.cx, s.cy) == (0.006, px, py, cx, cy)
+    assert [e[0] for e in s._sched] == [0.006, 0.0061]

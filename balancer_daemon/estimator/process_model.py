@@ -101,13 +101,12 @@ class ProcessModel:
         """Move the servo model to sensor time ``t1``; the mean angles over the step (rad), or
         the present angles when ``t1`` is not after the model's time."""
         s = self.servo
-        h = t1 - s.t
-        if not h > 0.0:
+        if not t1 > s.t:
             return s.px, s.py
-        r = s.integrate(s.t, t1, True, False)
+        m = s.advance(t1)
         # refresh, inlined (per-tick path)
         self.ox, self.oxd, self.oy, self.oyd = self.rolling.offsets(s.px, s.py, s.cx, s.cy)
-        return r[0] / h, r[1] / h
+        return m
 
     def catch_up(self, t: float) -> None:
         """Bring the servo model to sensor time ``t`` if it is behind."""
@@ -128,11 +127,9 @@ class ProcessModel:
         if plate is not None:
             cx, cy = plate.accel(t0, s.px, s.py, xi_x - self.ox, xi_y - self.oy)
         # mx, my = self.advance(t1), inlined (per tick): the mean angles over the step
-        h = t1 - s.t
-        if h > 0.0:
-            r = s.integrate(s.t, t1, True, False)
+        if t1 > s.t:
+            mx, my = s.advance(t1)
             self.ox, self.oxd, self.oy, self.oyd = self.rolling.offsets(s.px, s.py, s.cx, s.cy)
-            mx, my = r[0] / h, r[1] / h
         else:
             mx, my = s.px, s.py
         # u = forward_model(mean angle, x') + plate_rate_accel: the acceleration of xi the

@@ -7,10 +7,13 @@ for, held until the next) and the servo follows it with a first-order lag of
     phi(s) = c + (p - c) e^{-s/tau}
 
 with ``p`` the angle at the start and ``c`` the command in effect.  The model lives on
-sensor time (s).  :meth:`ServoCommandModel.integrate` is the one place this is integrated:
-the filter's predict step takes the mean angle over a step from it (committing), and the
-dead-time predictor (:mod:`.predictor`) the first and second integrals over its horizon
-(without committing).  The integrals of the lag over a segment are exact.
+sensor time (s).  :class:`ServoCommandModel` is the one place this is integrated:
+:meth:`~ServoCommandModel.advance` moves it over the filter's predict step (the mean angle,
+committing), :meth:`~ServoCommandModel.integrate` gives the dead-time predictor
+(:mod:`.predictor`) the first and second integrals over its horizon (without committing).
+Both run the same segment formulas (a test holds them equal to the last bit); they are two
+loops because each is on the per-tick path and a shared one paid for its branches.  The
+integrals of the lag over a segment are exact.
 
 Units: rad, s.
 """
@@ -83,87 +86,137 @@ class ServoCommandModel:
             _t0, self.cx, self.cy = sched.popleft()
         return False
 
-    def integrate(self, t0: float, t1: float, commit: bool = False, second: bool = True
-                  ) -> tuple:
+    def integrate(self, t0: float, t1: float) -> tuple:
         r"""Integrals of the angle from sensor time ``t0`` to ``t1`` (the present state taken
-        at ``t0``), through the planned commands.
+        at ``t0``), through the planned commands; the model does not move (the dead-time
+        predictor's horizon).
 
         Returns
         -------
         tuple of 8 floats
             ``(i1x, i1y, i2x, i2y, px, py, cx, cy)``: ``i1 = int_t0^t1 phi`` (rad s),
             ``i2 = int_t0^t1 (t1 - s) phi(s) ds`` (rad s^2), and the angle and command in
-            effect at ``t1``.  With ``commit`` the model moves to ``t1`` (the commands that
-            took effect are consumed).  Without ``second``, ``i2`` is not computed (0): the
-            filter's predict step needs only the mean angle, and this is its per-tick path.
+            effect at ``t1``.
         """
-        sched = self._sched
-        n = len(sched)
-        i = 0
-        tau = self.tau_s
-        ntau = -tau
-        expm1 = math.expm1
         px, py, cx, cy = self.px, self.py, self.cx, self.cy
+        if not t1 > t0:
+            return 0.0, 0.0, 0.0, 0.0, px, py, cx, cy
+        tau = self.tau_s
         i1x = i1y = i2x = i2y = 0.0
         t = t0
-        nxt = sched[0] if n else None
-        while True:
-            if nxt is not None and nxt[0] < t1:
-                tb = nxt[0]
-                if tb < t:
-                    tb = t
-            else:
-                tb = t1
-            h = tb - t
-            if h > 0.0:
-                if tau > 0.0:
+        if tau > 0.0:
+            ntau = -tau
+            expm1 = math.expm1
+            # the segments between the planned commands, then the last one up to t1 (a
+            # command planned before t0 takes effect at t0: no segment before it)
+            for tb, ncx, ncy in self._sched:
+                if tb >= t1:
+                    break
+                if tb > t:
+                    h = tb - t
                     # int_0^h phi = c h + (p - c) tau (1 - e^{-h/tau}), with
                     # em = e^{-h/tau} - 1 = -(1 - e^{-h/tau}); written with em and -tau so
                     # no negation is computed (the same floats: IEEE negation is exact)
                     em = expm1(h / ntau)
                     dx, dy = px - cx, py - cy
-                    if second:
-                        # int_0^h (h - s) phi over this segment, plus what came before held
-                        # over h:  c h^2/2 + (p - c) tau (h - tau (1 - e^{-h/tau}))
-                        hh = 0.5 * h * h
-                        k2 = tau * (h + tau * em)
-                        i2x = i2x + i1x * h + (cx * hh + dx * k2)
-                        i2y = i2y + i1y * h + (cy * hh + dy * k2)
+                    # int_0^h (h - s) phi over this segment, plus what came before held
+                    # over h:  c h^2/2 + (p - c) tau (h - tau (1 - e^{-h/tau}))
+                    hh = 0.5 * h * h
+                    k2 = tau * (h + tau * em)
+                    i2x = i2x + i1x * h + (cx * hh + dx * k2)
+                    i2y = i2y + i1y * h + (cy * hh + dy * k2)
                     i1x += cx * h - dx * tau * em
                     i1y += cy * h - dy * tau * em
                     # phi(h) = c + (p - c) e^{-h/tau}
                     keep = 1.0 + em
                     px, py = cx + dx * keep, cy + dy * keep
-                else:
-                    if second:
-                        hh = 0.5 * h * h
-                        i2x = i2x + i1x * h + cx * hh
-                        i2y = i2y + i1y * h + cy * hh
-                    i1x += cx * h
-                    i1y += cy * h
-                    px, py = cx, cy
-            t = tb
+                    t = tb
+                cx, cy = ncx, ncy
+            # the last segment, up to t1 (t < t1 here)
+            h = t1 - t
+            em = expm1(h / ntau)
+            dx, dy = px - cx, py - cy
+            hh = 0.5 * h * h
+            k2 = tau * (h + tau * em)
+            i2x = i2x + i1x * h + (cx * hh + dx * k2)
+            i2y = i2y + i1y * h + (cy * hh + dy * k2)
+            i1x += cx * h - dx * tau * em
+            i1y += cy * h - dy * tau * em
+            keep = 1.0 + em
+            return i1x, i1y, i2x, i2y, cx + dx * keep, cy + dy * keep, cx, cy
+        # no lag: the angle is the command, piecewise constant
+        for tb, ncx, ncy in self._sched:
             if tb >= t1:
                 break
-            _, cx, cy = nxt
-            if commit:
-                sched.popleft()
-                nxt = sched[0] if sched else None
-            else:
-                i += 1
-                nxt = sched[i] if i < n else None
-            if tau <= 0.0:
-                px, py = cx, cy
-        if commit:
-            self.px, self.py, self.cx, self.cy = px, py, cx, cy
-            self.t = t1
-        return i1x, i1y, i2x, i2y, px, py, cx, cy
+            if tb > t:
+                h = tb - t
+                hh = 0.5 * h * h
+                i2x = i2x + i1x * h + cx * hh
+                i2y = i2y + i1y * h + cy * hh
+                i1x += cx * h
+                i1y += cy * h
+                t = tb
+            cx, cy = ncx, ncy
+        h = t1 - t
+        hh = 0.5 * h * h
+        i2x = i2x + i1x * h + cx * hh
+        i2y = i2y + i1y * h + cy * hh
+        i1x += cx * h
+        i1y += cy * h
+        return i1x, i1y, i2x, i2y, cx, cy, cx, cy
 
     def advance(self, t1: float) -> tuple[float, float]:
-        """Move the model to sensor time ``t1``; return the mean angles over the interval
-        (rad), or the present angles when ``t1`` is not after :attr:`t`."""
-        h = t1 - self.t
-        if not h > 0.0:
+        """Move the model to sensor time ``t1`` (the commands that took effect are consumed);
+        return the mean angles over the interval (rad), or the present angles when ``t1`` is
+        not after :attr:`t`.
+
+        The first integral of :meth:`integrate`, segment by segment the same floats, written
+        out again without the second one: this is the filter's per-tick step.
+        """
+        t = self.t
+        T = t1 - t
+        if not T > 0.0:
             return self.px, self.py
-        r = self.integrate(self.t, t1, True, False)
-        return r[0] / h, r[1] / h
+        tau = self.tau_s
+        sched = self._sched
+        px, py, cx, cy = self.px, self.py, self.cx, self.cy
+        i1x = i1y = 0.0
+        if tau > 0.0:
+            ntau = -tau
+            expm1 = math.expm1
+            while sched and sched[0][0] < t1:
+                tb, ncx, ncy = sched.popleft()
+                if tb > t:
+                    h = tb - t
+                    em = expm1(h / ntau)
+                    dx, dy = px - cx, py - cy
+                    i1x += cx * h - dx * tau * em
+                    i1y += cy * h - dy * tau * em
+                    keep = 1.0 + em
+                    px, py = cx + dx * keep, cy + dy * keep
+                    t = tb
+                cx, cy = ncx, ncy
+            # the last segment, up to t1 (t < t1 here)
+            h = t1 - t
+            em = expm1(h / ntau)
+            dx, dy = px - cx, py - cy
+            i1x += cx * h - dx * tau * em
+            i1y += cy * h - dy * tau * em
+            keep = 1.0 + em
+            px, py = cx + dx * keep, cy + dy * keep
+        else:
+            while sched and sched[0][0] < t1:
+                tb, ncx, ncy = sched.popleft()
+                if tb > t:
+                    h = tb - t
+                    i1x += cx * h
+                    i1y += cy * h
+                    t = tb
+                cx, cy = ncx, ncy
+            h = t1 - t
+            i1x += cx * h
+            i1y += cy * h
+            px, py = cx, cy
+        self.px, self.py, self.cx, self.cy = px, py, cx, cy
+        self.t = t1
+        return i1x / T, i1y / T
