@@ -4,6 +4,7 @@ the conversion from the rolling centre back to the ball relative to the plate.""
 from __future__ import annotations
 
 import math
+import random
 
 import pytest
 
@@ -12,7 +13,8 @@ from balancer_daemon.estimator.predictor import DeadTimePredictor
 from balancer_daemon.estimator.rolling import RollingGeometry
 from balancer_daemon.estimator.servo_model import ServoCommandModel
 from balancer_daemon.estimator.timing import EstimatorTiming
-from balancer_daemon.model import InverseModel, RigParams, tilt_from_servo, tilt_rate
+from balancer_daemon.model import (InverseModel, RigParams, linkage_tilts, tilt_from_servo,
+                                   tilt_rate)
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +42,21 @@ def test_rolling_offsets_are_r_theta_and_r_theta_rate(p):
     assert oy == pytest.approx(p.r_ball * tilt_from_servo(-0.2, p), rel=1e-15)
     assert oyd == pytest.approx(p.r_ball * tilt_rate(-0.2, (-0.1 + 0.2) / 0.02, p), rel=1e-14)
     assert RollingGeometry(0.0, p.r_p, p.d, 0.02).offsets(0.1, 0.1, 0.2, 0.2) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_rolling_offsets_are_the_models_linkage_to_the_last_bit(p):
+    """offsets writes model.linkage_tilts out (per-tick path): the same floats, exactly, for
+    angles and commands across the servo's range, both signs, at rest and turning."""
+    rng = random.Random(8)
+    for tau in (0.02, 0.0):
+        g = RollingGeometry(p.r_ball, p.r_p, p.d, tau)
+        for _ in range(2000):
+            px, py, cx, cy = (rng.uniform(-1.2, 1.2) for _ in range(4))
+            if rng.random() < 0.1:
+                cx, cy = px, py
+            rate = (lambda c, q: (c - q) / tau) if tau > 0.0 else (lambda c, q: 0.0)
+            want = linkage_tilts(px, rate(cx, px), py, rate(cy, py), p.r_p, p.d)
+            assert g.offsets(px, py, cx, cy) == tuple(p.r_ball * w for w in want)
 
 
 def test_constant_angle_is_constant_acceleration(p, model):

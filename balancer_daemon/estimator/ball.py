@@ -227,9 +227,12 @@ class BallEstimator:
         if not (now - now == 0.0 and phi_x - phi_x == 0.0 and phi_y - phi_y == 0.0):   # finite
             return
         off = self.clock.offset_s
-        # no sensor time yet: nothing to schedule against; assume the servo got there
-        self.process_model.command(None if off is None else now + off + self.actuator_delay_s,
-                                   phi_x, phi_y)
+        if off is None:
+            # no sensor time yet: nothing to schedule against; assume the servo got there
+            self.process_model.command(None, phi_x, phi_y)
+        elif self.servo.plan(now + off + self.actuator_delay_s, phi_x, phi_y):
+            # process_model.command, inlined (per tick): in effect at once, new offsets
+            self.process_model.refresh()
 
     # ------------------------------------------------------------------ frames
     def process(self, now: float, frame) -> FrameStatus:

@@ -44,6 +44,8 @@ class DeadTimePredictor:
         The rolling-centre state ``(xi_x, xi_x', xi_y, xi_y')`` of the last prediction.
     """
 
+    __slots__ = ("servo", "model", "rolling", "_ainv", "max_horizon_s", "xi")
+
     def __init__(self, servo: ServoCommandModel, model: InverseModel, rolling: RollingGeometry,
                  max_horizon_s: float):
         self.servo = servo
@@ -72,19 +74,19 @@ class DeadTimePredictor:
             ``(x, vx, y, vy)`` of the ball relative to the plate at ``t1``; the rolling-centre
             state is kept in :attr:`xi`.
         """
-        if t1 - t0 > self.max_horizon_s:
+        T = t1 - t0
+        if T > self.max_horizon_s:
             t1 = t0 + self.max_horizon_s
-        x, vx, y, vy = kx.pos, kx.vel, ky.pos, ky.vel
+            T = t1 - t0
         ainv = self._ainv
-        servo = self.servo
         # friction on the velocity relative to the plate, as an acceleration (m/s^2)
         fx, fy = friction_phi_2d(rel_vx, rel_vy, self.model)
         # f = friction / alpha - bias: everything but the servo angle, as a deceleration
         fx = fx * ainv - bias_x
         fy = fy * ainv - bias_y
-        T = t1 - t0
+        x, vx, y, vy = kx.pos, kx.vel, ky.pos, ky.vel
         if T > 0.0:
-            i1x, i1y, i2x, i2y, px, py, cx, cy = servo.integrate(t0, t1)
+            i1x, i1y, i2x, i2y, px, py, cx, cy = self.servo.integrate(t0, t1)
             hh = 0.5 * T * T
             # xi(t1) = xi + xi' T + int (t1 - s) phi / alpha - f T^2/2
             x += vx * T + i2x * ainv - fx * hh
@@ -93,6 +95,7 @@ class DeadTimePredictor:
             vx += i1x * ainv - fx * T
             vy += i1y * ainv - fy * T
         else:
+            servo = self.servo
             px, py, cx, cy = servo.px, servo.py, servo.cx, servo.cy
         self.xi = (x, vx, y, vy)
         # back to the ball relative to the plate: x = xi - r theta, x' = xi' - r theta'
