@@ -689,16 +689,22 @@ def plate_rate_accel(x: float, y: float, phi_x: float, phi_y: float, phidot_x: f
     a feedforward and a predictor that know the plate rate can put them back.
     """
     kl, half_L = p._rate_constants         # r_p / d, L / 2
-    # theta' = kl cos^2(theta) phi' and sin/cos of theta_y without a trig call (the linkage)
+    # theta' = kl cos^2(theta) phi' and sin/cos of theta_y without a trig call: the linkage
+    # of linkage_sin_cos written out (the estimator's per-tick path; a test holds the two
+    # equal to the last bit)
     ax_ = kl * phi_x
     txd = kl * phidot_x / (1.0 + ax_ * ax_)
-    sty, cty, sly = linkage_sin_cos(phi_y, kl)
-    tyd = sly * phidot_y
+    a = kl * phi_y                         # tan(theta_y)
+    c2 = 1.0 / (1.0 + a * a)               # cos^2(theta_y)
+    cty = math.sqrt(c2)
+    sty = a * cty
+    tyd = kl * c2 * phidot_y
     u, v = x - half_L, y - half_L
     k = 5.0 / 7.0
     cross = txd * tyd * cty
-    return (k * (txd * txd * u + cross * v),
-            k * (tyd * tyd * v + cross * u + txd * txd * sty * sty * v))
+    tx2 = txd * txd
+    return (k * (tx2 * u + cross * v),
+            k * (tyd * tyd * v + cross * u + tx2 * sty * sty * v))
 
 
 def feedforward_accel(x: float, y: float, ax: float, ay: float, jx: float, jy: float,

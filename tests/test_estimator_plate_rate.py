@@ -42,3 +42,11 @@ def test_old_angles_leave_the_window_and_reset_forgets(params):
     assert m.accel(t, 0.3, 0.0, 0.0, 0.0) == (0.0, 0.0)   # the jump is out of the window
     m.reset()
     assert m.accel(1.0, 0.3, 0.0, 0.0, 0.0) == (0.0, 0.0)  # no history: no rate
+
+
+def test_the_window_cannot_be_negative(params):
+    with pytest.raises(ValueError, match="window"):
+        PlateRateModel(params, window_s=-0.001)
+    m = PlateRateModel(params, window_s=0.0)       # no window: the rate is never known
+    m.accel(0.0, 0.0, 0.0, 0.0, 0.0)
+    assert m.accel(0.005, 0.3, 0.0, 0.0, 0.0) == (0.0, 0.0)

@@ -36,6 +36,8 @@ class PlateRateModel:
     __slots__ = ("params", "window_s", "_hist")
 
     def __init__(self, params: RigParams, window_s: float = PLATE_RATE_WINDOW_S):
+        if not window_s >= 0.0:
+            raise ValueError(f"plate-rate window {window_s!r} s: must be >= 0")
         self.params = params
         self.window_s = float(window_s)
         self._hist: deque = deque()          # (t_sensor_s, phi_x, phi_y)
@@ -50,9 +52,9 @@ class PlateRateModel:
         hist = self._hist
         hist.append((t, px, py))
         edge = t - self.window_s - 1e-9
-        # (the newest entry, just appended, is never older than the edge: no len() check
-        # needed before the time check, which fails first on the common path)
-        while hist[0][0] < edge and len(hist) > 1:
+        # (the newest entry, just appended, is never older than the edge, window_s >= 0:
+        # the loop stops at it at the latest, no len() check needed)
+        while hist[0][0] < edge:
             hist.popleft()
         t0, qx, qy = hist[0]
         span = t - t0
