@@ -96,3 +96,46 @@ def test_catch_up_only_moves_forward_and_reset_levels(rig):
     s = pm.servo
     assert (s.t, s.px, s.cx, pm.ox, pm.oxd) == (0.0, 0.0, 0.0, 0.0, 0.0)
     assert math.isfinite(pm.accel(0.0, 0.005, 0.0, 0.0, 0.0, 0.0)[0])
+
+
+def test_friction_is_kept_for_the_next_predict_step_only_at_its_velocity(rig, monkeypatch):
+    """friction() is model.friction_phi_2d on x' = xi' - r theta'; the next accel from that
+    very velocity takes it from there (no second evaluation) and gives the same floats as a
+    model that never asked; another velocity, new offsets or a zero component evaluate
+    afresh."""
+    import balancer_daemon.estimator.process_model as pm_mod
+    from balancer_daemon.model import friction_phi_2d
+
+    p, m, tau = rig
+    twins = [ProcessModel.for_rig(p, m, tau) for _ in range(2)]
+    for pm in twins:
+        pm.command(0.0, 0.05, -0.03)          # turning: theta' != 0
+        pm.advance(0.005)
+    asked, fresh = twins
+    calls = []
+    monkeypatch.setattr(pm_mod, "friction_phi_2d", lambda vx, vy, mm: calls.append(1)
+                        or friction_phi_2d(vx, vy, mm))
+
+    def step(t0, vx, vy):
+        n = len(calls)
+        u = asked.accel(t0, t0 + 0.005, 0.01, vx, -0.02, vy)
+        assert u == fresh.accel(t0, t0 + 0.005, 0.01, vx, -0.02, vy)
+        return len(calls) - n - 1                 # evaluations by `asked` (fresh: one)
+
+    f = asked.friction(0.12, -0.07)
+    assert f == friction_phi_2d(0.12 - asked.oxd, -0.07 - asked.oyd, m)
+    assert step(0.005, 0.12, -0.07) == 0         # kept
+    asked.friction(0.12, -0.07)
+    assert step(0.010, 0.11, -0.07) == 1         # another velocity
+    asked.friction(0.12, -0.07)
+    for pm in twins:
+        pm.command(0.0, -0.04, 0.02)           # in effect at once: new offsets
+    assert step(0.015, 0.12, -0.07) == 1
+    asked.friction(asked.oxd, -0.07)            # x' = 0 exactly: not kept
+    assert step(0.020, fresh.oxd, -0.07) == 1
+    asked.friction(0.12, -0.07)
+    vx, vy = 0.12 - asked.oxd, -0.07 - asked.oyd     # the velocity it was asked at
+    asked.reset()
+    fresh.reset()
+    assert (asked.oxd, asked.oyd) == (0.0, 0.0)
+    assert step(0.0, vx, vy) == 1                # reset forgets it

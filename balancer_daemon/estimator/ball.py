@@ -431,13 +431,14 @@ class BallEstimator:
             pm.advance(t)
         kx, ky = self.kx, self.ky
         pr = self.predictor
+        # friction at the filter's state, through the process model, which keeps it for the
+        # next predict step (it starts from this state)
+        fx, fy = pm.friction(kx.vel, ky.vel)
         b = self.bias
         if b.enabled:
-            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                              kx.vel - pm.oxd, ky.vel - pm.oyd, b.x, b.y)
+            ball = pr.across(t, now + off + self.actuator_delay_s, kx, ky, fx, fy, b.x, b.y)
         else:
-            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                              kx.vel - pm.oxd, ky.vel - pm.oyd)
+            ball = pr.across(t, now + off + self.actuator_delay_s, kx, ky, fx, fy)
         self.predicted_xi = pr.xi
         return ball
 

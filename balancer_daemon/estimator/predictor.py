@@ -74,13 +74,19 @@ class DeadTimePredictor:
             ``(x, vx, y, vy)`` of the ball relative to the plate at ``t1``; the rolling-centre
             state is kept in :attr:`xi`.
         """
+        fx, fy = friction_phi_2d(rel_vx, rel_vy, self.model)
+        return self.across(t0, t1, kx, ky, fx, fy, bias_x, bias_y)
+
+    def across(self, t0: float, t1: float, kx, ky, fx: float, fy: float,
+               bias_x: float = 0.0, bias_y: float = 0.0) -> tuple:
+        """:meth:`predict` with the friction given as the servo angles that cancel it
+        (``fx, fy``, rad: :func:`~balancer_daemon.model.friction_phi_2d` at ``t0``, e.g.
+        :meth:`.ProcessModel.friction`, which keeps it for the filter's next step)."""
         T = t1 - t0
         if T > self.max_horizon_s:
             t1 = t0 + self.max_horizon_s
             T = t1 - t0
         ainv = self._ainv
-        # friction on the velocity relative to the plate, as an acceleration (m/s^2)
-        fx, fy = friction_phi_2d(rel_vx, rel_vy, self.model)
         # f = friction / alpha - bias: everything but the servo angle, as a deceleration
         fx = fx * ainv - bias_x
         fy = fy * ainv - bias_y

@@ -17,6 +17,8 @@ Units: m, m/s, m/s^2, rad, s.  No numpy: this is the per-tick path.
 
 from __future__ import annotations
 
+import math
+
 from ..model import InverseModel, RigParams, friction_phi_2d
 from .plate_rate import PlateRateModel
 from .rolling import RollingGeometry
@@ -46,7 +48,8 @@ class ProcessModel:
         present state: the rolling centre minus the ball relative to the plate.
     """
 
-    __slots__ = ("servo", "rolling", "model", "plate", "_ainv", "ox", "oxd", "oy", "oyd")
+    __slots__ = ("servo", "rolling", "model", "plate", "_ainv", "ox", "oxd", "oy", "oyd",
+                 "_fvx", "_fvy", "_ffx", "_ffy")
 
     def __init__(self, servo: ServoCommandModel, rolling: RollingGeometry, model: InverseModel,
                  plate: PlateRateModel | None):
@@ -55,6 +58,7 @@ class ProcessModel:
         self.model = model
         self.plate = plate
         self._ainv = 1.0 / model.alpha
+        self._forget_friction()
         self.refresh()
 
     @classmethod
@@ -73,6 +77,7 @@ class ProcessModel:
         self.servo.reset()
         if self.plate is not None:
             self.plate.reset()
+        self._forget_friction()
         self.refresh()
 
     def refresh(self) -> None:
@@ -88,6 +93,28 @@ class ProcessModel:
             self.refresh()
         elif self.servo.plan(t_effect, phi_x, phi_y):
             self.refresh()
+
+    def friction(self, xi_vx: float, xi_vy: float) -> tuple[float, float]:
+        """:func:`~balancer_daemon.model.friction_phi_2d` (rad) on the velocity relative to
+        the plate, ``x' = xi' - r theta'``, of the rolling-centre velocity ``xi'`` (m/s) at the
+        servo model's present state.
+
+        Remembered: the dead-time predictor asks at the filter's state, and the next predict
+        step (:meth:`accel`) starts from that same state, so it takes the value from here.
+        """
+        vx = xi_vx - self.oxd
+        vy = xi_vy - self.oyd
+        fx, fy = friction_phi_2d(vx, vy, self.model)
+        # (a velocity with a zero component is not kept: the sign of that zero, which the
+        # key's == does not see, is the sign of the friction's)
+        if vx * vy != 0.0:
+            self._fvx, self._fvy, self._ffx, self._ffy = vx, vy, fx, fy
+        else:
+            self._fvx = math.nan
+        return fx, fy
+
+    def _forget_friction(self) -> None:
+        self._fvx = self._fvy = self._ffx = self._ffy = math.nan
 
     def clock_restarted(self, t_s: float, first: bool) -> None:
         """The sensor clock (re)started at ``t_s`` (s): the commands planned on the old host
@@ -121,7 +148,12 @@ class ProcessModel:
         if s.t < t0:
             self.advance(t0)
         # friction acts on the velocity relative to the plate, x' = xi' - r theta'
-        fx, fy = friction_phi_2d(xi_vx - self.oxd, xi_vy - self.oyd, self.model)
+        vx = xi_vx - self.oxd
+        vy = xi_vy - self.oyd
+        if vx == self._fvx and vy == self._fvy:
+            fx, fy = self._ffx, self._ffy           # the predictor's, at this very velocity
+        else:
+            fx, fy = friction_phi_2d(vx, vy, self.model)
         cx = cy = 0.0
         plate = self.plate
         if plate is not None:
