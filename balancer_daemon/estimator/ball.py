@@ -386,8 +386,8 @@ class BallEstimator:
         # friction at the filter's state, through the process model, which keeps it for the
         # next predict step (it starts from this state)
         fx, fy = pm.friction(kx.vel, ky.vel)
-        b = self.bias
-        if b.enabled:
+        b = self._bias_on                       # None: the bias observer is off
+        if b is not None:
             ball = pr.across(t, now + off + self.actuator_delay_s, kx, ky, fx, fy, b.x, b.y)
         else:
             ball = pr.across(t, now + off + self.actuator_delay_s, kx, ky, fx, fy)
