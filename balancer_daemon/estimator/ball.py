@@ -207,9 +207,12 @@ class BallEstimator:
         if not (now - now == 0.0 and phi_x - phi_x == 0.0 and phi_y - phi_y == 0.0):   # finite
             return
         off = self.clock.offset_s
-        # no sensor time yet: nothing to schedule against; assume the servo got there
-        self.process_model.command(None if off is None else now + off + self.actuator_delay_s,
-                                   phi_x, phi_y)
+        if off is None:
+            # no sensor time yet: nothing to schedule against; assume the servo got there
+            self.process_model.command(None, phi_x, phi_y)
+        elif self.servo.plan(now + off + self.actuator_delay_s, phi_x, phi_y):
+            # process_model.command, inlined (per tick): in effect at once, new offsets
+            self.process_model.refresh()
 
     # ------------------------------------------------------------------ frames
     def process(self, now: float, frame) -> FrameStatus:
@@ -380,13 +383,14 @@ class BallEstimator:
             pm.advance(t)
         kx, ky = self.kx, self.ky
         pr = self.predictor
-        b = self.bias
-        if b.enabled:
-            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                              kx.vel - pm.oxd, ky.vel - pm.oyd, b.x, b.y)
+        # friction at the filter's state, through the process model, which keeps it for the
+        # next predict step (it starts from this state)
+        fx, fy = pm.friction(kx.vel, ky.vel)
+        b = self._bias_on                       # None: the bias observer is off
+        if b is not None:
+            ball = pr.across(t, now + off + self.actuator_delay_s, kx, ky, fx, fy, b.x, b.y)
         else:
-            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                              kx.vel - pm.oxd, ky.vel - pm.oyd)
+            ball = pr.across(t, now + off + self.actuator_delay_s, kx, ky, fx, fy)
         self.predicted_xi = pr.xi
         return ball
 
