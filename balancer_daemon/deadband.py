@@ -64,13 +64,24 @@ class DeadbandCompensator:
 
     def _axis(self, phi: float, t: float) -> float:
         e = phi - t
-        if not (-self.db < e < self.db):          # also NaN (t unknown): take phi
+        db = self.db
+        if not (-db < e < db):                    # also NaN (t unknown): take phi
             return phi
-        if e >= 0.5 * self.db:
+        if e >= 0.5 * db:
             return t + self.step
-        if e <= -0.5 * self.db:
+        if e <= -0.5 * db:
             return t - self.step
         return t
+
+    def follow(self, phi_x: float, phi_y: float) -> None:
+        """The wanted angles ``phi_x, phi_y`` (rad) are sent unchanged: only follow the
+        servos' targets (a change of at least the deadband moves them).  :meth:`command`
+        with ``on`` False, without its result (the loop's tick at rest)."""
+        db = self.db
+        if not -db < phi_x - self.tx < db:        # also NaN: unknown until a command moves it
+            self.tx = phi_x
+        if not -db < phi_y - self.ty < db:
+            self.ty = phi_y
 
     def command(self, phi_x: float, phi_y: float, limit: float, on: bool = True
                 ) -> tuple[float, float]:
@@ -81,13 +92,16 @@ class DeadbandCompensator:
         if db <= 0.0:
             return phi_x, phi_y
         if not on:
-            tx, ty = self.tx, self.ty
-            if not -db < phi_x - tx < db:         # also NaN: unknown until a command moves it
-                self.tx = phi_x
-            if not -db < phi_y - ty < db:
-                self.ty = phi_y
+            self.follow(phi_x, phi_y)
             return phi_x, phi_y
-        cx = max(-limit, min(limit, self._axis(phi_x, self.tx)))
-        cy = max(-limit, min(limit, self._axis(phi_y, self.ty)))
-        self.tx, self.ty = cx, cy
+        # max(-limit, min(limit, c)) without the builtins' calls (per tick; NaN -> limit alike)
+        nl = -limit
+        cx = self._axis(phi_x, self.tx)
+        cx = cx if cx < limit else limit
+        cx = cx if cx > nl else nl
+        cy = self._axis(phi_y, self.ty)
+        cy = cy if cy < limit else limit
+        cy = cy if cy > nl else nl
+        self.tx = cx
+        self.ty = cy
         return cx, cy

@@ -38,8 +38,9 @@ from .model import (InverseModel, RigParams, feedforward_accel, parse_axes, per_
                     sensor_to_plate)
 from .deadband import DeadbandCompensator
 from .recovery import KickRecovery, Replanner
+from .reference import LoopReference
 from .supervisor import State, Supervisor
-from .trajectories import Hold, Move, Step, planning_limits
+from .trajectories import Hold, planning_limits
 
 __all__ = ["ControlLoop", "TelemetryRecord"]
 
@@ -105,6 +106,9 @@ class TelemetryRecord:
     y_pred: float = _NAN
 
 
+_new = object.__new__
+_init_record = TelemetryRecord.__init__
+
 #: Tell the estimator the command less the integral term (the integral as the level-offset
 #: estimate), so an undeclared level offset does not bias the estimator's tilt model.  Off:
 #: it only pays with a fast integral (ki 15-30, zone 10-15 mm: a 0.03 rad offset trimmed in
@@ -128,32 +132,6 @@ _BALL_SEEN = (FrameStatus.ACCEPTED, FrameStatus.INITIALIZED, FrameStatus.REJECTE
               FrameStatus.REACQUIRED)
 
 
-def _sampler(trajectory):
-    """``t -> (x, y, vx, vy, ax, ay)`` of ``trajectory``: its ``sample`` (every built-in
-    :class:`~.trajectories.Trajectory`), or its ``at`` unpacked for a duck-typed one."""
-    sample = getattr(trajectory, "sample", None)
-    if sample is not None:
-        return sample
-    def sample(t):
-        r = trajectory.at(t)
-        return (r.x, r.y, r.vx, r.vy, r.ax, r.ay)
-    return sample
-
-
-def _fixed_reference(trajectory):
-    """The ``(x, y, vx, vy, ax, ay)`` of a :class:`~.trajectories.Hold` (the same at every
-    time: the loop reads it without a call per tick), else None."""
-    return trajectory.sample(0.0) if type(trajectory) is Hold else None
-
-
-def _move_end(trajectory):
-    """``(x1, y1)`` where a planned single move (:class:`~.trajectories.Step` planned,
-    :class:`~.trajectories.Move`) comes to rest, else None."""
-    if isinstance(trajectory, Move) or (isinstance(trajectory, Step) and trajectory.planned):
-        return (trajectory.x1, trajectory.y1)
-    return None
-
-
 def _in_plate_axes(axes, frame):
     """A BALL frame in the plate's axes (``sensor.axes``, parsed, undone)."""
     try:
@@ -161,6 +139,24 @@ def _in_plate_axes(axes, frame):
     except (TypeError, ValueError, AttributeError):
         return frame             # unreadable: the estimator counts it as missing
     return Ball(frame.sensor_time_us, x, y, frame.ball_present, frame.beam_count, frame.seq)
+
+
+def _record_without_control(est, now: float, state_name: str, present: bool, ref_xy,
+                            phx: float, phy: float) -> TelemetryRecord:
+    """The record of a tick without controller terms or prediction: ``ref_xy`` is the
+    reference position (m), ``phx, phy`` the command (rad)."""
+    tr = est.track
+    if est.initialized:
+        # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
+        kx, ky, pm = est.kx, est.ky, est.process_model
+        xe, vxe = kx.pos - pm.ox, kx.vel - pm.oxd
+        ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
+    else:
+        xe = vxe = ye = vye = _NAN
+    n = _NAN
+    return TelemetryRecord(now, state_name, present, est.z_x, est.z_y, xe, ye, vxe, vye,
+                           ref_xy[0], ref_xy[1], phx, phy, n, n, n, n, n, n, n, n,
+                           tr.outliers, tr.missing, n, n)
 
 
 class ControlLoop:
@@ -199,15 +195,10 @@ class ControlLoop:
         self.estimator = BallEstimator(cfg, self.model)
         self.controller = Controller(cfg, self.model)
         self.supervisor = Supervisor(State.DISCONNECTED)
-        self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
-        self.t0 = float(t0)
         self.ff_lead_s = sum(per_axis(cfg.servo.time_constant_s)) / 2.0 + FF_EXTRA_LEAD_S
         self.ticks = 0
         self.last_error = ""
         self._last_now: float | None = None
-        self._is_hold = isinstance(self.trajectory, Hold)
-        self._sample = _sampler(self.trajectory)
-        self._hold_ref = _fixed_reference(self.trajectory)
         # beliefs about the rig: the sensor's axes are undone on every frame, the level pose
         # is added to every command (the controller and the estimator work from level)
         self.sensor_axes = parse_axes(cfg.sensor.axes)
@@ -215,15 +206,14 @@ class ControlLoop:
         # ... and the believed gear play is taken out of every command reversal (actuator.py)
         self.output = ServoOutput.from_config(cfg, self.model.alpha,
                                               per_axis(cfg.servo.zero_offset_rad))
-        self._jerk = getattr(self.trajectory, "jerk", None)
         # a kicked ball: met by its crossing times, brought back by a planned move
         self.recovery = KickRecovery.from_config(cfg) if cfg.controller.kick_recovery else None
         # a move the rig does not follow is re-planned, not chased
         self.replanner = Replanner(planning_limits(cfg))
-        self._end = _move_end(self.trajectory)
         self.deadband = DeadbandCompensator(cfg.servo.deadband_rad)
         # (no servo deadband: nothing to compensate, the call is skipped)
         self._deadband_on = DEADBAND_COMPENSATION and self.deadband.db > 0.0
+        self.set_trajectory(trajectory, t0)
 
     @property
     def preview_s(self) -> float:
@@ -284,14 +274,16 @@ class ControlLoop:
         """Follow ``trajectory`` from loop time ``t0`` on (the slew limit smooths any jump)."""
         self.trajectory = trajectory if trajectory is not None else Hold(0.0, 0.0)
         self.t0 = float(t0)
-        self._is_hold = isinstance(self.trajectory, Hold)
-        self._sample = _sampler(self.trajectory)
-        self._hold_ref = _fixed_reference(self.trajectory)
-        self._jerk = getattr(self.trajectory, "jerk", None)
+        self.reference = LoopReference(self.trajectory, self.ff_lead_s, self.params,
+                                       self.model, self.replanner)
+        self._sample = self.reference.sample
+        self._hold_ref = self.reference.fixed
+        # the kick recovery hears the reference of every tick, a Hold's only once: it is the
+        # same at every time, so telling it again changes nothing
+        self._tell_reference = True
         if self.recovery is not None:
             self.recovery.reset()
         self.replanner.reset()
-        self._end = _move_end(self.trajectory)
 
     def set_gains(self, kp=None, ki=None, kd=None, setpoint_weight=None) -> None:
         """Change PID gains (physical units), bumplessly."""
@@ -314,166 +306,164 @@ class ControlLoop:
             What to send (None: nothing, the link is not up).
         record : TelemetryRecord
         """
+        # the whole tick in this one try (no further call layer per tick)
         try:
-            return self._step(now, frame)
-        except Exception as exc:  # pragma: no cover - last resort, tests assert it never fires
-            self.last_error = f"{type(exc).__name__}: {exc}"
-            try:
-                t = now if now - now == 0.0 else (self._last_now or 0.0)
-                self.fault(t, f"internal error: {self.last_error}")
-            except Exception:
-                sup = self.supervisor
-                sup.state, sup.state_name, sup.reason = _S_FAULT, _S_FAULT.name, "internal error"
-            n = _NAN
-            return _LEVEL_CMD, TelemetryRecord(n, self.supervisor.state_name, False, n, n, n, n,
-                                               n, n, n, n, 0.0, 0.0, n, n, n, n, n, n, n, n,
-                                               -1, -1)
-
-    def _step(self, now: float, frame):
-        self.ticks += 1
-        last = self._last_now
-        if now - now == 0.0:                       # finite
-            dt = now - last if last is not None else 0.0
-            if not dt > 0.0:
+            self.ticks += 1
+            last = self._last_now
+            if now - now == 0.0:                       # finite
+                dt = now - last if last is not None else 0.0
+                if not dt > 0.0:
+                    dt = 0.0
+                self._last_now = now
+            else:
                 dt = 0.0
-            self._last_now = now
-        else:
-            dt = 0.0
-            now = last if last is not None else 0.0   # a NaN clock reading: hold still
-        sup = self.supervisor
-        state = sup.state
-        if state is _S_DISC or state is _S_HAND:
-            return None, self._record(now, False, _NAN, _NAN, None)
-        if state is _S_FAULT:
-            self.controller.reset(0.0, 0.0)
-            return _LEVEL_CMD, self._record(now, False, 0.0, 0.0, None)
+                now = last if last is not None else 0.0   # a NaN clock reading: hold still
+            sup = self.supervisor
+            state = sup.state
+            if state is _S_DISC or state is _S_HAND:
+                return None, self._record(now, False, _NAN, _NAN)
+            if state is _S_FAULT:
+                self.controller.reset(0.0, 0.0)
+                return _LEVEL_CMD, self._record(now, False, 0.0, 0.0)
 
-        est = self.estimator
-        if self._remap and frame is not None:
-            frame = _in_plate_axes(self.sensor_axes, frame)
-        status = est.process(now, frame)
-        present = status in _BALL_SEEN
-        ctl = self.controller
-        track = est.track
-        if state is _S_BAL:
-            if track.lost:
-                reason = f"ball lost: {track.lost_reason}"
-                est.reset(reason)
-                ctl.reset()
-                sup.to(now, _S_LOST, reason)
-                state = _S_LOST
-        elif state is _S_LEVEL:
-            if track.lost:
-                est.reset(track.lost_reason)
-            elif est.acquired:
-                ctl.reset()         # integral from 0; output continues from the last angle
-                sup.to(now, _S_BAL, f"ball acquired ({ACQUIRE_FRAMES} consistent frames)")
-                state = _S_BAL
-        else:  # BALL_LOST
-            if track.lost:
-                est.reset(track.lost_reason)
-            elif est.initialized:
-                sup.to(now, _S_LEVEL, "ball seen again")
-                state = _S_LEVEL
-
-        pred = None
-        moving = False
-        if state is _S_BAL:
-            if status is _ACCEPTED and self.recovery is not None:
-                # a kick corrects the estimator's velocity before the prediction
-                self.recovery.observe(est, est.t_filter, est.z_x, est.z_y)
-            pred = est.predict_ahead(now)
-            sample = self._sample
-            # (the estimator's actuator delay: it moves if the dead time is learnt online)
-            t_ref = now - self.t0 + est.actuator_delay_s
-            fixed = self._hold_ref
-            rx, ry, rvx, rvy, ax, ay = fixed if fixed is not None else sample(t_ref)
-            if not self._is_hold:
-                t_ff = t_ref + self.ff_lead_s
-                fx, fy, _fvx, _fvy, ax, ay = sample(t_ff)
-                if self._jerk is not None:
-                    # the plate turns along the reference: ask for what the rotation takes
-                    # away, through the exact (large-angle) inverse (model.feedforward_accel)
-                    jx, jy = self._jerk(t_ff)
-                    ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
-                if self._end is not None:
-                    # a move the ball does not follow is re-planned from the ball, slower
-                    over = self.replanner.command(t_ref, self.ff_lead_s, pred,
-                                                  (rx, ry, rvx, rvy, ax, ay), self._end,
-                                                  (ctl.pid_x.p + ctl.pid_x.d,
-                                                   ctl.pid_y.p + ctl.pid_y.d))
-                    if over is not None:
-                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
-                        ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
-                                                   self.model)
-            moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
-            rec = self.recovery
-            if rec is not None:
-                # (a kick is braced for only on a reference that has rested a while)
-                rec.reference(t_ref, rx, ry, moving)
-                if rec.active:
-                    # a kicked ball's brace or return move (recovery.py); a return starts
-                    # from the acceleration last commanded, phi / alpha
-                    a = self.model.alpha
-                    over = rec.command(t_ref, self.ff_lead_s, pred, (rx, ry, rvx, rvy, ax, ay),
-                                       (ctl.phi_x / a, ctl.phi_y / a))
-                    if over is not None:
-                        rx, ry, rvx, rvy, ax, ay, jx, jy = over
-                        if jx != 0.0 or jy != 0.0:
-                            ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
-                                                       self.model)
-            # the controller cancels the acceleration the model misses (estimator.bias)
-            b = est.bias
-            if b.enabled:
-                ax, ay = ax - b.x, ay - b.y
-            phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
-            if self._deadband_on:
-                # what the servo takes: while the reference moves, its target centred on the
-                # wanted angle (deadband.py)
-                phx, phy = self.deadband.command(phx, phy, ctl.phi_max, moving)
-        else:
-            self.deadband.reset()
-            phx, phy = ctl.level(dt)
-            if self.recovery is not None:
-                self.recovery.reset()
-        if state is _S_BAL and INTEGRAL_AS_LEVEL:
-            # the integral trims what the believed level pose misses: the plate's true level
-            # is (about) where the integral has put it, so the estimator's servo model is told
-            # the command less the integral's share -- its model of the tilt stays right
-            a = self.model.alpha
-            est.command(now, phx - a * ctl.pid_x.i, phy - a * ctl.pid_y.i)
-        else:
-            est.command(now, phx, phy)
-        # the servo train's play and, at rest, its deadband (actuator.py; while the reference
-        # moves the deadband compensator has it); the estimator has the plate's angle
-        servo = self.output.command(now, phx, phy, ctl.phi_max, state is _S_BAL and not moving)
-        return servo, self._record(now, present, phx, phy, pred)
-
-    def _record(self, now: float, present: bool, phx: float, phy: float, pred) -> TelemetryRecord:
-        est = self.estimator
-        tr = est.track
-        if est.initialized:
-            # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
-            kx, ky, pm = est.kx, est.ky, est.process_model
-            xe, vxe = kx.pos - pm.ox, kx.vel - pm.oxd
-            ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
-        else:
-            xe = vxe = ye = vye = _NAN
-        try:
-            r = self._hold_ref
-            if r is None:
-                r = self._sample(now - self.t0)
-            xr, yr = r[0], r[1]
-        except Exception:  # pragma: no cover - a broken user trajectory must not stop telemetry
-            xr = yr = _NAN
-        if pred is not None:
+            est = self.estimator
+            if self._remap and frame is not None:
+                frame = _in_plate_axes(self.sensor_axes, frame)
+            status = est.process(now, frame)
             ctl = self.controller
+            track = est.track
+            if state is _S_BAL:
+                if track.lost:
+                    reason = f"ball lost: {track.lost_reason}"
+                    est.reset(reason)
+                    ctl.reset()
+                    sup.to(now, _S_LOST, reason)
+                    state = _S_LOST
+            elif state is _S_LEVEL:
+                if track.lost:
+                    est.reset(track.lost_reason)
+                elif est.acquired:
+                    ctl.reset()     # integral from 0; output continues from the last angle
+                    sup.to(now, _S_BAL, f"ball acquired ({ACQUIRE_FRAMES} consistent frames)")
+                    state = _S_BAL
+            else:  # BALL_LOST
+                if track.lost:
+                    est.reset(track.lost_reason)
+                elif est.initialized:
+                    sup.to(now, _S_LEVEL, "ball seen again")
+                    state = _S_LEVEL
+
+            rec = self.recovery
+            if state is _S_BAL:
+                if status is _ACCEPTED and rec is not None:
+                    # a kick corrects the estimator's velocity before the prediction
+                    rec.observe(est, est.t_filter, est.z_x, est.z_y)
+                pred = est.predict_ahead(now)
+                # (the estimator's actuator delay: it moves if the dead time is learnt online)
+                t_ref = now - self.t0 + est.actuator_delay_s
+                fixed = self._hold_ref
+                if fixed is not None:
+                    rx, ry, rvx, rvy, ax, ay = fixed      # a Hold: the same, at rest, always
+                    moving = False
+                else:
+                    rx, ry, rvx, rvy, ax, ay = self.reference.at(
+                        t_ref, pred, (ctl.pid_x.p + ctl.pid_x.d, ctl.pid_y.p + ctl.pid_y.d))
+                    moving = not (rvx == 0.0 and rvy == 0.0 and ax == 0.0 and ay == 0.0)
+                if rec is not None:
+                    if self._tell_reference:
+                        # (a kick is braced for only on a reference that has rested a while)
+                        rec.reference(t_ref, rx, ry, moving)
+                        self._tell_reference = fixed is None
+                    if rec.busy:
+                        # a kicked ball's brace or return move (recovery.py); a return starts
+                        # from the acceleration last commanded, phi / alpha
+                        a = self.model.alpha
+                        over = rec.command(t_ref, self.ff_lead_s, pred,
+                                           (rx, ry, rvx, rvy, ax, ay),
+                                           (ctl.phi_x / a, ctl.phi_y / a))
+                        if over is not None:
+                            rx, ry, rvx, rvy, ax, ay, jx, jy = over
+                            if jx != 0.0 or jy != 0.0:
+                                ax, ay = feedforward_accel(rx, ry, ax, ay, jx, jy, self.params,
+                                                           self.model)
+                # the controller cancels the acceleration the model misses (estimator.bias)
+                b = est.bias
+                if b.enabled:
+                    ax, ay = ax - b.x, ay - b.y
+                phx, phy = ctl.update_values(dt, rx, ry, rvx, rvy, ax, ay, pred)
+                if self._deadband_on:
+                    # what the servo takes: while the reference moves, its target centred on
+                    # the wanted angle; at rest the commands pass, followed (deadband.py)
+                    if moving:
+                        phx, phy = self.deadband.command(phx, phy, ctl.phi_max)
+                    else:
+                        self.deadband.follow(phx, phy)
+                at_rest = not moving
+            else:
+                pred = None
+                at_rest = False
+                self.deadband.reset()
+                phx, phy = ctl.level(dt)
+                if rec is not None:
+                    rec.reset()
+            if INTEGRAL_AS_LEVEL and state is _S_BAL:
+                # the integral trims what the believed level pose misses: the plate's true
+                # level is (about) where the integral has put it, so the estimator's servo
+                # model is told the command less the integral's share -- its model of the
+                # tilt stays right
+                a = self.model.alpha
+                est.command(now, phx - a * ctl.pid_x.i, phy - a * ctl.pid_y.i)
+            else:
+                est.command(now, phx, phy)
+            # the servo train's play and, balanced at rest, its deadband (actuator.py; while the
+            # reference moves the deadband compensator has it); the estimator has the angle
+            servo = self.output.command(now, phx, phy, ctl.phi_max, at_rest)
+            if pred is None:                # LEVEL, BALL_LOST
+                return servo, _record_without_control(est, now, sup.state_name,
+                                                      status in _BALL_SEEN,
+                                                      self.reference.position(now - self.t0),
+                                                      phx, phy)
+            # the balancing tick's record (_record_without_control with the controller's
+            # terms, inlined: per tick)
+            if est.initialized:
+                # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
+                kx, ky, pm = est.kx, est.ky, est.process_model
+                xe, vxe = kx.pos - pm.ox, kx.vel - pm.oxd
+                ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
+            else:
+                xe = vxe = ye = vye = _NAN
+            r = self._hold_ref
+            if r is not None:
+                xr = r[0]
+                yr = r[1]
+            else:
+                xr, yr = self.reference.position(now - self.t0)
+            tr = est.track
             px, py = ctl.pid_x, ctl.pid_y
-            return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
-                                   xe, ye, vxe, vye, xr, yr, phx, phy,
-                                   px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
-                                   tr.outliers, tr.missing, pred[0], pred[2])
+            record = _new(TelemetryRecord)
+            _init_record(record, now, sup.state_name, status in _BALL_SEEN, est.z_x, est.z_y,
+                         xe, ye, vxe, vye, xr, yr, phx, phy,
+                         px.p, px.i, px.d, px.ff, py.p, py.i, py.d, py.ff,
+                         tr.outliers, tr.missing, pred[0], pred[2])
+            return servo, record
+        except Exception as exc:  # pragma: no cover - last resort, tests assert it never fires
+            return self._internal_error(now, exc)
+
+    def _internal_error(self, now: float, exc: Exception):
+        """The last resort: latch FAULT, command ``Level()``."""
+        self.last_error = f"{type(exc).__name__}: {exc}"
+        try:
+            t = now if now - now == 0.0 else (self._last_now or 0.0)
+            self.fault(t, f"internal error: {self.last_error}")
+        except Exception:
+            sup = self.supervisor
+            sup.state, sup.state_name, sup.reason = _S_FAULT, _S_FAULT.name, "internal error"
         n = _NAN
-        return TelemetryRecord(now, self.supervisor.state_name, present, est.z_x, est.z_y,
-                               xe, ye, vxe, vye, xr, yr, phx, phy, n, n, n, n, n, n, n, n,
-                               tr.outliers, tr.missing, n, n)
+        return _LEVEL_CMD, TelemetryRecord(n, self.supervisor.state_name, False, n, n, n, n,
+                                           n, n, n, n, 0.0, 0.0, n, n, n, n, n, n, n, n,
+                                           -1, -1)
+
+    def _record(self, now: float, present: bool, phx: float, phy: float) -> TelemetryRecord:
+        # a tick the estimator did not run (no link, FAULT); the balancing tick builds its own
+        return _record_without_control(self.estimator, now, self.supervisor.state_name, present,
+                                       self.reference.position(now - self.t0), phx, phy)
