@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench bench-all robustness tradeoff soak lint clean venv firmware-test firmware-lib firmware-avr firmware-simavr
+.PHONY: demo test test-slow bench bench-all bench-ab robustness tradeoff soak lint clean venv firmware-test firmware-lib firmware-avr firmware-simavr
 
 venv: $(STAMP)
 
@@ -33,6 +33,11 @@ bench: $(STAMP)
 # every detailed benchmark (codec, link, loop, simulator physics, closed-loop targets)
 bench-all: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# the loop's cost per tick against an older commit (OLD, default 3bc0377), alternated rounds
+OLD ?= 3bc0377
+bench-ab: $(STAMP)
+	$(PY) benchmarks/loop_ab.py --old $(OLD)
 
 # the README's robustness table: the daemon on rigs that differ from its config (lock-step)
 robustness: $(STAMP)
