@@ -207,9 +207,12 @@ class BallEstimator:
         if not (now - now == 0.0 and phi_x - phi_x == 0.0 and phi_y - phi_y == 0.0):   # finite
             return
         off = self.clock.offset_s
-        # no sensor time yet: nothing to schedule against; assume the servo got there
-        self.process_model.command(None if off is None else now + off + self.actuator_delay_s,
-                                   phi_x, phi_y)
+        if off is None:
+            # no sensor time yet: nothing to schedule against; assume the servo got there
+            self.process_model.command(None, phi_x, phi_y)
+        elif self.servo.plan(now + off + self.actuator_delay_s, phi_x, phi_y):
+            # process_model.command, inlined (per tick): in effect at once, new offsets
+            self.process_model.refresh()
 
     # ------------------------------------------------------------------ frames
     def process(self, now: float, frame) -> FrameStatus:
@@ -229,7 +232,6 @@ class BallEstimator:
             return _NONE
         # ---- sensor timeline
         clock = self.clock
-        first = clock.offset_s is None
         got = clock.receive(now, frame)
         if got is None:
             return self._missing("unreadable frame")
@@ -241,9 +243,10 @@ class BallEstimator:
             self.z_x = self.z_y = math.nan
             return _LATE
         if clock.restarted:             # first frame, or the host clock stepped
-            self.process_model.clock_restarted(t_new, first)
+            self.process_model.clock_restarted(t_new, clock.first)
         # scans missing from the timeline: int(g) - 1 of them, int() only when there are some
-        g = (t_new - clock.prev_t_s) / self.scan_period_s + 0.5
+        period = self.scan_period_s
+        g = (t_new - clock.prev_t_s) / period + 0.5
         if g >= 2.0:
             track.gap(int(g) - 1)
         usable = present and zx - zx == 0.0 and zy - zy == 0.0
@@ -251,7 +254,8 @@ class BallEstimator:
         if usable and observe is not None and observe(zx, zy):
             # a new noise figure: R and the cell follow it
             self.R = self.learners.retune(self.kx, self.ky, self.measurement)
-        if self.initialized and t_new - self.t_filter > MAX_GAP_S:
+        since_s = t_new - self.t_filter          # since the filter's last frame
+        if self.initialized and since_s > MAX_GAP_S:
             # too long without a frame to trust the prediction: start afresh (or wait)
             self.initialized = False
             track.consistent_frames = 0
@@ -264,7 +268,6 @@ class BallEstimator:
             self.status = _INITIALIZED
             return _INITIALIZED
         # ---- predict across missing scans one at a time, then to this frame
-        period = self.scan_period_s
         while t_new - self.t_filter > 1.5 * period:
             self._predict(self.t_filter + period)
             self.filters.skip()
@@ -380,13 +383,14 @@ class BallEstimator:
             pm.advance(t)
         kx, ky = self.kx, self.ky
         pr = self.predictor
-        b = self.bias
-        if b.enabled:
-            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                              kx.vel - pm.oxd, ky.vel - pm.oyd, b.x, b.y)
+        # friction at the filter's state, through the process model, which keeps it for the
+        # next predict step (it starts from this state)
+        fx, fy = pm.friction(kx.vel, ky.vel)
+        b = self._bias_on                       # None: the bias observer is off
+        if b is not None:
+            ball = pr.across(t, now + off + self.actuator_delay_s, kx, ky, fx, fy, b.x, b.y)
         else:
-            ball = pr.predict(t, now + off + self.actuator_delay_s, kx, ky,
-                              kx.vel - pm.oxd, ky.vel - pm.oyd)
+            ball = pr.across(t, now + off + self.actuator_delay_s, kx, ky, fx, fy)
         self.predicted_xi = pr.xi
         return ball
 
