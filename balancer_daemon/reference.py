@@ -71,7 +71,7 @@ class LoopReference:
     """
 
     __slots__ = ("trajectory", "fixed", "ff_lead_s", "params", "model", "replanner",
-                 "sample", "_is_hold", "_jerk", "_end")
+                 "sample", "_is_hold", "_jerk", "_ahead", "_end")
 
     def __init__(self, trajectory, ff_lead_s: float, params, model, replanner):
         self.trajectory = trajectory
@@ -82,6 +82,8 @@ class LoopReference:
         # (a Hold's subclass: sampled per tick, but at rest: no feedforward to read later)
         self._is_hold = isinstance(trajectory, Hold)
         self._jerk = getattr(trajectory, "jerk", None)
+        # ``ahead(t) -> (x, y, ax, ay, jx, jy)``, where a trajectory offers it (a Circle)
+        self._ahead = getattr(trajectory, "ahead", None) if self._jerk is not None else None
         self._end = move_end(trajectory)
 
     def at(self, t_ref: float, pred, feedback) -> tuple:
@@ -102,12 +104,18 @@ class LoopReference:
         if self._is_hold:
             return rx, ry, rvx, rvy, ax, ay
         t_ff = t_ref + self.ff_lead_s
-        fx, fy, _fvx, _fvy, ax, ay = sample(t_ff)
-        if self._jerk is not None:
-            # the plate turns along the reference: ask for what the rotation takes away,
-            # through the exact (large-angle) inverse (model.feedforward_accel)
-            jx, jy = self._jerk(t_ff)
+        ahead = self._ahead
+        if ahead is not None:
+            # (position, acceleration and jerk in one call: a Circle's ``ahead``)
+            fx, fy, ax, ay, jx, jy = ahead(t_ff)
             ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
+        else:
+            fx, fy, _fvx, _fvy, ax, ay = sample(t_ff)
+            if self._jerk is not None:
+                # the plate turns along the reference: ask for what the rotation takes
+                # away, through the exact (large-angle) inverse (model.feedforward_accel)
+                jx, jy = self._jerk(t_ff)
+                ax, ay = feedforward_accel(fx, fy, ax, ay, jx, jy, self.params, self.model)
         if self._end is not None:
             # a move the ball does not follow is re-planned from the ball, slower
             over = self.replanner.command(t_ref, self.ff_lead_s, pred,

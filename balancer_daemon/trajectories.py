@@ -320,6 +320,15 @@ class Circle(Trajectory):
         # jerk = R w^3 (sin wt, -cos wt)
         return (rw3 * _sin(th), -rw3 * _cos(th))
 
+    def ahead(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """``(x, y, ax, ay, jx, jy)`` at ``t``: :meth:`sample`'s position and acceleration and
+        :meth:`jerk` from one ``cos``/``sin`` (what the loop's feedforward reads each tick,
+        :class:`~.reference.LoopReference`; the same floats as the two calls)."""
+        th = self._w * (t if 0.0 < t < _INF else 0.0)
+        c, s = _cos(th), _sin(th)
+        r, rw2, rw3 = self.radius_m, self._rw2, self._rw3
+        return (self.cx + r * c, self.cy + r * s, -rw2 * c, -rw2 * s, rw3 * s, -rw3 * c)
+
     def __repr__(self) -> str:
         return f"Circle({self.radius_m!r}, {self.period_s!r}, cx={self.cx!r}, cy={self.cy!r})"
 

@@ -310,3 +310,10 @@ def test_a_diagonal_move_keeps_room_for_the_cross_rotation_term(cfg):
         assert A_long + both <= budget * (1 + 1e-12)
     assert lim.accel_m_s2 + fling <= budget + lim.cross_accel_m_s2 * (1 + 1e-12)
     assert Move(0.0, 0.0, 0.0, 0.03, 0.0, lim).px.peak_accel_m_s2() == pytest.approx(lim.accel_m_s2)
+
+
+def test_circle_ahead_is_sample_and_jerk_in_one_call():
+    c = Circle(0.02, 3.0, cx=0.001, cy=-0.002)
+    for t in (-1.0, 0.0, 0.37, 1.5, 2.99, 10.0, math.nan):
+        x, y, _vx, _vy, ax, ay = c.sample(t)
+        assert c.ahead(t) == (x, y, ax, ay) + c.jerk(t)
