@@ -225,6 +225,7 @@ class KickRecovery:
         self.kicks = self.braces = self.returns = 0
         self.t_moved = -math.inf
         self.t_last, self.gap = -math.inf, False
+        self._gap_s = 1.5 * self.scan_s        # a longer wait between readings is a gap
         self.ref_x = self.ref_y = math.nan
 
     @classmethod
@@ -270,7 +271,7 @@ class KickRecovery:
         """An accepted reading ``(zx, zy)`` (m) scanned at sensor time ``t_s``; ``est`` is
         the estimator (its velocity is corrected on a kick)."""
         # readings missing just before: a crossing's time is not known to half a scan
-        self.gap, self.t_last = t_s - self.t_last > 1.5 * self.scan_s, t_s
+        self.gap, self.t_last = t_s - self.t_last > self._gap_s, t_s
         if zx == self._cx.z and zy == self._cy.z and not self._waiting:
             return              # nothing crossed and nothing waits on time: most frames
         s = est.state
