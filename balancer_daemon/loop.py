@@ -108,6 +108,9 @@ class TelemetryRecord:
 
 _new = object.__new__
 _init_record = TelemetryRecord.__init__
+_set_t, _set_x, _set_y, _set_present, _set_beams, _set_seq = (
+    getattr(Ball, f).__set__ for f in ("sensor_time_us", "x_m", "y_m", "ball_present",
+                                       "beam_count", "seq"))
 
 #: Tell the estimator the command less the integral term (the integral as the level-offset
 #: estimate), so an undeclared level offset does not bias the estimator's tilt model.  Off:
@@ -138,7 +141,16 @@ def _in_plate_axes(axes, frame):
         x, y = sensor_to_plate(axes, float(frame.x_m), float(frame.y_m))
     except (TypeError, ValueError, AttributeError):
         return frame             # unreadable: the estimator counts it as missing
-    return Ball(frame.sensor_time_us, x, y, frame.ball_present, frame.beam_count, frame.seq)
+    # Ball(frame.sensor_time_us, x, y, ...), its slots set directly: the frozen dataclass's
+    # __init__ goes through object.__setattr__ per field, twice the time (every frame)
+    b = _new(Ball)
+    _set_t(b, frame.sensor_time_us)
+    _set_x(b, x)
+    _set_y(b, y)
+    _set_present(b, frame.ball_present)
+    _set_beams(b, frame.beam_count)
+    _set_seq(b, frame.seq)
+    return b
 
 
 def _record_without_control(est, now: float, state_name: str, present: bool, ref_xy,

@@ -482,3 +482,16 @@ def test_the_believed_sensor_axes_are_undone(cfg, period, axes):
     for k in range(8):
         loop.step(k * period, Ball(int(k * scan_s(cfg) * 1e6), a, b, True, 16))
     assert (loop.estimator.z_x, loop.estimator.z_y) == pytest.approx((0.010, -0.020))
+
+
+def test_a_frame_in_the_plate_axes_is_the_ball_the_constructor_builds():
+    from balancer_daemon.loop import _in_plate_axes
+    from balancer_daemon.model import parse_axes, sensor_to_plate
+
+    axes = parse_axes("y,-x")
+    frame = Ball(123456, 0.004, -0.007, True, 9, 17)
+    out = _in_plate_axes(axes, frame)
+    x, y = sensor_to_plate(axes, 0.004, -0.007)
+    assert out == Ball(123456, x, y, True, 9, 17) and hash(out) == hash(Ball(123456, x, y, True, 9, 17))
+    assert (out.sensor_time_us, out.ball_present, out.beam_count, out.seq) == (123456, True, 9, 17)
+    assert _in_plate_axes(axes, "garbage") == "garbage"          # unreadable: passed on
