@@ -8,6 +8,8 @@ r"""The sensor's clock: unwrapped frame timestamps and the host/firmware offset.
   ``sensor_time + latency - now`` seen is the best offset; it decays by
   :data:`CLOCK_DRIFT_PPM` to follow crystal drift.  An arrival much earlier than the offset
   allows (:data:`CLOCK_RESYNC_S`) is a clock step: the offset restarts from it.
+* :meth:`SensorClock.receive` also reads the frame's fields (a frame that cannot be read as
+  numbers is refused, never raised on): one call per frame on the per-tick path.
 
 Units: s (µs for the raw u32).
 """
