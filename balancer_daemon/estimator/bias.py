@@ -67,9 +67,11 @@ class _AxisLearner:
         if not (self._neg_speed < v < self.still_speed and dv - dv == 0.0):
             self.forget_pending()               # moving (or non-finite): start again
             return b
-        self.still += 1
-        if self.still <= self.still_updates:
-            return b
+        still = self.still
+        if still <= self.still_updates:         # not still long enough yet: count on
+            self.still = still = still + 1      # (beyond, the count has done its job)
+            if still <= self.still_updates:
+                return b
         # queue dv; the correction that has now waited long enough (or 0) counts
         m = self.n_confirm
         if m == 0:
