@@ -35,3 +35,19 @@ def test_a_noise_figure_retunes_the_filters_the_cell_and_the_delay_learner(cfg):
     half, soft = cell_for_noise(pitch, 0.0, 0.0004)
     assert cell.half_width_m == half and cell.noise_var == pytest.approx(soft)
     assert cell.half_width_m > 0.5 * pitch and math.isfinite(cell.noise_var)
+
+
+def test_the_delay_learner_takes_an_update_and_says_what_it_applies(cfg):
+    """delay_updated is DeadTimeObserver.updated with the axes the strategy used."""
+    lr, ref = learners(cfg, dead_time_adapt=True), learners(cfg, dead_time_adapt=True)
+    kx, ky = AxisKalman(1e-6), AxisKalman(1e-6)
+    kx.initialize(0.0, 0.05, 1e-6, 1e-3)
+    for k in range(200):
+        for d in (lr.delay, ref.delay):
+            d.predicted(0.005, 0.02 * math.sin(0.1 * k), 0.0, 0.05, 0.0)
+        y = 2e-4 * math.cos(0.1 * k)
+        ref.delay.updated(kx, ky, y, 0.0, True, False, True)
+        got = lr.delay_updated(kx, ky, y, 0.0, ((0.0, 1e-6), None), True)
+        assert got == ref.delay.applied == lr.delay.applied
+        assert (lr.delay.d, lr.delay.updates) == (ref.delay.d, ref.delay.updates)
+    assert lr.delay.updates > 0 and lr.delay.d != 0.0

@@ -57,7 +57,7 @@ from .filters import FilterPair
 from .kalman import measurement_variance
 from .learners import OnlineLearners
 from .maneuver import MANEUVER_AGE_S, MANEUVER_SIGMA, maneuver_noise
-from .measurement import MEASUREMENT_MODEL, make_measurement_model
+from .measurement import measurement_from_config
 from .plate_rate import PLATE_RATE_WINDOW_S
 from .predictor import DeadTimePredictor
 from .process_model import ProcessModel
@@ -105,7 +105,7 @@ class BallEstimator:
     ----------
     kx, ky : AxisKalman
         The per-axis filters (state at the last measurement's sensor time).
-    clock, servo, process_model, measurement, track, predictor
+    clock, servo, process_model, measurement, track, predictor, learners
         The parts (see the module doc); ``measurement_model`` is the strategy's name.
     R, accel_var : float
         Measurement variance (m^2) and process noise variance ((m/s^2)^2).
@@ -141,10 +141,7 @@ class BallEstimator:
             p, self.model, tm.servo_tau_s, rolling=ROLLING_GEOMETRY,
             plate_rate=bool(getattr(est, "plate_rate_model", True)))
         self.servo, self.rolling = pm.servo, pm.rolling
-        # the cell of a reading, widened by any extra sensor noise (2 sigma)
-        self.measurement = make_measurement_model(
-            str(getattr(est, "measurement_model", MEASUREMENT_MODEL)), self.R,
-            0.5 * sen.pitch_m + 2.0 * est.measurement_std_m)
+        self.measurement = measurement_from_config(cfg, self.R)   # (the strategy, its cell)
         self.track = TrackPolicy.from_config(cfg)
         self.clock = SensorClock(tm.latency_s)
         self.predictor = DeadTimePredictor(self.servo, self.model, self.rolling, MAX_GAP_S)
@@ -304,13 +301,11 @@ class BallEstimator:
             self._start(now, t_new, zx, zy, 0.0, 0.0, INITIAL_VELOCITY_STD_M_S ** 2)
             self.status = _INITIALIZED
             return _INITIALIZED
-        dl = self.delay
-        if dl is not None:
+        if self.delay is not None:
             # learn from a tracked ball's innovations, not from a manoeuvre's
-            mx, my = used
-            dl.updated(kx, ky, yx, yy, mx is not None, my is not None,
-                       track.consistent_frames > ACQUIRE_FRAMES and dx2 <= k2 and dy2 <= k2)
-            self.actuator_delay_s = self.timing.actuator_delay_s + dl.applied
+            calm = track.consistent_frames > ACQUIRE_FRAMES and dx2 <= k2 and dy2 <= k2
+            self.actuator_delay_s = (self.timing.actuator_delay_s
+                                     + self.learners.delay_updated(kx, ky, yx, yy, used, calm))
         b = self._bias_on                       # None: the bias observer is off
         if b is not None and track.consistent_frames > ACQUIRE_FRAMES:
             b.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)

@@ -70,6 +70,16 @@ class OnlineLearners:
                    DeadTimeObserver.from_config(cfg, alpha, actuator_delay_s, R),
                    cfg.sensor.pitch_m)
 
+    def delay_updated(self, kx, ky, yx: float, yy: float, used: tuple, calm: bool) -> float:
+        """The dead-time learner (not None) takes in an update of ``kx``, ``ky``: the
+        innovations ``yx``, ``yy`` (m), the per-axis ``(z, R)`` or None the strategy ``used``,
+        ``calm`` (a tracked ball, no manoeuvre: it may learn).  Returns the dead time it
+        applies beyond the believed one (s)."""
+        mx, my = used
+        dl = self.delay
+        dl.updated(kx, ky, yx, yy, mx is not None, my is not None, calm)
+        return dl.applied
+
     def retune(self, kx, ky, measurement) -> float:
         """Use the noise learner's :attr:`~.noise.LatticeNoise.std_m` (m) as the noise beyond
         quantisation from now on: the variance ``R`` (m^2, returned: the estimator's gate and

@@ -20,7 +20,8 @@ from __future__ import annotations
 import math
 
 __all__ = ["MeasurementModel", "CellMeasurement", "GaussianMeasurement", "MEASUREMENT_MODELS",
-           "MEASUREMENT_MODEL", "make_measurement_model", "cell_pseudo_measurement", "soft_cell_pseudo_measurement",
+           "MEASUREMENT_MODEL", "make_measurement_model", "measurement_from_config",
+           "cell_pseudo_measurement", "soft_cell_pseudo_measurement",
            "truncated_normal_moments", "steady_state_gain"]
 
 #: The measurement model used when the config does not name one.
@@ -198,6 +199,15 @@ class CellMeasurement(MeasurementModel):
 #: name (``estimator.measurement_model``) -> strategy class.
 MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
     cls.name: cls for cls in (CellMeasurement, GaussianMeasurement)}
+
+
+def measurement_from_config(cfg, R: float) -> MeasurementModel:
+    """The strategy ``estimator.measurement_model`` names, with the measurement variance ``R``
+    (m^2) and the cell of a reading: half a pitch, widened by two standard deviations of the
+    declared extra noise (``estimator.measurement_std_m``)."""
+    est = cfg.estimator
+    return make_measurement_model(str(getattr(est, "measurement_model", MEASUREMENT_MODEL)), R,
+                                  0.5 * cfg.sensor.pitch_m + 2.0 * est.measurement_std_m)
 
 
 def make_measurement_model(name: str, R: float, half_width_m: float) -> MeasurementModel:
