@@ -54,9 +54,10 @@ class PlateRateModel:
         edge = t - self.window_s - 1e-9
         # (the newest entry, just appended, is never older than the edge, window_s >= 0:
         # the loop stops at it at the latest, no len() check needed)
-        while hist[0][0] < edge:
-            hist.popleft()
         t0, qx, qy = hist[0]
+        while t0 < edge:
+            hist.popleft()
+            t0, qx, qy = hist[0]
         span = t - t0
         if not span > 0.0:
             return 0.0, 0.0
