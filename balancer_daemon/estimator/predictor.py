@@ -90,7 +90,11 @@ class DeadTimePredictor:
         # f = friction / alpha - bias: everything but the servo angle, as a deceleration
         fx = fx * ainv - bias_x
         fy = fy * ainv - bias_y
-        x, vx, y, vy = kx.pos, kx.vel, ky.pos, ky.vel
+        # (one name a line: four targets at once build and unpack a tuple)
+        x = kx.pos
+        vx = kx.vel
+        y = ky.pos
+        vy = ky.vel
         if T > 0.0:
             i1x, i1y, i2x, i2y, px, py, cx, cy = self.servo.integrate(t0, t1)
             hh = 0.5 * T * T

@@ -108,7 +108,10 @@ class ProcessModel:
         # (a velocity with a zero component is not kept: the sign of that zero, which the
         # key's == does not see, is the sign of the friction's)
         if vx * vy != 0.0:
-            self._fvx, self._fvy, self._ffx, self._ffy = vx, vy, fx, fy
+            self._fvx = vx
+            self._fvy = vy
+            self._ffx = fx
+            self._ffy = fy
         else:
             self._fvx = math.nan
         return fx, fy

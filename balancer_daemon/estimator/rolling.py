@@ -49,7 +49,11 @@ class RollingGeometry:
             # r_ball * model.linkage_tilts(px, (cx - px) / tau, py, (cy - py) / tau, r_p, d),
             # its formula written out: this runs twice a tick and the call cost more than
             # the formula (a test holds the two equal to the last bit)
-            r_p, d, rpd, dd, rr = self.r_p, self.d, self._rpd, self._dd, self._rr
+            r_p = self.r_p
+            d = self.d
+            rpd = self._rpd
+            dd = self._dd
+            rr = self._rr
             return (rb * atan(r_p * px / d), rb * (rpd * ((cx - px) / tau) / (dd + rr * px * px)),
                     rb * atan(r_p * py / d), rb * (rpd * ((cy - py) / tau) / (dd + rr * py * py)))
         thx, thdx, thy, thdy = linkage_tilts(px, 0.0, py, 0.0, self.r_p, self.d)

@@ -98,7 +98,11 @@ class ServoCommandModel:
             ``i2 = int_t0^t1 (t1 - s) phi(s) ds`` (rad s^2), and the angle and command in
             effect at ``t1``.
         """
-        px, py, cx, cy = self.px, self.py, self.cx, self.cy
+        # (one name a line: four targets at once build and unpack a tuple)
+        px = self.px
+        py = self.py
+        cx = self.cx
+        cy = self.cy
         if not t1 > t0:
             return 0.0, 0.0, 0.0, 0.0, px, py, cx, cy
         tau = self.tau_s
@@ -179,7 +183,11 @@ class ServoCommandModel:
             return self.px, self.py
         tau = self.tau_s
         sched = self._sched
-        px, py, cx, cy = self.px, self.py, self.cx, self.cy
+        # (one name a line: four targets at once build and unpack a tuple)
+        px = self.px
+        py = self.py
+        cx = self.cx
+        cy = self.cy
         i1x = i1y = 0.0
         if tau > 0.0:
             ntau = -tau
@@ -217,6 +225,9 @@ class ServoCommandModel:
             i1x += cx * h
             i1y += cy * h
             px, py = cx, cy
-        self.px, self.py, self.cx, self.cy = px, py, cx, cy
+        self.px = px
+        self.py = py
+        self.cx = cx
+        self.cy = cy
         self.t = t1
         return i1x / T, i1y / T
