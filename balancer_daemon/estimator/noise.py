@@ -106,7 +106,7 @@ class LatticeNoise:
     """
 
     __slots__ = ("period_T", "declared", "max_std", "_alpha", "_beta", "_k", "_c", "_s", "_w",
-                 "std_m", "noise_m", "readings")
+                 "std_m", "noise_m", "_taken", "_due")
 
     def __init__(self, pitch_m: float, declared_std_m: float, window_s: float,
                  max_std_m: float, period_s: float = 0.005):
@@ -139,7 +139,8 @@ class LatticeNoise:
         self._c = self._s = self._w = 0.0
         self.std_m = self.declared
         self.noise_m = 0.0
-        self.readings = 0
+        self._taken = 0                     # readings up to the last retune point
+        self._due = RETUNE_EVERY
 
     def observe(self, zx: float, zy: float) -> bool:
         """Take in one reading ``(zx, zy)`` (m, sensor frame, finite); return True when
@@ -154,10 +155,18 @@ class LatticeNoise:
         self._c = b * (b * self._c + a * _cos(px)) + a * _cos(py)
         self._s = b * (b * self._s + a * _sin(px)) + a * _sin(py)
         self._w = b * (b * self._w + a) + a
-        n = self.readings = self.readings + 2
-        if n % _RETUNE_READINGS:
+        due = self._due - 1                 # scans to the next retune (a small int)
+        if due:
+            self._due = due
             return False
+        self._due = RETUNE_EVERY
+        self._taken += _RETUNE_READINGS
         return self._retune()
+
+    @property
+    def readings(self) -> int:
+        """Readings taken in (two per :meth:`observe`)."""
+        return self._taken + 2 * (RETUNE_EVERY - self._due)
 
     def _retune(self) -> bool:
         w = self._w
