@@ -308,7 +308,8 @@ class BallEstimator:
                                      + self.learners.delay_updated(kx, ky, yx, yy, used, calm))
         b = self._bias_on                       # None: the bias observer is off
         if b is not None and track.consistent_frames > ACQUIRE_FRAMES:
-            b.learn(kx.vel - vx0, ky.vel - vy0, kx.vel, ky.vel)
+            vx, vy = kx.vel, ky.vel
+            b.learn(vx - vx0, vy - vy0, vx, vy)
         self.status = _ACCEPTED
         return _ACCEPTED
 
