@@ -61,7 +61,7 @@ import control as ct
 
 from .controller import weight_time_constant
 from .estimator import EstimatorTiming, make_measurement_model, measurement_variance
-from .estimator.measurement import steady_state_gain
+from .estimator.measurement import cell_half_width, steady_state_gain
 from .model import InverseModel, RigParams, tilt_from_servo
 from .trajectories import MIN_JERK_PEAK_ACCEL as MIN_JERK_PEAK
 
@@ -237,7 +237,7 @@ def effective_kalman_gain(cfg) -> tuple[float, float]:
            est.process_accel_std_m_s2)
     if key not in _GAIN_CACHE:
         strategy = make_measurement_model(est.measurement_model, R,
-                                          0.5 * sen.pitch_m + 2.0 * est.measurement_std_m)
+                                          cell_half_width(sen.pitch_m, est.measurement_std_m))
         _GAIN_CACHE[key] = steady_state_gain(strategy, 1.0 / sen.scan_rate_hz,
                                              est.process_accel_std_m_s2 ** 2)
     return _GAIN_CACHE[key]

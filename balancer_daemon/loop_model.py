@@ -60,6 +60,7 @@ from .recovery import Replanner
 from .trajectories import planning_limits
 from .estimator import EstimatorTiming, make_measurement_model, measurement_variance
 from .estimator.kalman import AxisKalman
+from .estimator.measurement import cell_half_width
 from .estimator.plate_rate import PLATE_RATE_WINDOW_S
 from .estimator.track import TrackPolicy
 from .model import (InverseModel, RigParams, axis_acceleration, feedforward_accel, linkage_tilt,
@@ -320,8 +321,8 @@ class _Run:
         est = cfg.estimator
         R = measurement_variance(cfg.sensor.pitch_m, est.measurement_std_m)
         model = est.measurement_model if lim.cells else "gaussian"
-        self.meas = make_measurement_model(model, R, 0.5 * cfg.sensor.pitch_m
-                                           + 2.0 * est.measurement_std_m)
+        self.meas = make_measurement_model(model, R, cell_half_width(cfg.sensor.pitch_m,
+                                                                     est.measurement_std_m))
         self.accel_var = est.process_accel_std_m_s2 ** 2
         self.fling_steps = (int(round(PLATE_RATE_WINDOW_S / self.h))
                             if getattr(est, "plate_rate_model", True) else 0)

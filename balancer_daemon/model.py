@@ -185,15 +185,20 @@ def linkage_tilt(phi_rad: float, phidot_rad_s: float, r_p: float, d: float
 
 
 def linkage_tilts(phi_x: float, phidot_x: float, phi_y: float, phidot_y: float, r_p: float,
-                  d: float) -> tuple[float, float, float, float]:
+                  d: float, scale: float = 1.0) -> tuple[float, float, float, float]:
     """``(theta_x, theta_x', theta_y, theta_y')`` (rad, rad/s) for both axes' servo angles
     and rates: the one home of the linkage formula, both axes in one call because the
-    per-tick callers (the estimator's rolling geometry, the plant) need both."""
+    per-tick callers (the estimator's rolling geometry, the plant) need both.
+
+    Each result is multiplied by ``scale`` (exact for the default 1): the rolling geometry
+    wants ``r_ball theta`` and ``r_ball theta'``, and multiplying here is cheaper on its
+    per-tick path than unpacking the tuple and building another.
+    """
     # theta = atan(r_p phi / d),  theta' = r_p d phi' / (d^2 + r_p^2 phi^2)
     atan = math.atan
     rpd, dd, rr = r_p * d, d * d, r_p * r_p
-    return (atan(r_p * phi_x / d), rpd * phidot_x / (dd + rr * phi_x * phi_x),
-            atan(r_p * phi_y / d), rpd * phidot_y / (dd + rr * phi_y * phi_y))
+    return (scale * atan(r_p * phi_x / d), scale * (rpd * phidot_x / (dd + rr * phi_x * phi_x)),
+            scale * atan(r_p * phi_y / d), scale * (rpd * phidot_y / (dd + rr * phi_y * phi_y)))
 
 
 def linkage_sin_cos(phi_rad: float, kl: float) -> tuple[float, float, float]:
@@ -689,16 +694,11 @@ def plate_rate_accel(x: float, y: float, phi_x: float, phi_y: float, phidot_x: f
     a feedforward and a predictor that know the plate rate can put them back.
     """
     kl, half_L = p._rate_constants         # r_p / d, L / 2
-    # theta' = kl cos^2(theta) phi' and sin/cos of theta_y without a trig call: the linkage
-    # of linkage_sin_cos written out (the estimator's per-tick path; a test holds the two
-    # equal to the last bit)
+    # theta' = kl cos^2(theta) phi' and sin/cos of theta_y without a trig call (the linkage)
     ax_ = kl * phi_x
     txd = kl * phidot_x / (1.0 + ax_ * ax_)
-    a = kl * phi_y                         # tan(theta_y)
-    c2 = 1.0 / (1.0 + a * a)               # cos^2(theta_y)
-    cty = math.sqrt(c2)
-    sty = a * cty
-    tyd = kl * c2 * phidot_y
+    sty, cty, sly = linkage_sin_cos(phi_y, kl)
+    tyd = sly * phidot_y
     u, v = x - half_L, y - half_L
     k = 5.0 / 7.0
     cross = txd * tyd * cty

@@ -189,3 +189,13 @@ def test_the_cell_strategy_softens_its_edges_when_retuned(pitch):
                                                      1e-8)
     # a reading whose cell edge sits 1.6 sigma inside the prior pins it less when soft
     assert soft[0][1] > hard[0][1]
+
+
+def test_the_cell_is_half_a_pitch_widened_by_two_declared_sigmas(cfg):
+    """One home for the cell's width: the estimator's strategy, the design's gain and the
+    noise observer's widened cell all start from it."""
+    assert M.cell_half_width(0.01, 0.0) == 0.005
+    assert M.cell_half_width(0.01, 0.0003) == 0.005 + 0.0006
+    strategy = M.measurement_from_config(cfg, 1e-6)
+    assert strategy.half_width_m == M.cell_half_width(cfg.sensor.pitch_m,
+                                                      cfg.estimator.measurement_std_m)

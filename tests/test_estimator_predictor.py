@@ -45,8 +45,9 @@ def test_rolling_offsets_are_r_theta_and_r_theta_rate(p):
 
 
 def test_rolling_offsets_are_the_models_linkage_to_the_last_bit(p):
-    """offsets writes model.linkage_tilts out (per-tick path): the same floats, exactly, for
-    angles and commands across the servo's range, both signs, at rest and turning."""
+    """offsets is model.linkage_tilts scaled by r_ball in the helper (the linkage's one
+    home): the same floats as scaling its results, exactly, for angles and commands across
+    the servo's range, both signs, at rest and turning."""
     rng = random.Random(8)
     for tau in (0.02, 0.0):
         g = RollingGeometry(p.r_ball, p.r_p, p.d, tau)

@@ -660,14 +660,19 @@ def test_the_linkage_helpers_are_the_formula(ref, phi, phid):
     assert s == pytest.approx(math.sin(th), rel=1e-12, abs=1e-15)
     assert c == pytest.approx(math.cos(th), rel=1e-12)
     assert slope == pytest.approx(rp * d / (d * d + rp * rp * phi * phi), rel=1e-12)
+    # both axes in one call, each result times ``scale`` (the rolling geometry's r_ball)
+    assert M.linkage_tilts(phi, phid, -phi, 2 * phid, rp, d) == (
+        th, thd, math.atan(rp * -phi / d), rp * d * (2 * phid) / (d * d + rp * rp * phi * phi))
+    assert M.linkage_tilts(phi, phid, -phi, 2 * phid, rp, d, p.r_ball) == tuple(
+        p.r_ball * v for v in M.linkage_tilts(phi, phid, -phi, 2 * phid, rp, d))
 
 
 @settings(max_examples=300, derandomize=True, deadline=None)
 @given(x=st.floats(-0.2, 0.2), y=st.floats(-0.2, 0.2), phx=st.floats(-1.2, 1.2),
        phy=st.floats(-1.2, 1.2), rx=st.floats(-10, 10), ry=st.floats(-10, 10))
 def test_plate_rate_accel_runs_the_linkage_helpers_floats(ref, x, y, phx, phy, rx, ry):
-    """plate_rate_accel writes linkage_sin_cos out (per-tick path): the same floats as the
-    formula through the helper, to the last bit."""
+    """plate_rate_accel takes theta_y's sine, cosine and slope from linkage_sin_cos: the
+    centrifugal terms through the helper, to the last bit."""
     p = ref
     kl, half_L = p.r_p / p.d, 0.5 * p.L
     txd = kl * rx / (1.0 + kl * phx * (kl * phx))

@@ -21,6 +21,7 @@ import math
 
 __all__ = ["MeasurementModel", "CellMeasurement", "GaussianMeasurement", "MEASUREMENT_MODELS",
            "MEASUREMENT_MODEL", "make_measurement_model", "measurement_from_config",
+           "cell_half_width",
            "cell_pseudo_measurement", "soft_cell_pseudo_measurement",
            "truncated_normal_moments", "steady_state_gain"]
 
@@ -201,13 +202,20 @@ MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
     cls.name: cls for cls in (CellMeasurement, GaussianMeasurement)}
 
 
+def cell_half_width(pitch_m: float, std_m: float) -> float:
+    """Half the width of the cell a reading says the ball is in (m): half a pitch, widened
+    by two standard deviations of the declared noise beyond quantisation ``std_m`` (m), so a
+    reading the noise moved over a boundary still has the ball inside its cell."""
+    return 0.5 * pitch_m + 2.0 * std_m
+
+
 def measurement_from_config(cfg, R: float) -> MeasurementModel:
     """The strategy ``estimator.measurement_model`` names, with the measurement variance ``R``
-    (m^2) and the cell of a reading: half a pitch, widened by two standard deviations of the
-    declared extra noise (``estimator.measurement_std_m``)."""
+    (m^2) and the cell of a reading (:func:`cell_half_width` of ``sensor.pitch_m`` and
+    ``estimator.measurement_std_m``)."""
     est = cfg.estimator
     return make_measurement_model(str(getattr(est, "measurement_model", MEASUREMENT_MODEL)), R,
-                                  0.5 * cfg.sensor.pitch_m + 2.0 * est.measurement_std_m)
+                                  cell_half_width(cfg.sensor.pitch_m, est.measurement_std_m))
 
 
 def make_measurement_model(name: str, R: float, half_width_m: float) -> MeasurementModel:

@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import math
 
+from .measurement import cell_half_width
+
 __all__ = ["LatticeNoise", "cell_for_noise", "HYSTERESIS", "MIN_RESULTANT", "MIN_WEIGHT",
            "RETUNE_EVERY", "WIDEN_SIGMAS", "SOFT_SHARE"]
 
@@ -75,7 +77,7 @@ def cell_for_noise(pitch_m: float, declared_std_m: float, extra_std_m: float
     costs the hold.
     """
     soft = SOFT_SHARE * extra_std_m
-    return 0.5 * pitch_m + 2.0 * declared_std_m + WIDEN_SIGMAS * extra_std_m, soft * soft
+    return cell_half_width(pitch_m, declared_std_m) + WIDEN_SIGMAS * extra_std_m, soft * soft
 
 
 class LatticeNoise:

@@ -12,8 +12,6 @@ with the servo's rate ``phi' = (c - phi) / tau`` of its first-order lag towards 
 
 from __future__ import annotations
 
-from math import atan
-
 from ..model import linkage_tilts
 
 __all__ = ["RollingGeometry"]
@@ -32,29 +30,18 @@ class RollingGeometry:
         Servo lag time constant, s (0: the servo is at its command, no rate).
     """
 
-    __slots__ = ("r_ball", "r_p", "d", "tau_s", "_rpd", "_dd", "_rr")
+    __slots__ = ("r_ball", "r_p", "d", "tau_s")
 
     def __init__(self, r_ball: float, r_p: float, d: float, tau_s: float):
         self.r_ball, self.r_p, self.d = float(r_ball), float(r_p), float(d)
         self.tau_s = float(tau_s)
-        # linkage_tilts' products of the lengths, once (the same floats it computes)
-        self._rpd, self._dd, self._rr = self.r_p * self.d, self.d * self.d, self.r_p * self.r_p
 
     def offsets(self, px: float, py: float, cx: float, cy: float
                 ) -> tuple[float, float, float, float]:
         """``(r theta_x, r theta_x', r theta_y, r theta_y')`` (m, m/s) for the servo angles
         ``px, py`` and commands ``cx, cy`` in effect (rad): ``xi - x`` and ``xi' - x'``."""
-        rb, tau = self.r_ball, self.tau_s
+        tau = self.tau_s
         if tau > 0.0:
-            # r_ball * model.linkage_tilts(px, (cx - px) / tau, py, (cy - py) / tau, r_p, d),
-            # its formula written out: this runs twice a tick and the call cost more than
-            # the formula (a test holds the two equal to the last bit)
-            r_p = self.r_p
-            d = self.d
-            rpd = self._rpd
-            dd = self._dd
-            rr = self._rr
-            return (rb * atan(r_p * px / d), rb * (rpd * ((cx - px) / tau) / (dd + rr * px * px)),
-                    rb * atan(r_p * py / d), rb * (rpd * ((cy - py) / tau) / (dd + rr * py * py)))
-        thx, thdx, thy, thdy = linkage_tilts(px, 0.0, py, 0.0, self.r_p, self.d)
-        return rb * thx, rb * thdx, rb * thy, rb * thdy
+            return linkage_tilts(px, (cx - px) / tau, py, (cy - py) / tau, self.r_p, self.d,
+                                 self.r_ball)
+        return linkage_tilts(px, 0.0, py, 0.0, self.r_p, self.d, self.r_ball)
