@@ -17,7 +17,7 @@ def state(kf: AxisKalman) -> tuple:
             kf.accel_var)
 
 
-def test_the_pair_predict_is_axis_kalman_predict_bit_for_bit():
+def test_the_pair_runs_each_axis_filter_exactly():
     rng = random.Random(5)
     pair, ax, ay = FilterPair(R), AxisKalman(R), AxisKalman(R)
     for kf in (pair.kx, ax):

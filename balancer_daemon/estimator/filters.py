@@ -2,8 +2,7 @@ r"""Both axes' filters as one part: predict, update, start, and the filterpy rep
 
 The estimator runs its two :class:`~.kalman.AxisKalman` filters in step (the same instants,
 the same ``dt`` and process noise), so :class:`FilterPair` does each operation for both in
-one call: :meth:`FilterPair.predict` computes the step's ``F`` and ``Q`` terms once (the
-algebra of :meth:`~.kalman.AxisKalman.predict`, operation for operation: bit-identical),
+one call: :meth:`FilterPair.predict` is :meth:`~.kalman.AxisKalman.predict` of each,
 :meth:`FilterPair.update` runs the measurement strategy and the guard against a numerically
 broken state.
 
@@ -64,47 +63,8 @@ class FilterPair:
         """:meth:`AxisKalman.predict` of both filters by ``dt`` (s) under ``ux``, ``uy``
         (m/s^2), process noise ``accel_var`` ((m/s^2)^2), in one call."""
         kx, ky = self.kx, self.ky
-        # F = [[1, dt], [0, 1]], B = [[dt^2/2], [dt]], Q = Q_discrete_white_noise(2, dt, var):
-        # the same for both axes (each term as AxisKalman.predict computes it)
-        dt2 = dt * dt
-        hdt2 = 0.5 * dt2
-        q00 = 0.25 * dt2 * dt2 * accel_var
-        q01 = hdt2 * dt * accel_var
-        q11 = dt2 * accel_var
-        # per axis (unrolled: a loop over the two costs as much as the call it saves; one
-        # store a line: a 4+ target assignment builds and unpacks a tuple)
-        kx.dt, kx.u, kx.accel_var = dt, ux, accel_var
-        P01, P11 = kx.P01, kx.P11
-        # x = F x + B u
-        v = kx.vel
-        pos = kx.pos + dt * v + hdt2 * ux
-        vel = v + dt * ux
-        # P = F P F' + Q
-        p11dt = dt * P11
-        P00 = kx.P00 + dt * P01 + dt * (P01 + p11dt) + q00
-        P01 = P01 + p11dt + q01
-        P11 = P11 + q11
-        kx.pos = pos
-        kx.vel = vel
-        kx.P00 = P00
-        kx.P01 = P01
-        kx.P11 = P11
-        kx._pri = (pos, vel, P00, P01, P11)
-        ky.dt, ky.u, ky.accel_var = dt, uy, accel_var
-        P01, P11 = ky.P01, ky.P11
-        v = ky.vel
-        pos = ky.pos + dt * v + hdt2 * uy
-        vel = v + dt * uy
-        p11dt = dt * P11
-        P00 = ky.P00 + dt * P01 + dt * (P01 + p11dt) + q00
-        P01 = P01 + p11dt + q01
-        P11 = P11 + q11
-        ky.pos = pos
-        ky.vel = vel
-        ky.P00 = P00
-        ky.P01 = P01
-        ky.P11 = P11
-        ky._pri = (pos, vel, P00, P01, P11)
+        kx.predict(dt, ux, accel_var)
+        ky.predict(dt, uy, accel_var)
         if self.trace is not None:
             self.trace.append(("predict", dt, ux, uy, accel_var,
                                (kx.x_prior, kx.P_prior), (ky.x_prior, ky.P_prior)))
