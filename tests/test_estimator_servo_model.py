@@ -78,8 +78,8 @@ def test_planning_rules():
 
 @pytest.mark.parametrize("tau", [TAU, 0.0])
 def test_advance_runs_the_same_floats_as_integrate(tau):
-    """advance (the filter's step) and integrate (the predictor's horizon) are two loops over
-    the same segment formulas: the mean angle and the end state agree to the last bit, with
+    """advance (the filter's step, committing) and integrate (the predictor's horizon, read
+    only) give the same mean angle and end state to the last bit, with
     a command planned before the start, one inside, one at the end and one beyond."""
     s = ServoCommandModel(tau)
     s.assume(0.01, -0.02)

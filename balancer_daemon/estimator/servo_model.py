@@ -7,13 +7,12 @@ for, held until the next) and the servo follows it with a first-order lag of
     phi(s) = c + (p - c) e^{-s/tau}
 
 with ``p`` the angle at the start and ``c`` the command in effect.  The model lives on
-sensor time (s).  :class:`ServoCommandModel` is the one place this is integrated:
-:meth:`~ServoCommandModel.advance` moves it over the filter's predict step (the mean angle,
-committing), :meth:`~ServoCommandModel.integrate` gives the dead-time predictor
-(:mod:`.predictor`) the first and second integrals over its horizon (without committing).
-Both run the same segment formulas (a test holds them equal to the last bit); they are two
-loops because each is on the per-tick path and a shared one paid for its branches.  The
-integrals of the lag over a segment are exact.
+sensor time (s).  :meth:`ServoCommandModel.integrate` is the one place this is
+integrated: it gives the dead-time predictor (:mod:`.predictor`) the first and second
+integrals over its horizon (without moving the model), and
+:meth:`~ServoCommandModel.advance` moves the model over the filter's predict step with its
+first integral (the mean angle), consuming the commands that took effect.  The integrals of
+the lag over a segment are exact.
 
 Units: rad, s.
 """
@@ -172,59 +171,17 @@ class ServoCommandModel:
     def advance(self, t1: float) -> tuple[float, float]:
         """Move the model to sensor time ``t1`` (the commands that took effect are consumed);
         return the mean angles over the interval (rad), or the present angles when ``t1`` is
-        not after :attr:`t`.
-
-        The first integral of :meth:`integrate`, segment by segment the same floats, written
-        out again without the second one: this is the filter's per-tick step.
-        """
+        not after :attr:`t`.  The filter's per-tick step: :meth:`integrate`'s first integral
+        (the second is computed too and dropped, so the integral is written once)."""
         t = self.t
         T = t1 - t
         if not T > 0.0:
             return self.px, self.py
-        tau = self.tau_s
+        i1x, i1y, _i2x, _i2y, px, py, cx, cy = self.integrate(t, t1)
         sched = self._sched
-        # (one name a line: four targets at once build and unpack a tuple)
-        px = self.px
-        py = self.py
-        cx = self.cx
-        cy = self.cy
-        i1x = i1y = 0.0
-        if tau > 0.0:
-            ntau = -tau
-            expm1 = math.expm1
-            while sched and sched[0][0] < t1:
-                tb, ncx, ncy = sched.popleft()
-                if tb > t:
-                    h = tb - t
-                    em = expm1(h / ntau)
-                    dx, dy = px - cx, py - cy
-                    i1x += cx * h - dx * tau * em
-                    i1y += cy * h - dy * tau * em
-                    keep = 1.0 + em
-                    px, py = cx + dx * keep, cy + dy * keep
-                    t = tb
-                cx, cy = ncx, ncy
-            # the last segment, up to t1 (t < t1 here)
-            h = t1 - t
-            em = expm1(h / ntau)
-            dx, dy = px - cx, py - cy
-            i1x += cx * h - dx * tau * em
-            i1y += cy * h - dy * tau * em
-            keep = 1.0 + em
-            px, py = cx + dx * keep, cy + dy * keep
-        else:
-            while sched and sched[0][0] < t1:
-                tb, ncx, ncy = sched.popleft()
-                if tb > t:
-                    h = tb - t
-                    i1x += cx * h
-                    i1y += cy * h
-                    t = tb
-                cx, cy = ncx, ncy
-            h = t1 - t
-            i1x += cx * h
-            i1y += cy * h
-            px, py = cx, cy
+        while sched and sched[0][0] < t1:
+            sched.popleft()
+        # (one store a line: four targets at once build and unpack a tuple)
         self.px = px
         self.py = py
         self.cx = cx
