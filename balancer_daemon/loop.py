@@ -158,13 +158,7 @@ def _record_without_control(est, now: float, state_name: str, present: bool, ref
     """The record of a tick without controller terms or prediction: ``ref_xy`` is the
     reference position (m), ``phx, phy`` the command (rad)."""
     tr = est.track
-    if est.initialized:
-        # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
-        kx, ky, pm = est.kx, est.ky, est.process_model
-        xe, vxe = kx.pos - pm.ox, kx.vel - pm.oxd
-        ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
-    else:
-        xe = vxe = ye = vye = _NAN
+    xe, vxe, ye, vye = est.state
     n = _NAN
     return TelemetryRecord(now, state_name, present, est.z_x, est.z_y, xe, ye, vxe, vye,
                            ref_xy[0], ref_xy[1], phx, phy, n, n, n, n, n, n, n, n,
@@ -437,13 +431,7 @@ class ControlLoop:
                                                       phx, phy)
             # the balancing tick's record (_record_without_control with the controller's
             # terms, inlined: per tick)
-            if est.initialized:
-                # est.state, inlined: x = xi - r theta, x' = xi' - r theta'
-                kx, ky, pm = est.kx, est.ky, est.process_model
-                xe, vxe = kx.pos - pm.ox, kx.vel - pm.oxd
-                ye, vye = ky.pos - pm.oy, ky.vel - pm.oyd
-            else:
-                xe = vxe = ye = vye = _NAN
+            xe, vxe, ye, vye = est.state
             r = self._hold_ref
             if r is not None:
                 xr = r[0]
