@@ -159,6 +159,12 @@ class RigParams:
         return 0.5 * self.m_pinion * self.r_p ** 2
 
     @cached_property
+    def _exact_constants(self) -> tuple[float, float, float]:
+        """``(g, d, r_p)`` of the feedforward's exact inverse, computed once per (frozen)
+        instance (it is on the loop's per-tick path)."""
+        return self.g, self.d, self.r_p
+
+    @cached_property
     def _rate_constants(self) -> tuple[float, float]:
         """``(r_p / d, L / 2)`` of :func:`plate_rate_accel`, computed once per (frozen)
         instance (it is on the estimator's per-tick path)."""
@@ -725,14 +731,21 @@ def feedforward_accel(x: float, y: float, ax: float, ay: float, jx: float, jy: f
         cx = cy = 0.0
     else:
         cx, cy = plate_rate_accel(x, y, al * ax, al * ay, al * jx, al * jy, p)
-    return (_exact_linear(ax - cx, p, al), _exact_linear(ay - cy, p, al))
+    return _exact_linear(ax - cx, ay - cy, p, al)
 
 
-def _exact_linear(a: float, p: RigParams, alpha: float) -> float:
-    """``d tan(asin(7/5 a / g)) / (r_p alpha)``: the exact still-plate angle, in m/s^2."""
-    s = ROLLING_FACTOR * a / p.g
-    # max(-0.999, min(0.999, s)) without the builtins' calls (per-tick path; NaN -> 0.999 alike)
+def _exact_linear(ax: float, ay: float, p: RigParams, alpha: float) -> tuple[float, float]:
+    """``d tan(asin(7/5 a / g)) / (r_p alpha)`` of each axis: the exact still-plate angles,
+    in m/s^2 (both axes in one call: the loop's feedforward runs it every tick)."""
+    g, d, r_p = p._exact_constants
+    den = r_p * alpha
+    # theta = asin(7/5 a / g); phi = d tan(theta) / r_p; s = sin(theta) within
+    # max(-0.999, min(0.999, s)) without the builtins' calls (NaN -> 0.999 alike)
+    s = ROLLING_FACTOR * ax / g
     s = s if s < 0.999 else 0.999
     s = s if s > -0.999 else -0.999
-    # theta = asin(7/5 a / g); phi = d tan(theta) / r_p
-    return p.d * s / math.sqrt(1.0 - s * s) / (p.r_p * alpha)
+    t = ROLLING_FACTOR * ay / g
+    t = t if t < 0.999 else 0.999
+    t = t if t > -0.999 else -0.999
+    sqrt = math.sqrt
+    return d * s / sqrt(1.0 - s * s) / den, d * t / sqrt(1.0 - t * t) / den
