@@ -312,7 +312,8 @@ class ControlLoop:
             What to send (None: nothing, the link is not up).
         record : TelemetryRecord
         """
-        # the whole tick in this one try (no further call layer per tick)
+        # the whole tick in this one try (no further call layer on a balancing tick: the
+        # supervisor's decisions run in a call only when there is one to make)
         try:
             self.ticks += 1
             last = self._last_now
@@ -337,27 +338,8 @@ class ControlLoop:
                 frame = _in_plate_axes(self.sensor_axes, frame)
             status = est.process(now, frame)
             ctl = self.controller
-            track = est.track
-            if state is _S_BAL:
-                if track.lost:
-                    reason = f"ball lost: {track.lost_reason}"
-                    est.reset(reason)
-                    ctl.reset()
-                    sup.to(now, _S_LOST, reason)
-                    state = _S_LOST
-            elif state is _S_LEVEL:
-                if track.lost:
-                    est.reset(track.lost_reason)
-                elif est.acquired:
-                    ctl.reset()     # integral from 0; output continues from the last angle
-                    sup.to(now, _S_BAL, f"ball acquired ({ACQUIRE_FRAMES} consistent frames)")
-                    state = _S_BAL
-            else:  # BALL_LOST
-                if track.lost:
-                    est.reset(track.lost_reason)
-                elif est.initialized:
-                    sup.to(now, _S_LEVEL, "ball seen again")
-                    state = _S_LEVEL
+            if state is not _S_BAL or est.track.lost:    # (balancing on: nothing to decide)
+                state = self._supervise(state, now)
 
             rec = self.recovery
             if state is _S_BAL:
@@ -448,6 +430,34 @@ class ControlLoop:
             return servo, record
         except Exception as exc:  # pragma: no cover - last resort, tests assert it never fires
             return self._internal_error(now, exc)
+
+    def _supervise(self, state: State, now: float) -> State:
+        """The supervisor's move on what the estimator made of this tick's frame: a ball lost
+        while balancing, acquired while levelling, seen again after a loss; returns the state
+        the rest of the tick runs in."""
+        est, ctl, sup = self.estimator, self.controller, self.supervisor
+        track = est.track
+        if state is _S_BAL:
+            if track.lost:
+                reason = f"ball lost: {track.lost_reason}"
+                est.reset(reason)
+                ctl.reset()
+                sup.to(now, _S_LOST, reason)
+                state = _S_LOST
+        elif state is _S_LEVEL:
+            if track.lost:
+                est.reset(track.lost_reason)
+            elif est.acquired:
+                ctl.reset()     # integral from 0; output continues from the last angle
+                sup.to(now, _S_BAL, f"ball acquired ({ACQUIRE_FRAMES} consistent frames)")
+                state = _S_BAL
+        else:  # BALL_LOST
+            if track.lost:
+                est.reset(track.lost_reason)
+            elif est.initialized:
+                sup.to(now, _S_LEVEL, "ball seen again")
+                state = _S_LEVEL
+        return state
 
     def _internal_error(self, now: float, exc: Exception):
         """The last resort: latch FAULT, command ``Level()``."""
