@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from balancer_daemon.config import ConfigError, load_config  # noqa: E402
 from balancer_daemon.loop import ControlLoop  # noqa: E402
-from balancer_daemon.model import RigParams, forward_model_exact  # noqa: E402
+from balancer_daemon.model import RigParams, feedforward_accel, forward_model_exact  # noqa: E402
 from balancer_daemon.trajectories import Circle, Hold  # noqa: E402
 from firmware_protocol import Ball, Servo, servo_command  # noqa: E402
 
@@ -161,7 +161,10 @@ def parts(loop, n: int = 20000) -> dict[str, float]:
 
     out = {"predict_ahead": us(lambda: est.predict_ahead(now)),
            "controller.update": us(lambda: ctl.update(0.005, ref, pred, ref)),
-           "Servo message": us(lambda: servo_command(0.01, -0.01))}
+           "Servo message": us(lambda: servo_command(0.01, -0.01)),
+           # the feedforward on a turning reference (a Circle's, every tick; a Hold has none)
+           "feedforward_accel": us(lambda: feedforward_accel(0.01, 0.02, 0.3, -0.2, 1.0, 2.0,
+                                                             loop.params, loop.model))}
     out["loop side (estimator stubbed)"] = loop_side(loop, n)
     return out
 
